@@ -100,3 +100,4 @@ def test_shipped_weights_localize_a_held_out_drive(tmp_path):
     m = json.loads((tmp_path / 'report' / 'metrics.json').read_text())
     assert m['convergence_step'] is not None
     assert m['final_error_m'] < FINAL_ERROR_BOUND_M, m['error_m']
+    assert m['localized']

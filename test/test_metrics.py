@@ -22,8 +22,20 @@ def test_errors_and_convergence_on_hand_made_run():
     assert m.mean_error_m == pytest.approx(561 / 4)
     assert m.convergence_step == 3  # third update is the first with spread < 60
     assert m.mean_error_after_convergence_m == pytest.approx(5.5)
+    assert m.localized and m.localized_step == 3
     d = m.to_dict()
-    assert d['convergence_step'] == 3 and d['std_m'][0] == 900.0
+    assert d['convergence_step'] == 3 and d['std_m'][0] == 900.0 and d['localized_step'] == 3
+
+
+def test_lock_onto_a_wrong_place_is_converged_but_not_localized():
+    truth = np.zeros((4, 2))
+    est = np.array([[900, 0], [600, 0], [640, 0], [20, 0]], float)
+    m = run_metrics(est, truth, [500.0, 8.0, 5.0, 5.0], threshold_m=60.0)
+    assert m.convergence_step == 2            # spread small at update 2 ...
+    assert m.localized_step == 4              # ... but only right from update 4
+    assert m.localized
+    wrong = run_metrics(est[:3], truth[:3], [500.0, 8.0, 5.0], threshold_m=60.0)
+    assert wrong.convergence_step == 2 and not wrong.localized and wrong.localized_step is None
 
 
 def test_never_converged_is_none():

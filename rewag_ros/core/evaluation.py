@@ -229,13 +229,14 @@ def evaluate(cfg: EvalConfig, model, db, bag: Path, out: Path, weights: str | No
 def table_markdown(results: list[dict]) -> str:
     """Markdown table (the seed's Tables I/II): one row per (bag, variant)."""
     lines = [('| drive | variant | final error (m) | final std (m) | converged after (updates) '
-              '| mean error (m) | updates | median update (ms) |'),
-             '|---|---|---:|---:|---:|---:|---:|---:|']
+              '| localized | mean error (m) | updates | median update (ms) |'),
+             '|---|---|---:|---:|---:|---|---:|---:|---:|']
     for r in results:
         conv = '—' if r['convergence_step'] is None else str(r['convergence_step'])
         med = r['timings']['total']['median_ms']
+        loc = 'yes' if r.get('localized') else '**no**'
         lines.append(f'| {Path(r["bag"]).name} | {r["variant"]} | {r["final_error_m"]:.1f} | '
-                     f'{r["final_std_m"]:.1f} | {conv} | {r["mean_error_m"]:.1f} | '
+                     f'{r["final_std_m"]:.1f} | {conv} | {loc} | {r["mean_error_m"]:.1f} | '
                      f'{r["steps"]} | {med:.0f} |')
     return '\n'.join(lines) + '\n'
 
@@ -256,7 +257,8 @@ def evaluate_all(cfg: EvalConfig, runs: list[tuple[str, object, object, str | No
     (out / 'table.md').write_text(table_markdown(results))
     (out / 'summary.json').write_text(json.dumps(
         [{k: r[k] for k in ('bag', 'variant', 'final_error_m', 'final_std_m', 'mean_error_m',
-                            'convergence_step', 'steps', 'weights', 'db')} for r in results],
+                            'convergence_step', 'localized', 'localized_step', 'steps',
+                            'weights', 'db')} for r in results],
         indent=1))
     dump_config(cfg, out / 'eval_config.yaml')
     return results

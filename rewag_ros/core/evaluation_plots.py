@@ -135,8 +135,10 @@ def plot_likelihood_map(lm: dict, truth, db, measurement, path: Path, info: dict
         axes[2].axvline(info['sim_at_truth'], color='lime', lw=2, label='at truth')
         axes[2].legend()
     axes[2].set_xlabel('cosine similarity')
-    axes[2].set_title(f'update {info["update"]}: {info.get("fraction_above_truth")} of the map '
-                      'scores above the truth')
+    frac = info.get('fraction_above_truth')
+    frac_txt = 'n/a' if frac is None else f'{100.0 * frac:.1f} %'
+    axes[2].set_title(f'update {info["update"]}: {frac_txt} of the map scores above the truth',
+                      fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)

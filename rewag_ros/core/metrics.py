@@ -9,7 +9,10 @@ ground truth gives the true positions ``(K, 2)``. Conventions:
   "converged after N updates") whose spread is below the threshold (the tile size), or ``None``;
 * ``final_error_m`` / ``final_std_m`` = error / spread after the last update;
 * ``mean_error_m`` = mean error over all updates; ``mean_error_after_convergence_m`` over the
-  updates from the convergence step on (``None`` if never converged).
+  updates from the convergence step on (``None`` if never converged);
+* ``localized`` = the final error is below the threshold too: a run that "converges" onto a
+  wrong place (spread small, error large) is not localized; ``localized_step`` = the first update
+  whose spread *and* error are both below the threshold (``None`` if never).
 """
 
 from __future__ import annotations
@@ -49,6 +52,8 @@ class RunMetrics:
     final_std_m: float
     convergence_step: int | None
     mean_error_after_convergence_m: float | None
+    localized: bool
+    localized_step: int | None
     error_m: list[float]
     std_m: list[float]
 
@@ -58,6 +63,7 @@ class RunMetrics:
                 'mean_error_m': self.mean_error_m, 'final_std_m': self.final_std_m,
                 'convergence_step': self.convergence_step,
                 'mean_error_after_convergence_m': self.mean_error_after_convergence_m,
+                'localized': self.localized, 'localized_step': self.localized_step,
                 'error_m': self.error_m, 'std_m': self.std_m}
 
 
@@ -71,9 +77,12 @@ def run_metrics(estimates, truth, spread_m, threshold_m: float) -> RunMetrics:
         raise ShapeError('a run needs at least one update to be scored')
     conv = convergence_step(spread, threshold_m)
     after = None if conv is None else float(np.mean(err[conv - 1:]))
+    hits = np.flatnonzero((spread < threshold_m) & (err < threshold_m))
     return RunMetrics(steps=int(err.shape[0]), final_error_m=float(err[-1]),
                       mean_error_m=float(np.mean(err)), final_std_m=float(spread[-1]),
                       convergence_step=conv, mean_error_after_convergence_m=after,
+                      localized=bool(err[-1] < threshold_m),
+                      localized_step=int(hits[0]) + 1 if hits.size else None,
                       error_m=[float(v) for v in err], std_m=[float(v) for v in spread])
 
 

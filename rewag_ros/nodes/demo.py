@@ -122,6 +122,7 @@ def run_live(cfg: DemoConfig, weights: Path, db_dir: Path, drive: Path, out: Pat
     from geometry_msgs.msg import PoseWithCovarianceStamped
     from rclpy.executors import SingleThreadedExecutor
 
+    from rewag_ros.nodes import spinning
     from rewag_ros.nodes.conversions import pose_covariance_from_msg, stamp_to_sec
     from rewag_ros.nodes.diagnostics import values_of
     from rewag_ros.nodes.geolocalizer import POSE_QOS
@@ -180,10 +181,7 @@ def run_live(cfg: DemoConfig, weights: Path, db_dir: Path, drive: Path, out: Pat
     node.create_subscription(DiagnosticArray, '/diagnostics', lambda m: diag.append(m), 10)
 
     def spin_until(pred, timeout):
-        end = time.monotonic() + timeout
-        while time.monotonic() < end and not pred():
-            ex.spin_once(timeout_sec=0.05)
-        return pred()
+        return spinning.spin_until(ex, pred, timeout)
 
     geo, geo_fh = _spawn(geo_cmd, env, out / 'geolocalizer.log')
     player = player_fh = None

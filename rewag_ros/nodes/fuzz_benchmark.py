@@ -33,6 +33,7 @@ from sensor_msgs.msg import CameraInfo, Image
 from std_msgs.msg import Float64
 
 from rewag_ros.nodes import conversions as cv
+from rewag_ros.nodes import spinning
 
 HELP = 'flood a geolocalizer process with >= 10,000 malformed messages; count what it rejects'
 
@@ -250,10 +251,8 @@ def run(ns: argparse.Namespace) -> int:
     node.create_subscription(DiagnosticArray, '/diagnostics', lambda m: diag.append(m), 10)
 
     def spin_until(pred, timeout):
-        end = time.monotonic() + timeout
-        while time.monotonic() < end and not pred():
-            ex.spin_once(timeout_sec=0.05)
-        return pred()
+        return spinning.spin_until(ex, pred, timeout)
+
     try:
         if not spin_until(lambda: diag and values_of(diag[-1]).get('state') == 'active', 60):
             print('geolocalizer did not become active; see', out / 'geolocalizer.log')
