@@ -167,3 +167,26 @@ def test_build_many_renders_once_for_several_models(tmp_path, db_dir, model):
     assert b.model_identity == other.identity and a.meta['build']['models_in_build'] == 2
     assert not np.allclose(a.embeddings.astype(np.float32), b.embeddings.astype(np.float32))
     TileDatabase.open(tmp_path / 'b', model=other)  # each DB belongs to its own model
+
+
+@pytest.mark.parametrize('block', [3, 1])
+def test_parallel_rendering_is_byte_identical(tmp_path, db_dir, model, block):
+    """Two worker processes render the blocks; the database equals a one-process build."""
+    one = TileDatabase.build(PatternSource(), model, tmp_path / 'one',
+                             DbBuildConfig(show_progress=False, block_tiles=block))
+    two = TileDatabase.build(PatternSource(), model, tmp_path / 'two',
+                             DbBuildConfig(show_progress=False, block_tiles=block, workers=2))
+    np.testing.assert_array_equal(one.embeddings, two.embeddings)
+    np.testing.assert_array_equal(one.valid, two.valid)
+    np.testing.assert_array_equal(one.overview()[0], two.overview()[0])
+
+
+def test_parallel_rendering_of_a_geotiff(tmp_path, model):
+    cfg = DbBuildConfig(show_progress=False, bounds=(-100.0, -100.0, 100.0, 100.0))
+    with GeoRaster(SPACENET) as src:
+        one = TileDatabase.build(src, model, tmp_path / 'one', cfg)
+    with GeoRaster(SPACENET) as src:
+        two = TileDatabase.build(src, model, tmp_path / 'two',
+                                 DbBuildConfig(**{**cfg.__dict__, 'workers': 2}))
+    np.testing.assert_array_equal(one.embeddings, two.embeddings)
+    np.testing.assert_array_equal(one.valid, two.valid)

@@ -28,6 +28,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    help='geodetic origin of the local frame for --imagery (default: centre)')
     b.add_argument('--config', type=Path, help='YAML with DbBuildConfig overrides')
     b.add_argument('--threads', type=int, default=0, help='torch threads (0: default)')
+    b.add_argument('--workers', type=int, default=None,
+                   help='processes rendering satellite blocks in parallel (default: config, 1)')
     i = sub.add_parser('info', help='print a database\'s metadata summary')
     i.add_argument('db', type=Path)
 
@@ -55,6 +57,8 @@ def run(ns: argparse.Namespace) -> int:
     cfg = load_config(tile_db.DbBuildConfig, ns.config)
     cfg = replace(cfg, tile_size_m=ns.tile_size_m, batch_size=ns.batch_size,
                   bounds=None if ns.bounds is None else list(ns.bounds))
+    if ns.workers is not None:
+        cfg = replace(cfg, workers=ns.workers)
     tile_db_build.main(cfg, list(ns.weights), list(ns.out), imagery=ns.imagery, world=ns.world,
                        origin=None if ns.origin is None else tuple(ns.origin))
     for path in ns.out:

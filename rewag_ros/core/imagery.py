@@ -216,6 +216,10 @@ class GeoRaster:
         rgb[~ok] = 0
         return (rgb, ok) if with_mask else rgb
 
+    def reopen(self) -> None:
+        """Open a fresh dataset handle (in a forked process: GDAL handles are per process)."""
+        self._ds = rasterio.open(self.path)
+
     def close(self) -> None:
         """Close the underlying dataset."""
         if getattr(self, '_ds', None) is not None:

@@ -55,12 +55,13 @@ class DbBuildConfig:
     block_tiles: int = 8          # render blocks of N x N tiles at once (1: tile by tile)
     cover: str = 'full'           # full: whole tiles covering the bounds, centred; inside: within
     show_progress: bool = True
+    workers: int = 1              # processes rendering blocks in parallel (output identical)
 
     def __post_init__(self):
         if self.cover not in ('full', 'inside'):
             raise ConfigError(f"cover must be 'full' or 'inside', got {self.cover!r}")
-        if self.batch_size < 1 or self.block_tiles < 1:
-            raise ConfigError('batch_size and block_tiles must be >= 1')
+        if self.batch_size < 1 or self.block_tiles < 1 or self.workers < 1:
+            raise ConfigError('batch_size, block_tiles and workers must be >= 1')
 
 
 def grid_for(bounds, tile_size_m: float, cover: str = 'full') -> TileGrid:

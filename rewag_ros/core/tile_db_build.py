@@ -10,10 +10,15 @@ blocks of ``block_tiles x block_tiles`` tiles rendered at once when the tile and
 whole number of pixels (60 m tiles, 120 m footprint, 128 px: 64 px + 32 px): overlapping
 footprints are not re-rendered (4x fewer pixels), and the imagery is seamless like a real
 satellite mosaic. Otherwise tiles render one by one.
+
+Rendering dominates the build time (the tiny model embeds > 1000 tiles/s), so with
+``workers > 1`` the blocks are rendered by forked worker processes (each re-opens a GeoTIFF) and
+consumed in the same order: the database is byte-identical to a one-process build.
 """
 
 from __future__ import annotations
 
+import multiprocessing
 import time
 from pathlib import Path
 from typing import Any
@@ -80,7 +85,7 @@ def build_many(source: Any, targets: list[tuple[Any, str | Path, str | Path | No
     render_s = embed_s = 0.0
     bar = tqdm(total=t_count, desc='embedding tiles', unit='tile',
                disable=not cfg.show_progress)
-    footprints = iter_footprints(source, grid, foot, px, cfg.block_tiles)
+    footprints = iter_footprints(source, grid, foot, px, cfg.block_tiles, cfg.workers)
     while True:
         tr = time.perf_counter()
         chunk = [f for _, f in zip(range(cfg.batch_size), footprints)]
@@ -131,11 +136,12 @@ def _render(source, box, px: int) -> tuple[np.ndarray, np.ndarray | None]:
     return img, mask
 
 
-def iter_footprints(source, grid: TileGrid, foot: float, px: int, block: int):
+def iter_footprints(source, grid: TileGrid, foot: float, px: int, block: int,
+                    workers: int = 1):
     """
     Yield ``(tile id, footprint (px, px, 3) uint8, mask or None)`` for every tile, row-major.
 
-    See the module docstring for the block rendering.
+    See the module docstring for the block rendering and ``workers``.
     """
     s = grid.tile_size_m
     ppm = px / foot
@@ -143,27 +149,54 @@ def iter_footprints(source, grid: TileGrid, foot: float, px: int, block: int):
     aligned = (abs(tile_px - round(tile_px)) < 1e-6 and abs(margin_px - round(margin_px)) < 1e-6
                and margin_px >= 0)
     if block <= 1 or not aligned:
+        boxes = []
         for tid in range(grid.num_tiles):
             cx, cy = grid.center_of_flat([tid])[0]
-            img, mask = _render(source, (cx - foot / 2, cy - foot / 2, cx + foot / 2,
-                                         cy + foot / 2), px)
+            boxes.append(((cx - foot / 2, cy - foot / 2, cx + foot / 2, cy + foot / 2), px))
+        for tid, (img, mask) in enumerate(_rendered(source, boxes, workers)):
             yield tid, img, mask
         return
     tile_px, margin_px = round(tile_px), round(margin_px)
     big = block * tile_px + 2 * margin_px
     m = (foot - s) / 2
-    for by in range(0, grid.ny, block):
-        for bx in range(0, grid.nx, block):
-            x0, y0 = grid.x0 + bx * s - m, grid.y0 + by * s - m
-            img, mask = _render(source, (x0, y0, x0 + block * s + 2 * m,
-                                         y0 + block * s + 2 * m), big)
-            for iy in range(by, min(by + block, grid.ny)):
-                r0 = (by + block - 1 - iy) * tile_px
-                for ix in range(bx, min(bx + block, grid.nx)):
-                    c0 = (ix - bx) * tile_px
-                    cut = (slice(r0, r0 + px), slice(c0, c0 + px))
-                    yield (iy * grid.nx + ix, np.ascontiguousarray(img[cut]),
-                           None if mask is None else mask[cut])
+    starts = [(bx, by) for by in range(0, grid.ny, block) for bx in range(0, grid.nx, block)]
+    boxes = [((grid.x0 + bx * s - m, grid.y0 + by * s - m, grid.x0 + bx * s - m + block * s + 2 * m,
+               grid.y0 + by * s - m + block * s + 2 * m), big) for bx, by in starts]
+    for (bx, by), (img, mask) in zip(starts, _rendered(source, boxes, workers)):
+        for iy in range(by, min(by + block, grid.ny)):
+            r0 = (by + block - 1 - iy) * tile_px
+            for ix in range(bx, min(bx + block, grid.nx)):
+                c0 = (ix - bx) * tile_px
+                cut = (slice(r0, r0 + px), slice(c0, c0 + px))
+                yield (iy * grid.nx + ix, np.ascontiguousarray(img[cut]),
+                       None if mask is None else mask[cut])
+
+
+_WORKER_SOURCE: Any = None
+
+
+def _worker_init(source) -> None:
+    global _WORKER_SOURCE
+    if hasattr(source, 'reopen'):        # a GDAL handle must not be shared across a fork
+        source.reopen()
+    _WORKER_SOURCE = source
+
+
+def _worker_render(job) -> tuple[np.ndarray, np.ndarray | None]:
+    box, px = job
+    return _render(_WORKER_SOURCE, box, px)
+
+
+def _rendered(source, jobs: list, workers: int):
+    """``_render`` every ``(box, px)`` job in order, in ``workers`` forked processes if > 1."""
+    if workers <= 1 or len(jobs) < 2:
+        for box, px in jobs:
+            yield _render(source, box, px)
+        return
+    ctx = multiprocessing.get_context('fork')   # the source is inherited, not serialised
+    with ctx.Pool(min(workers, len(jobs)), initializer=_worker_init,
+                  initargs=(source,)) as pool:
+        yield from pool.imap(_worker_render, jobs, chunksize=1)
 
 
 def _mask_kw(source) -> dict:
