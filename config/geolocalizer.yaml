@@ -67,6 +67,9 @@ geolocalizer:
       heading_noise_frac: 0.01
       # sigma of the Gaussian measurement model on similarities
       measurement_sigma: 0.3
+      # tiles compared per particle: 1 (its own tile) or 4 (+ the 3 neighbours whose footprint
+      #   holds it, similarities averaged)
+      measurement_tiles: 1
       # filter update after this much translation (m)
       update_min_d: 5.0
       # filter update after this much rotation (rad)

@@ -78,6 +78,44 @@ def test_update_matches_direct_network_call(setup):
     assert np.all(np.abs(loc.last_similarity[pick]) <= 1.0 + 1e-6)
 
 
+def test_four_tile_measurement_is_the_mean_of_direct_calls_and_has_no_seam(setup):
+    model, db = setup
+    base = None
+    sims = {}
+    # Particles at 0.01 m either side of the edge x = 120 m between tiles 1 and 2 of row 0,
+    # one in the corner tile 0 (only 2 x 2 neighbourhood inside the grid) and one outside.
+    xy = np.array([[119.99, 40.0], [120.01, 40.0], [10.0, 10.0], [-5.0, 10.0]])
+    for views in (1, 4):
+        loc = Localizer(LocalizerConfig(particles=4, measurement_tiles=views), model, db)
+        loc.filter.xy = xy.copy()
+        loc.filter.yaw = np.full(4, 0.4)
+        base = loc.ground_base(_frame(3), None)
+        loc.log_likelihood(base)
+        sims[views] = loc.last_similarity.copy()
+    assert np.isnan(sims[4][3]) and np.isnan(sims[1][3])
+    # Same four tiles on both sides of the edge, continuous poses: no jump.
+    assert abs(sims[4][0] - sims[4][1]) < 1e-3
+    assert abs(sims[1][0] - sims[1][1]) > 10 * abs(sims[4][0] - sims[4][1])
+
+    def direct(p_xy, tile_xy):
+        ids, _ = db.locate(np.array([tile_xy]))
+        c = db.grid.center_of_flat(ids)[0]
+        pose = np.array([[(p_xy[0] - c[0]) / 30, (p_xy[1] - c[1]) / 30, np.cos(0.4),
+                          np.sin(0.4)]], np.float32)
+        return float(model.ground_similarity(
+            base, torch.from_numpy(pose),
+            torch.from_numpy(db.embeddings[ids].astype(np.float32)))[0])
+
+    # Particle 0 lies in tile (1, 0) east of its centre and north of it: neighbours are
+    # (2, 0), (1, 1), (2, 1). Particle 2 in corner tile (0, 0), south-west of its centre: its
+    # only neighbourhood inside the grid is the tile itself (the others are outside).
+    want0 = np.mean([direct(xy[0], t) for t in ((90, 30), (150, 30), (90, 90), (150, 90))])
+    assert sims[4][0] == pytest.approx(want0, abs=1e-5)
+    assert sims[4][2] == pytest.approx(direct(xy[2], (30, 30)), abs=1e-5)
+    with pytest.raises(ConfigError, match='measurement_tiles'):
+        LocalizerConfig(measurement_tiles=2)
+
+
 def test_motion_thresholds_and_exact_prediction(setup):
     model, db = setup
     cfg = LocalizerConfig(particles=100, init_mode='pose', init_mean=(50.0, 50.0),

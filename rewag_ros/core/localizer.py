@@ -12,6 +12,12 @@ It glues the particle filter, the pose-aware network and the tile database:
    ``model.ground_similarity`` against the memory-mapped tile embeddings (exact; only the
    distinct tiles in use are read), turns it into log-likelihoods with the Gaussian measurement
    model and updates/resamples the filter. Particles outside the database get zero weight.
+   With ``measurement_tiles=4`` each particle is also compared with the three neighbouring
+   tiles whose satellite footprint (120 m around a 60 m tile) holds it, with its pose relative
+   to each (the network's semi-positives, offsets up to one tile), and the four similarities
+   are averaged: four looks at the satellite evidence instead of one, and no seam where a
+   particle crosses a tile edge (the set of four tiles is the same on both sides), for about
+   four times the similarity cost.
 
 All timings of the last update are in `Localizer.last_timing` (seconds).
 """
@@ -29,6 +35,7 @@ from rewag_ros.core.motion import MotionModel, OdometryAccumulator
 from rewag_ros.core.particle_filter import Estimate, ParticleFilter
 
 INIT_MODES = ('uniform', 'gaussian', 'pose')
+MEASUREMENT_TILES = (1, 4)
 __all__ = ['INIT_MODES', 'LocalizationError', 'Localizer', 'LocalizerConfig']
 
 
@@ -43,6 +50,7 @@ class LocalizerConfig:
     dist_noise_frac: float = 0.02            # translation noise: fraction of distance
     heading_noise_frac: float = 0.01         # heading noise: fraction of a full turn (2 pi)
     measurement_sigma: float = 0.3           # sigma of the Gaussian on (1 - cosine)
+    measurement_tiles: int = 1               # 1: the particle's tile; 4: + the 3 neighbours
     update_min_d: float = 5.0                # metres moved before the next update
     update_min_a: float = 0.35               # radians turned before the next update
     resample_threshold: float = 0.5          # resample when ESS < this * N
@@ -65,6 +73,9 @@ class LocalizerConfig:
                 raise ConfigError(f'{name} must be >= 0, got {getattr(self, name)}')
         if not self.measurement_sigma > 0:
             raise ConfigError(f'measurement_sigma must be > 0, got {self.measurement_sigma}')
+        if self.measurement_tiles not in MEASUREMENT_TILES:
+            raise ConfigError(f'measurement_tiles must be one of {list(MEASUREMENT_TILES)}, '
+                              f'got {self.measurement_tiles}')
 
 
 class Localizer:
@@ -167,19 +178,42 @@ class Localizer:
     def poses_and_tiles(self) -> tuple[np.ndarray, np.ndarray]:
         """Per particle: network pose ``(N, 4)`` float32 and tile id ``(N,)`` (-1 outside)."""
         ids, off = self.db.locate(self.filter.xy)
-        poses = np.empty((self.filter.n, 4), np.float32)
+        return self._poses(off), ids
+
+    def _poses(self, off: np.ndarray) -> np.ndarray:
+        """Offsets ``(N, 2)`` from tile centres (m) + particle headings -> poses ``(N, 4)``."""
+        poses = np.empty((off.shape[0], 4), np.float32)
         poses[:, :2] = off / self._half
         yaw = self.filter.yaw.astype(np.float32)  # float32 trig: SIMD, far faster than float64
         poses[:, 2] = np.cos(yaw)
         poses[:, 3] = np.sin(yaw)
-        return poses, ids
+        return poses
+
+    def _views(self) -> tuple[np.ndarray, np.ndarray]:
+        """Poses ``(V*N, 4)`` and tile ids ``(V*N,)`` of the ``measurement_tiles`` views."""
+        xy = self.filter.xy
+        ids, off = self.db.locate(xy)
+        poses = self._poses(off)
+        if self.cfg.measurement_tiles == 1:
+            return poses, ids
+        # The neighbours on the particle's side of its tile centre: their 120 m footprints
+        # hold it too (the network's semi-positives, pose offsets up to one tile).
+        step = np.where(off >= 0, 2.0 * self._half, -2.0 * self._half)   # (N, 2)
+        all_poses, all_ids = [poses], [ids]
+        for mask in ((1.0, 0.0), (0.0, 1.0), (1.0, 1.0)):
+            shift = step * np.asarray(mask)
+            nb, _ = self.db.locate(xy + shift)
+            all_poses.append(self._poses(off - shift))
+            all_ids.append(np.where(ids >= 0, nb, -1))   # a particle outside stays outside
+        return np.concatenate(all_poses), np.concatenate(all_ids)
 
     def log_likelihood(self, base) -> np.ndarray:
         """Per-particle log-likelihood ``(N,)`` of a frame given its ``ground_base`` features."""
         import torch
 
         t0 = time.perf_counter()
-        poses, ids = self.poses_and_tiles()
+        n = self.filter.n
+        poses, ids = self._views()
         inside = ids >= 0
         sub = np.flatnonzero(inside)
         uniq, inv = self._dedup(ids[sub])
@@ -187,15 +221,19 @@ class Localizer:
         # float32 once is cheaper than converting P gathered float16 rows inside the model.
         tiles = np.asarray(self.db.embeddings[uniq], dtype=np.float32)
         t1 = time.perf_counter()
-        sim = np.full(self.filter.n, np.nan)
+        sim = np.full(ids.size, np.nan)
         if sub.size:
             s = self.model.ground_similarity(base, torch.from_numpy(poses[sub]),
                                              torch.from_numpy(tiles),
                                              torch.from_numpy(inv.astype(np.int64)))
             sim[sub] = s.numpy()
+        if ids.size > n:                 # mean over the views that have a tile
+            views = sim.reshape(-1, n)
+            count = np.isfinite(views).sum(0)
+            sim = np.where(count > 0, np.nansum(views, 0) / np.maximum(count, 1), np.nan)
         t2 = time.perf_counter()
         self.last_similarity = sim
-        ll = self.measurement.log_likelihood(sim, inside)
+        ll = self.measurement.log_likelihood(sim, inside[:n])
         self.last_timing.update(bookkeeping_s=t1 - t0, similarity_s=t2 - t1,
                                 unique_tiles=float(uniq.size))
         return ll
