@@ -82,6 +82,8 @@ geolocalizer:
       alpha_slow: 0.0
       # AMCL-style fast likelihood average rate
       alpha_fast: 0.0
+      # std of the jitter added to every particle after resampling (m, 0: off)
+      roughening_m: 0.0
       # converged when the RMS spread is below this (m); unset: the tile size (empty/NaN: unset)
       converged_spread_m: .nan
       # random seed of the filter (same seed -> same particles)

@@ -143,3 +143,17 @@ def test_measurement_model_formula():
     assert ll[2] == -np.inf and ll[3] == -np.inf
     with pytest.raises(ConfigError):
         GaussianMeasurementModel(sigma=0.0)
+
+
+def test_roughening_spreads_resampled_duplicates_by_its_std():
+    pf = ParticleFilter((-1e4, -1e4, 1e4, 1e4), 20000, roughening_m=3.0, seed=4)
+    pf.initialize_pose([100.0, -50.0])            # every particle on one point
+    pf.resample()
+    np.testing.assert_allclose(pf.xy.mean(0), [100.0, -50.0], atol=0.1)
+    np.testing.assert_allclose(pf.xy.std(0), [3.0, 3.0], rtol=0.03)
+    plain = ParticleFilter((-1e4, -1e4, 1e4, 1e4), 100, seed=4)
+    plain.initialize_pose([100.0, -50.0])
+    plain.resample()
+    assert np.all(plain.xy == [100.0, -50.0])     # off by default: duplicates stay put
+    with pytest.raises(ConfigError, match='roughening_m'):
+        ParticleFilter((0, 0, 1, 1), 10, roughening_m=-1.0)

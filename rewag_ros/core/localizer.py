@@ -57,6 +57,7 @@ class LocalizerConfig:
     resampler: str = 'systematic'
     alpha_slow: float = 0.0                  # AMCL-style injection (0 = off)
     alpha_fast: float = 0.0
+    roughening_m: float = 0.0                # jitter std after resampling (0 = off)
     converged_spread_m: float | None = None  # default: the DB tile size
     seed: int = 0
     variant: str = 'auto'                    # must match the model's variant ('auto': any)
@@ -68,7 +69,7 @@ class LocalizerConfig:
             raise ConfigError(f'init_mode {self.init_mode!r} needs init_mean (x, y)')
         if self.particles < 1 or self.particles > 10_000_000:
             raise ConfigError(f'particles must be in [1, 1e7], got {self.particles}')
-        for name in ('init_std_m', 'update_min_d', 'update_min_a'):
+        for name in ('init_std_m', 'update_min_d', 'update_min_a', 'roughening_m'):
             if getattr(self, name) < 0:
                 raise ConfigError(f'{name} must be >= 0, got {getattr(self, name)}')
         if not self.measurement_sigma > 0:
@@ -96,7 +97,7 @@ class Localizer:
             db.bounds, cfg.particles,
             motion=MotionModel(cfg.dist_noise_frac, cfg.heading_noise_frac),
             resample_threshold=cfg.resample_threshold, resampler=cfg.resampler,
-            alpha_slow=cfg.alpha_slow, alpha_fast=cfg.alpha_fast,
+            alpha_slow=cfg.alpha_slow, alpha_fast=cfg.alpha_fast, roughening_m=cfg.roughening_m,
             converged_spread_m=cfg.converged_spread_m or db.tile_size_m, seed=cfg.seed)
         self.motion = OdometryAccumulator()
         self._half = db.tile_size_m / 2.0

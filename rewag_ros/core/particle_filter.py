@@ -7,7 +7,10 @@ log-weight. The filter itself knows nothing about images: `update` takes per-par
 log-likelihoods (from `rewag_ros.core.measurement`), so it can be tested on any synthetic
 likelihood with known truth.
 
-Resampling: systematic (default) whenever ``ESS < resample_threshold * N``.
+Resampling: systematic (default) whenever ``ESS < resample_threshold * N``. Optional
+roughening (``roughening_m > 0``, the regularised particle filter): after each resampling every
+particle moves by ``N(0, roughening_m^2 I)``, so duplicated particles spread out again and a mode
+can find the exact offset where its similarity peaks (off by default).
 
 Random-particle injection (optional, AMCL's ``recovery_alpha_slow/fast``, Thrun et al.,
 *Probabilistic Robotics*, Augmented MCL): after each update the prior-weighted mean measurement
@@ -73,6 +76,7 @@ class ParticleFilter:
                  motion: MotionModel | None = None,
                  resample_threshold: float = 0.5, resampler: str = 'systematic',
                  alpha_slow: float = 0.0, alpha_fast: float = 0.0,
+                 roughening_m: float = 0.0,
                  converged_spread_m: float = 60.0,
                  seed: int | np.random.Generator = 0):
         if n_particles < 1:
@@ -82,6 +86,8 @@ class ParticleFilter:
         if alpha_slow < 0 or alpha_fast < 0 or (alpha_slow > 0 and alpha_fast <= alpha_slow):
             raise ConfigError('need 0 <= alpha_slow < alpha_fast (or both 0), got '
                               f'{alpha_slow}, {alpha_fast}')
+        if roughening_m < 0:
+            raise ConfigError(f'roughening_m must be >= 0, got {roughening_m}')
         check_registry(resampling.RESAMPLERS, resampler, 'resampler')
         self.bounds = _check_bounds(bounds)
         self.n = int(n_particles)
@@ -90,6 +96,7 @@ class ParticleFilter:
         self.resampler = resampler
         self.alpha_slow = float(alpha_slow)
         self.alpha_fast = float(alpha_fast)
+        self.roughening_m = float(roughening_m)
         self.converged_spread_m = float(converged_spread_m)
         self.rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
         self.xy = np.zeros((self.n, 2))
@@ -200,6 +207,8 @@ class ParticleFilter:
         idx = resampling.resample(self.resampler, self.log_w, self.rng, self.n)
         self.xy = self.xy[idx]
         self.yaw = self.yaw[idx]
+        if self.roughening_m > 0:
+            self.xy = self.xy + self.roughening_m * self.rng.standard_normal(self.xy.shape)
         p_inject = self.injection_probability
         if p_inject > 0:
             mask = self.rng.random(self.n) < p_inject

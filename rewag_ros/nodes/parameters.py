@@ -114,6 +114,8 @@ LOCALIZER_DOCS: dict[str, tuple[str, tuple | None]] = {
     'resample_threshold': ('resample when ESS < threshold * N', (0.0, 1.0)),
     'alpha_slow': ('AMCL-style slow likelihood average rate (0 disables injection)', (0.0, 1.0)),
     'alpha_fast': ('AMCL-style fast likelihood average rate', (0.0, 1.0)),
+    'roughening_m': ('std of the jitter added to every particle after resampling (m, 0: off)',
+                     (0.0, 1000.0)),
     'dist_noise_frac': ('odometry translation noise as a fraction of distance', (0.0, 1.0)),
     'heading_noise_frac': ('heading noise per update as a fraction of a full turn',
                            (0.0, 1.0)),
