@@ -6,3 +6,4 @@ overview_max_px: 2048
 block_tiles: 8
 cover: full
 show_progress: true
+workers: 1

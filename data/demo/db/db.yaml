@@ -18,7 +18,7 @@ frame:
   - 8.5417
 metres_per_pixel: 0.9375
 model:
-  identity: 5da94067780001df-e17e9fe0c337a306
+  identity: 5da94067780001df-636ee17bcfdd6e2c
   config_hash: 5da94067780001df
   variant: rewag
   backbone: tiny
@@ -47,9 +47,12 @@ build:
   block_tiles: 8
   cover: full
   show_progress: true
-  seconds: 27.615245505000075
-  render_seconds: 24.559532553998906
-  tiles_per_second: 10.465233776309287
+  workers: 1
+  seconds: 21.22554462700009
+  render_seconds: 20.93624486600038
+  embed_seconds: 0.28339449699888064
+  models_in_build: 1
+  tiles_per_second: 13.615669471791819
   num_tiles: 289
   num_valid: 289
   bytes_embeddings: 73984
