@@ -9,11 +9,11 @@ distance from 1 (as in WAG/ReWAG)::
     p(z | x_i) = exp(-(1 - s_i)^2 / (2 sigma^2))          log p = -(1 - s_i)^2 / (2 sigma^2)
 
 ``sigma`` (default 0.3 in cosine units) sets how peaked the posterior is. When similarities are
-well below 1 the log-likelihood is nearly linear in ``s`` with slope ``(1 - s) / sigma^2``: for the
-shipped model (similarities ~0.5-0.85, the truth ~0.1 above the map's median, s ~ 0.7) sigma = 0.1
-gives ~3 nats per 0.1 of similarity per update and locked 5 of 9 runs on a 3 km world onto wrong
-places; 0.2 (~0.75 nats) converged on 6 of 6 there but on 2 of 3 city-scale (256 x 256 tile)
-drives; 0.3 (~0.33 nats) on 3 of 3 of both, about 1.4x slower (doc/filter.md).
+well below 1 the log-likelihood is nearly linear in ``s`` with slope ``(1 - s) / sigma^2``.
+Consecutive frames (10 m apart, mostly the same tile) are far from independent, so a small sigma
+over-counts them: on the 256 x 256-tile city with the shipped model (doc/city.md) sigma = 0.3
+localised 24 of 24 runs, 0.25 locked 3 of 8 runs of one drive onto a wrong place, 0.2 2 of 3, and
+0.15 / 0.1 every run tried; smaller sigma converges sooner when it is right.
 Particles outside the tile database have no satellite evidence and get ``log p = -inf`` (zero
 weight).
 """

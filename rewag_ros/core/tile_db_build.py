@@ -160,8 +160,9 @@ def iter_footprints(source, grid: TileGrid, foot: float, px: int, block: int,
     big = block * tile_px + 2 * margin_px
     m = (foot - s) / 2
     starts = [(bx, by) for by in range(0, grid.ny, block) for bx in range(0, grid.nx, block)]
-    boxes = [((grid.x0 + bx * s - m, grid.y0 + by * s - m, grid.x0 + bx * s - m + block * s + 2 * m,
-               grid.y0 + by * s - m + block * s + 2 * m), big) for bx, by in starts]
+    side = block * s + 2 * m
+    corners = [(grid.x0 + bx * s - m, grid.y0 + by * s - m) for bx, by in starts]
+    boxes = [((x0, y0, x0 + side, y0 + side), big) for x0, y0 in corners]
     for (bx, by), (img, mask) in zip(starts, _rendered(source, boxes, workers)):
         for iy in range(by, min(by + block, grid.ny)):
             r0 = (by + block - 1 - iy) * tile_px
