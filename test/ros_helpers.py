@@ -156,6 +156,24 @@ def diag_values(listener: Listener, topic: str = '/diagnostics') -> dict[str, st
     return values_of(msgs[-1][1]) if msgs else {}
 
 
+def sensor_publishers(listener: Listener, node: Proc, depth: int = 10) -> tuple:
+    """
+    Return publishers of the node's inputs ``(image, odom, compass)`` once it is active.
+
+    Needs ``/diagnostics`` subscribed. Waits (up to 10 s) until the node has matched all three.
+    """
+    from nav_msgs.msg import Odometry
+    from sensor_msgs.msg import Image
+    from std_msgs.msg import Float64
+    pubs = (listener.publisher(Image, '/camera/image_raw', depth),
+            listener.publisher(Odometry, '/odom', depth),
+            listener.publisher(Float64, '/compass/bearing_deg', depth))
+    assert listener.spin_until(lambda: diag_values(listener).get('state') == 'active', 30), \
+        node.output()
+    listener.spin_until(lambda: all(p.get_subscription_count() for p in pubs), 10)
+    return pubs
+
+
 def write_tiny_bag(path: Path, storage: str = 'mcap', n: int = 20, hz: float = 10.0) -> Path:
     """
     Write a small bag: rgb8 images, odometry, compass Float64 and one unknown type.

@@ -8,16 +8,15 @@ import numpy as np
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseWithCovarianceStamped
-from nav_msgs.msg import Odometry
 from ros_helpers import (
     Listener,
     diag_values,
     domain_for,
     make_tiny_assets,
+    sensor_publishers,
     start_geolocalizer,
     wait_until_received,
 )
-from sensor_msgs.msg import Image
 from std_msgs.msg import Float64
 
 from rewag_ros.nodes import conversions as cv
@@ -47,13 +46,7 @@ def test_burst_uses_newest_frame_with_bounded_latency(tmp_path, request, assets)
     try:
         lis.subscribe(DiagnosticArray, '/diagnostics')
         lis.subscribe(PoseWithCovarianceStamped, '/geolocalizer/pose', POSE_QOS)
-        img = lis.publisher(Image, '/camera/image_raw', 100)
-        odom = lis.publisher(Odometry, '/odom', 100)
-        compass = lis.publisher(Float64, '/compass/bearing_deg', 100)
-        assert lis.spin_until(lambda: diag_values(lis).get('state') == 'active', 30), \
-            node.output()
-        lis.spin_until(lambda: img.get_subscription_count() and odom.get_subscription_count()
-                       and compass.get_subscription_count(), 10)
+        img, odom, compass = sensor_publishers(lis, node, depth=100)
         rgb = np.random.default_rng(0).integers(0, 256, (96, 128, 3), dtype=np.uint8)
         frame = cv.image_to_msg(rgb)
         # warm-up frames (no heading yet: rejected, harmless) until delivery is established

@@ -81,8 +81,9 @@ def test_fuzz_then_valid_drive(tmp_path, request, assets):
         lis.spin_for(0.5)
         _change(lis, Transition.TRANSITION_ACTIVATE)
 
-        # the flood
-        sent = publish_fuzz(lis.node, N_FUZZ, seed=1, pace_s=0.003)
+        # the flood: 6 ms apart (at 3 ms the node fell > 100 reliable odometry messages behind
+        # on this 2-core machine in about half the runs of 2026-12-15, and keep-last dropped them)
+        sent = publish_fuzz(lis.node, N_FUZZ, seed=1, pace_s=0.006)
         assert sum(sent.values()) == N_FUZZ
         # time running backwards (a looping bag)
         odom.publish(cv.odometry_msg(100.0, 0.0, 0.0, 0.0))
