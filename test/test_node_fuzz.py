@@ -81,8 +81,9 @@ def test_fuzz_then_valid_drive(tmp_path, request, assets):
         lis.spin_for(0.5)
         _change(lis, Transition.TRANSITION_ACTIVATE)
 
-        # the flood: 6 ms apart (at 3 ms the node fell > 100 reliable odometry messages behind
-        # on this 2-core machine in about half the runs of 2026-12-15, and keep-last dropped them)
+        # the flood, 6 ms apart: at 3 ms about half the runs on 2026-12-15 (a slow day for this
+        # 2-core machine) counted only 68-73 % of the reliable odometry messages; a 4 s discovery
+        # settle did not help, a slower pace did (3/3), so the node's input queue fell behind
         sent = publish_fuzz(lis.node, N_FUZZ, seed=1, pace_s=0.006)
         assert sum(sent.values()) == N_FUZZ
         # time running backwards (a looping bag)
