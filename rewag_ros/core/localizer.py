@@ -178,8 +178,13 @@ class Localizer:
 
     def poses_and_tiles(self) -> tuple[np.ndarray, np.ndarray]:
         """Per particle: network pose ``(N, 4)`` float32 and tile id ``(N,)`` (-1 outside)."""
+        poses, ids, _ = self._own_tile()
+        return poses, ids
+
+    def _own_tile(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Poses ``(N, 4)``, tile ids ``(N,)`` and offsets ``(N, 2)`` in each particle's tile."""
         ids, off = self.db.locate(self.filter.xy)
-        return self._poses(off), ids
+        return self._poses(off), ids, off
 
     def _poses(self, off: np.ndarray) -> np.ndarray:
         """Offsets ``(N, 2)`` from tile centres (m) + particle headings -> poses ``(N, 4)``."""
@@ -192,9 +197,7 @@ class Localizer:
 
     def _views(self) -> tuple[np.ndarray, np.ndarray]:
         """Poses ``(V*N, 4)`` and tile ids ``(V*N,)`` of the ``measurement_tiles`` views."""
-        xy = self.filter.xy
-        ids, off = self.db.locate(xy)
-        poses = self._poses(off)
+        poses, ids, off = self._own_tile()
         if self.cfg.measurement_tiles == 1:
             return poses, ids
         # The neighbours on the particle's side of its tile centre: their 120 m footprints
@@ -203,7 +206,7 @@ class Localizer:
         all_poses, all_ids = [poses], [ids]
         for mask in ((1.0, 0.0), (0.0, 1.0), (1.0, 1.0)):
             shift = step * np.asarray(mask)
-            nb, _ = self.db.locate(xy + shift)
+            nb, _ = self.db.locate(self.filter.xy + shift)
             all_poses.append(self._poses(off - shift))
             all_ids.append(np.where(ids >= 0, nb, -1))   # a particle outside stays outside
         return np.concatenate(all_poses), np.concatenate(all_ids)
