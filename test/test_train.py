@@ -146,3 +146,64 @@ def test_loader_reads_real_vigor_without_info_file(tmp_path):
     b = data.batch(np.array([0, 1]), np.random.default_rng(0))
     assert np.allclose(b.pose_pos[:, :2].numpy(), off[0] / 18.0, atol=1e-5)
     assert data.sats.shape == (4, 128, 128, 3)
+
+
+def test_loader_cache_is_shared_and_identical(tmp_path):
+    """A cache dir gives byte-identical images, read-only maps, and one file per content."""
+    data_dir, cache = tmp_path / 'data', tmp_path / 'cache'
+    make_vigor_fixture(data_dir)
+    cfg = ModelConfig(sat_footprint_m=100.0)
+    split = 'same_area_balanced_train.txt'
+    plain = VigorPairs(data_dir, split, cfg, pano_width=128, progress=False)
+    first = VigorPairs(data_dir, split, cfg, pano_width=128, progress=False, cache_dir=cache)
+    files = sorted(p.name for p in cache.glob('*.npy'))
+    assert len(files) == 2 and not list(cache.glob('*partial*'))
+    stamps = {p: p.stat().st_mtime_ns for p in cache.glob('*.npy')}
+    again = VigorPairs(data_dir, split, cfg, pano_width=128, progress=False, cache_dir=cache)
+    assert {p: p.stat().st_mtime_ns for p in cache.glob('*.npy')} == stamps   # reused
+    for d in (first, again):
+        assert np.array_equal(d.panos, plain.panos) and np.array_equal(d.sats, plain.sats)
+        assert not d.panos.flags.writeable
+    b, b_plain = (d.batch(np.arange(6), np.random.default_rng(3), augment=True)
+                  for d in (again, plain))
+    assert torch.equal(b.ground, b_plain.ground) and torch.equal(b.sat_pos, b_plain.sat_pos)
+    VigorPairs(data_dir, split, cfg, pano_width=64, progress=False, cache_dir=cache)
+    assert len(list(cache.glob('panos_*.npy'))) == 2      # other size: other key, not reused
+
+
+def test_array_cache_concurrent_processes_decode_once(tmp_path):
+    """Processes racing for one cache file wait on the lock; the array is filled once."""
+    import multiprocessing
+
+    from rewag_ros.core.train.array_cache import cached_array
+    log = tmp_path / 'fills.txt'
+
+    ctx = multiprocessing.get_context('fork')
+    procs = [ctx.Process(target=_fill_in_child, args=(tmp_path / 'c', log)) for _ in range(3)]
+    for p in procs:
+        p.start()
+    for p in procs:
+        p.join(60)
+    assert [p.exitcode for p in procs] == [0, 0, 0]
+    assert log.read_text().count('fill') == 1
+    arr = cached_array(tmp_path / 'c', 'x', 'k', (4, 5), _never_fill)
+    assert np.array_equal(arr, np.arange(20, dtype=np.uint8).reshape(4, 5))
+
+
+def _fill_in_child(cache, log):
+    import time
+
+    from rewag_ros.core.train.array_cache import cached_array
+
+    def fill(out):
+        with open(log, 'a') as f:
+            f.write('fill\n')
+        time.sleep(0.5)              # long enough for the other processes to hit the lock
+        out[:] = np.arange(20, dtype=np.uint8).reshape(4, 5)
+
+    arr = cached_array(cache, 'x', 'k', (4, 5), fill)
+    assert arr[3, 4] == 19
+
+
+def _never_fill(out):
+    raise AssertionError('the cached file should have been reused')

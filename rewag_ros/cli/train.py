@@ -21,6 +21,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--seed', type=int, default=None, help='override seed')
     parser.add_argument('--epochs', type=int, nargs=2, default=None, metavar=('TRIPLET', 'TRI'),
                         help='override epochs_triplet and epochs_trinomial')
+    parser.add_argument('--cache-dir', default=None,
+                        help='share decoded images between concurrent runs via this folder '
+                             '(memory only; same result)')
     parser.add_argument('--no-progress', action='store_true', help='hide progress bars')
 
 
@@ -40,7 +43,8 @@ def run(ns: argparse.Namespace) -> int:
     if ns.epochs:
         over['epochs_triplet'], over['epochs_trinomial'] = ns.epochs
     cfg = load_train_config(ns.config, over)
-    path = main(cfg, ns.data, ns.out, resume=ns.resume, progress=not ns.no_progress)
+    path = main(cfg, ns.data, ns.out, resume=ns.resume, progress=not ns.no_progress,
+                cache_dir=ns.cache_dir)
     import os
     if os.environ.get('RANK', '0') == '0':
         print(f'weights: {path}')

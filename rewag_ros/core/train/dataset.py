@@ -26,6 +26,7 @@ from rewag_ros.core.errors import DataError
 from rewag_ros.core.frames import bearing_deg_to_yaw
 from rewag_ros.core.model.config import ModelConfig
 from rewag_ros.core.model.preprocess import panorama_crop, satellite_uint8
+from rewag_ros.core.train.array_cache import cached_array, content_key
 from rewag_ros.core.vigor import DatasetInfo, delta_px_to_offset_m, read_split
 
 WRONG_SHIFT_M = (15.0, 45.0)
@@ -50,7 +51,9 @@ def pose_vector(offset_en_m: np.ndarray, yaw: np.ndarray, tile_size_m: float) ->
 
 def images_to_tensor(images: np.ndarray, cfg: ModelConfig) -> torch.Tensor:
     """(B, H, W, 3) uint8 -> (B, 3, H, W) float32 normalised like `preprocess.normalise`."""
-    x = torch.from_numpy(np.ascontiguousarray(images)).permute(0, 3, 1, 2).float().div_(255.0)
+    # WRITEABLE: a slice of a read-only cache map is copied, not handed to torch as is
+    x = np.require(images, np.uint8, ['C_CONTIGUOUS', 'WRITEABLE'])
+    x = torch.from_numpy(x).permute(0, 3, 1, 2).float().div_(255.0)
     mean = torch.tensor(cfg.mean).view(1, 3, 1, 1)
     std = torch.tensor(cfg.std).view(1, 3, 1, 1)
     return (x - mean) / std
@@ -85,7 +88,8 @@ class VigorPairs:
 
     def __init__(self, root: str | Path | list, split: str, cfg: ModelConfig,
                  cities: tuple[str, ...] = (), pano_width: int = 512, max_pairs: int = 0,
-                 progress: bool = True, all_tiles: bool = False):
+                 progress: bool = True, all_tiles: bool = False,
+                 cache_dir: str | Path | None = None):
         roots = [Path(r) for r in (root if isinstance(root, (list, tuple)) else [root])]
         self.roots, self.cfg = roots, cfg
         # A "source" is one city of one root: (root, city, metres per pixel, footprint m).
@@ -135,19 +139,30 @@ class VigorPairs:
         self.tile_ids, self.offsets_m = ids, offsets
         self.tile_keys = list(tile_index)
         self.footprints = {city: fp for _, city, _, fp in sources}
-        self.panos = np.zeros((len(labels), pano_width // 2, pano_width, 3), np.uint8)
-        for i in tqdm(range(len(labels)), desc=f'panoramas ({split})', disable=not progress,
-                      mininterval=5):
-            r, city = sources[src_of[i]][:2]
-            img = read_rgb(r / city / 'panorama' / labels[i].pano)
-            self.panos[i] = cv2.resize(img, (pano_width, pano_width // 2),
-                                       interpolation=cv2.INTER_AREA)
-        self.sats = np.zeros((len(self.tile_keys), cfg.sat_px, cfg.sat_px, 3), np.uint8)
-        for t in tqdm(range(len(self.tile_keys)), desc=f'tiles ({split})',
-                      disable=not progress, mininterval=5):
-            si, name = self.tile_keys[t]
-            r, city, _, fp = sources[si]
-            self.sats[t] = self._sat(read_rgb(r / city / 'satellite' / name), fp)
+        pano_files = [sources[si][0] / sources[si][1] / 'panorama' / lab.pano
+                      for lab, si in zip(labels, src_of)]
+
+        def fill_panos(out: np.ndarray) -> None:
+            for i in tqdm(range(len(pano_files)), desc=f'panoramas ({split})',
+                          disable=not progress, mininterval=5):
+                out[i] = cv2.resize(read_rgb(pano_files[i]), (pano_width, pano_width // 2),
+                                    interpolation=cv2.INTER_AREA)
+
+        def fill_sats(out: np.ndarray) -> None:
+            for t in tqdm(range(len(self.tile_keys)), desc=f'tiles ({split})',
+                          disable=not progress, mininterval=5):
+                si, name = self.tile_keys[t]
+                r, city, _, fp = sources[si]
+                out[t] = self._sat(read_rgb(r / city / 'satellite' / name), fp)
+
+        # (M, W/2, W, 3) and (T, S, S, 3) uint8; with cache_dir, one mapped copy per machine.
+        self.panos = cached_array(cache_dir, 'panos', content_key(pano_files, pano_width),
+                                  (len(labels), pano_width // 2, pano_width, 3), fill_panos)
+        sat_key = content_key([(str(sources[si][0]), sources[si][1], sources[si][3], name)
+                               for si, name in self.tile_keys],
+                              cfg.sat_px, cfg.sat_footprint_m)
+        self.sats = cached_array(cache_dir, 'sats', sat_key,
+                                 (len(self.tile_keys), cfg.sat_px, cfg.sat_px, 3), fill_sats)
 
     def _sat(self, img: np.ndarray, footprint_m: float) -> np.ndarray:
         """Centre-crop a tile to the model's footprint, then resize to ``sat_px``."""

@@ -190,9 +190,13 @@ def plot_curve(history: list[dict], path: Path) -> Path:
 
 
 def main(cfg: TrainConfig, data: str | Path | list, out: str | Path, resume: bool = False,
-         progress: bool = True, stop_after_epochs: int | None = None) -> Path:
+         progress: bool = True, stop_after_epochs: int | None = None,
+         cache_dir: str | Path | None = None) -> Path:
     """
     Train per ``cfg`` on the VIGOR-layout ``data`` into run dir ``out``; return weights path.
+
+    ``cache_dir`` shares the decoded images between concurrent runs (`array_cache`); it changes
+    memory use only, never the result.
 
     ``stop_after_epochs`` ends the run early (as if interrupted) after that many epochs in
     total; ``resume=True`` continues from ``out/checkpoint``.
@@ -208,10 +212,10 @@ def main(cfg: TrainConfig, data: str | Path | list, out: str | Path, resume: boo
     ckpt = out / 'checkpoint'
     show = progress and rank == 0
     train = VigorPairs(data, cfg.train_split, cfg.model, cfg.cities, cfg.pano_width,
-                       cfg.max_train_pairs, progress=show)
+                       cfg.max_train_pairs, progress=show, cache_dir=cache_dir)
     try:
         val = VigorPairs(data, cfg.val_split, cfg.model, cfg.cities, cfg.pano_width,
-                         cfg.max_val_pairs, progress=show, all_tiles=True)
+                         cfg.max_val_pairs, progress=show, all_tiles=True, cache_dir=cache_dir)
     except DataError:
         val = train                      # no validation split: validate on (part of) train
     model = build_model(cfg.model, seed=cfg.seed).to(device)
