@@ -84,6 +84,9 @@ geolocalizer:
       alpha_fast: 0.0
       # std of the jitter added to every particle after resampling (m, 0: off)
       roughening_m: 0.0
+      # log-weight (nats) a particle off the DB's drivable-area map loses per update (0: off; needs
+      #   `rewag db drivable`)
+      drivable_penalty: 0.0
       # converged when the RMS spread is below this (m); unset: the tile size (empty/NaN: unset)
       converged_spread_m: .nan
       # random seed of the filter (same seed -> same particles)

@@ -101,3 +101,31 @@ def test_shipped_weights_localize_a_held_out_drive(tmp_path):
     assert m['convergence_step'] is not None
     assert m['final_error_m'] < FINAL_ERROR_BOUND_M, m['error_m']
     assert m['localized']
+
+
+def test_drivable_prior_from_the_world_roads(scene, tmp_path, capsys):
+    """`rewag db drivable` rasterises the world's roads; the drive stays on them; eval uses it."""
+    import shutil
+
+    from rewag_ros.core.tile_db import TileDatabase
+    root, weights = scene
+    db = tmp_path / 'db'
+    shutil.copytree(root / 'db', db)
+    assert rewag(['db', 'drivable', '--world', str(root / 'world'), '--db', str(db)]) == 0
+    m = TileDatabase.open(db).drivable
+    assert m is not None and 0.05 < m.fraction < 0.8
+    gt = read_drive(root / 'bag', load_images=False).gt_pose[:, :2]
+    assert m.contains(gt).all()                   # the vehicle drives on the drivable area
+    cfg = tmp_path / 'prior.yaml'
+    cfg.write_text('localizer:\n  drivable_penalty: 3.0\n')
+    out = tmp_path / 'report'
+    assert rewag(['eval', '--db', str(db), '--weights', str(weights), '--bag', str(root / 'bag'),
+                  '--particles', '2000', '--init-offset-m', '100', '--init-std-m', '80',
+                  '--seed', '3', '--no-plots', '--config', str(cfg), '--out', str(out)]) == 0
+    assert 'drivable_penalty: 3.0' in (out / 'eval_config.yaml').read_text()
+    assert json.loads((out / 'metrics.json').read_text())['steps'] > 0
+    # Without a map in the DB the same config is refused with the fix in the message.
+    assert rewag(['eval', '--db', str(root / 'db'), '--weights', str(weights), '--bag',
+                  str(root / 'bag'), '--no-plots', '--config', str(cfg), '--out',
+                  str(tmp_path / 'refused')]) != 0
+    assert 'rewag db drivable --world WORLD --db DB' in capsys.readouterr().err

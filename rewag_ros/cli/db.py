@@ -5,11 +5,12 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-HELP = 'tile databases: build (embed a GeoTIFF or a simulator world), info'
+HELP = ('tile databases: build (embed a GeoTIFF or a simulator world), drivable (add a road '
+        'prior), info')
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """Register ``build`` and ``info``."""
+    """Register ``build``, ``drivable`` and ``info``."""
     sub = parser.add_subparsers(dest='db_command', metavar='ACTION', required=True)
     b = sub.add_parser('build', help='cut a GeoTIFF or world into tiles and embed them')
     b.add_argument('--weights', type=Path, nargs='+', required=True,
@@ -30,14 +31,27 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     b.add_argument('--threads', type=int, default=0, help='torch threads (0: default)')
     b.add_argument('--workers', type=int, default=None,
                    help='processes rendering satellite blocks in parallel (default: config, 1)')
+    d = sub.add_parser('drivable', help='add a drivable-area map (road prior) to database(s)')
+    d.add_argument('--world', type=Path, required=True, help='simulator world (its road graph)')
+    d.add_argument('--db', type=Path, nargs='+', required=True, help='database folder(s)')
+    d.add_argument('--config', type=Path, help='YAML with DrivableConfig overrides')
     i = sub.add_parser('info', help='print a database\'s metadata summary')
     i.add_argument('db', type=Path)
 
 
 def run(ns: argparse.Namespace) -> int:
-    """Dispatch ``build`` / ``info``."""
-    from rewag_ros.core import tile_db, tile_db_build
+    """Dispatch ``build`` / ``drivable`` / ``info``."""
+    from rewag_ros.core import drivable, tile_db, tile_db_build
     from rewag_ros.core.config import load_config, replace
+    if ns.db_command == 'drivable':
+        dcfg = load_config(drivable.DrivableConfig, ns.config)
+        for path in ns.db:
+            db = tile_db.TileDatabase.open(path)
+            m, source = drivable.from_world(ns.world, db.bounds, dcfg)
+            out = m.save(path, dcfg, source)
+            print(f'wrote {out}: {m.mask.shape[1]}x{m.mask.shape[0]} cells of {m.mpp} m, '
+                  f'{100 * m.fraction:.1f} % drivable')
+        return 0
     if ns.db_command == 'info':
         db = tile_db.TileDatabase.open(ns.db)
         m = db.meta

@@ -58,6 +58,7 @@ class LocalizerConfig:
     alpha_slow: float = 0.0                  # AMCL-style injection (0 = off)
     alpha_fast: float = 0.0
     roughening_m: float = 0.0                # jitter std after resampling (0 = off)
+    drivable_penalty: float = 0.0            # nats lost per update off the DB's drivable area
     converged_spread_m: float | None = None  # default: the DB tile size
     seed: int = 0
     variant: str = 'auto'                    # must match the model's variant ('auto': any)
@@ -69,7 +70,8 @@ class LocalizerConfig:
             raise ConfigError(f'init_mode {self.init_mode!r} needs init_mean (x, y)')
         if self.particles < 1 or self.particles > 10_000_000:
             raise ConfigError(f'particles must be in [1, 1e7], got {self.particles}')
-        for name in ('init_std_m', 'update_min_d', 'update_min_a', 'roughening_m'):
+        for name in ('init_std_m', 'update_min_d', 'update_min_a', 'roughening_m',
+                     'drivable_penalty'):
             if getattr(self, name) < 0:
                 raise ConfigError(f'{name} must be >= 0, got {getattr(self, name)}')
         if not self.measurement_sigma > 0:
@@ -92,6 +94,10 @@ class Localizer:
         if abs(db.tile_size_m - float(model.cfg.tile_size_m)) > 1e-9:
             raise ConfigError(f'tile DB has {db.tile_size_m} m tiles, the model expects '
                               f'{model.cfg.tile_size_m} m')
+        if cfg.drivable_penalty > 0 and db.drivable is None:
+            raise ConfigError(f'drivable_penalty={cfg.drivable_penalty} needs a drivable-area '
+                              f'map in the tile DB {db.path}; add one with `rewag db drivable '
+                              f'--world WORLD --db DB` or set drivable_penalty: 0')
         self.measurement = GaussianMeasurementModel(cfg.measurement_sigma)
         self.filter = ParticleFilter(
             db.bounds, cfg.particles,
@@ -238,6 +244,8 @@ class Localizer:
         t2 = time.perf_counter()
         self.last_similarity = sim
         ll = self.measurement.log_likelihood(sim, inside[:n])
+        if self.cfg.drivable_penalty > 0:
+            ll[~self.db.drivable.contains(self.filter.xy)] -= self.cfg.drivable_penalty
         self.last_timing.update(bookkeeping_s=t1 - t0, similarity_s=t2 - t1,
                                 unique_tiles=float(uniq.size))
         return ll

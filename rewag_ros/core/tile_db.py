@@ -9,6 +9,7 @@ Layout of a database directory::
     valid.npy        (T,) bool: the tile has imagery over at least ``min_valid_fraction``
     overview.png     north-up RGB map of the whole area (for plots), bounds = grid bounds
     build_config.yaml  the resolved `DbBuildConfig`
+    drivable.npz     optional drivable-area raster (`rewag_ros.core.drivable`, `rewag db drivable`)
 
 Tile ``t`` covers its ``tile_size_m`` square; the satellite branch sees the model's
 ``sat_footprint_m`` square centred on the tile centre (so neighbouring footprints overlap when
@@ -33,6 +34,8 @@ import numpy as np
 import yaml
 
 from rewag_ros.core.config import config_hash
+from rewag_ros.core.drivable import FILE_NAME as DRIVABLE_FILE
+from rewag_ros.core.drivable import DrivableMap
 from rewag_ros.core.errors import ConfigError, DatabaseError, ShapeError
 from rewag_ros.core.tile_grid import TileGrid
 
@@ -130,6 +133,14 @@ class TileDatabase:
         self.valid = valid
         self._s = self.grid.tile_size_m
         self._origin = np.array([self.grid.x0, self.grid.y0])
+        self._drivable: Any = None
+
+    @property
+    def drivable(self):
+        """Return the `DrivableMap` stored with the DB (read on first use), or ``None``."""
+        if self._drivable is None and (self.path / DRIVABLE_FILE).is_file():
+            self._drivable = DrivableMap.load(self.path)
+        return self._drivable
 
     # ---- properties --------------------------------------------------------------------------
     @property

@@ -116,6 +116,8 @@ LOCALIZER_DOCS: dict[str, tuple[str, tuple | None]] = {
     'alpha_fast': ('AMCL-style fast likelihood average rate', (0.0, 1.0)),
     'roughening_m': ('std of the jitter added to every particle after resampling (m, 0: off)',
                      (0.0, 1000.0)),
+    'drivable_penalty': (('log-weight (nats) a particle off the DB\'s drivable-area map loses '
+                          'per update (0: off; needs `rewag db drivable`)'), (0.0, 100.0)),
     'dist_noise_frac': ('odometry translation noise as a fraction of distance', (0.0, 1.0)),
     'heading_noise_frac': ('heading noise per update as a fraction of a full turn',
                            (0.0, 1.0)),

@@ -35,7 +35,7 @@ def content_key(*parts) -> str:
 def cached_array(cache_dir: str | Path | None, name: str, key: str, shape: tuple[int, ...],
                  fill: Callable[[np.ndarray], None]) -> np.ndarray:
     """
-    A uint8 array of ``shape`` filled by ``fill(out)``; with ``cache_dir``, shared via a file.
+    Return a uint8 array of ``shape`` filled by ``fill(out)``, shared via a file if cached.
 
     Without a cache directory this is ``fill`` on a fresh in-memory array. With one, the array
     is ``cache_dir/<name>_<key>.npy``, created once (atomically, under a lock so concurrent

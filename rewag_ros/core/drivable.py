@@ -1,0 +1,171 @@
+"""
+Drivable-area map: where a ground vehicle can be, as a raster next to the tile database.
+
+A car drives on roads. `DrivableMap` is a boolean raster over the map frame (``True`` on a
+carriageway, widened by a margin for odometry drift and mapping error) that the localizer can use
+as a prior: a particle off the drivable area loses ``drivable_penalty`` nats of log-weight per
+update (`rewag_ros.core.localizer`). It is not part of ReWAG; it is the map prior robotics teams
+add when a road map (OpenStreetMap, or the simulator's road graph) is at hand.
+
+Layout: ``mask[iy, ix]`` covers ``x in [xmin + ix mpp, xmin + (ix + 1) mpp)`` and the same for
+``y`` from ``ymin`` (row 0 is the *south* edge: array rows follow the map frame's +y, not an
+image's). File: ``drivable.npz`` in the DB folder (bit-packed mask, no pickle) plus
+``drivable.yaml`` with the resolved `DrivableConfig` and the source.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+import yaml
+
+from rewag_ros.core.config import to_dict
+from rewag_ros.core.errors import ConfigError, DatabaseError, RewagError, ShapeError
+
+FILE_NAME = 'drivable.npz'
+CONFIG_NAME = 'drivable.yaml'
+__all__ = ['CONFIG_NAME', 'FILE_NAME', 'DrivableConfig', 'DrivableMap', 'from_segments',
+           'from_world']
+
+
+@dataclass(frozen=True)
+class DrivableConfig:
+    """How a road graph becomes a drivable raster."""
+
+    mpp: float = 2.0          # raster resolution, metres per cell
+    margin_m: float = 4.0     # added to each side of a carriageway (drift, sidewalk, map error)
+
+    def __post_init__(self):
+        if not self.mpp > 0:
+            raise ConfigError(f'drivable mpp must be > 0, got {self.mpp}')
+        if self.margin_m < 0:
+            raise ConfigError(f'drivable margin_m must be >= 0, got {self.margin_m}')
+
+
+@dataclass(frozen=True)
+class DrivableMap:
+    """Boolean raster ``mask (H, W)`` with south-west corner ``(xmin, ymin)`` and cell ``mpp``."""
+
+    mask: np.ndarray
+    xmin: float
+    ymin: float
+    mpp: float
+
+    def __post_init__(self):
+        if self.mask.ndim != 2 or self.mask.dtype != np.bool_:
+            raise ShapeError(f'drivable mask must be a 2-D bool array, got '
+                             f'{self.mask.dtype}{self.mask.shape}')
+        if not self.mpp > 0:
+            raise ConfigError(f'drivable mpp must be > 0, got {self.mpp}')
+
+    @property
+    def bounds(self) -> tuple[float, float, float, float]:
+        """(xmin, ymin, xmax, ymax) covered by the raster."""
+        h, w = self.mask.shape
+        return self.xmin, self.ymin, self.xmin + w * self.mpp, self.ymin + h * self.mpp
+
+    @property
+    def fraction(self) -> float:
+        """Share of the raster that is drivable."""
+        return float(self.mask.mean()) if self.mask.size else 0.0
+
+    def contains(self, xy: np.ndarray) -> np.ndarray:
+        """Points ``(N, 2)`` map-frame metres -> bool ``(N,)``; ``False`` outside the raster."""
+        xy = np.asarray(xy, dtype=np.float64)
+        if xy.ndim != 2 or xy.shape[1] != 2:
+            raise ShapeError(f'points must have shape (N, 2), got {xy.shape}')
+        h, w = self.mask.shape
+        ix = np.floor((xy[:, 0] - self.xmin) / self.mpp)
+        iy = np.floor((xy[:, 1] - self.ymin) / self.mpp)
+        inside = (ix >= 0) & (ix < w) & (iy >= 0) & (iy < h)   # NaN compares False: outside
+        out = np.zeros(xy.shape[0], dtype=bool)
+        out[inside] = self.mask[iy[inside].astype(np.intp), ix[inside].astype(np.intp)]
+        return out
+
+    def save(self, folder: str | Path, cfg: DrivableConfig | None = None,
+             source: dict | None = None) -> Path:
+        """Write ``folder/drivable.npz`` (+ ``drivable.yaml`` with config and source)."""
+        folder = Path(folder)
+        folder.mkdir(parents=True, exist_ok=True)
+        path = folder / FILE_NAME
+        np.savez_compressed(path, bits=np.packbits(self.mask, axis=None),
+                            shape=np.asarray(self.mask.shape, np.int64),
+                            origin=np.asarray([self.xmin, self.ymin, self.mpp], np.float64))
+        meta = {'config': to_dict(cfg or DrivableConfig(mpp=self.mpp)),
+                'source': source or {}, 'shape': list(self.mask.shape),
+                'bounds': list(self.bounds), 'drivable_fraction': round(self.fraction, 6)}
+        (folder / CONFIG_NAME).write_text(yaml.safe_dump(meta, sort_keys=False))
+        return path
+
+    @classmethod
+    def load(cls, folder: str | Path) -> DrivableMap:
+        """Read ``folder/drivable.npz``; `DatabaseError` with the reason if it is unusable."""
+        path = Path(folder) / FILE_NAME
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                shape = tuple(int(v) for v in z['shape'])
+                xmin, ymin, mpp = (float(v) for v in z['origin'])
+                bits = z['bits']
+        except (OSError, KeyError, ValueError) as exc:
+            raise DatabaseError(f'{path}: unreadable drivable map ({exc}); rebuild it with '
+                                f'`rewag db drivable`') from exc
+        n = int(np.prod(shape))
+        if len(shape) != 2 or bits.size * 8 < n:
+            raise DatabaseError(f'{path}: drivable map of shape {shape} holds only '
+                                f'{bits.size * 8} bits; rebuild it with `rewag db drivable`')
+        mask = np.unpackbits(bits, count=n).astype(bool).reshape(shape)
+        return cls(mask, xmin, ymin, mpp)
+
+
+def from_segments(a: np.ndarray, b: np.ndarray, half_width_m: np.ndarray,
+                  bounds: tuple[float, float, float, float],
+                  cfg: DrivableConfig = DrivableConfig()) -> DrivableMap:
+    """
+    Rasterise road segments ``a, b (E, 2)`` of half-widths ``(E,)`` over ``bounds``.
+
+    Each segment becomes a band of half-width ``half_width_m + cfg.margin_m`` with round caps
+    (so junctions and bends are closed).
+    """
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    hw = np.asarray(half_width_m, np.float64).reshape(-1)
+    if a.ndim != 2 or a.shape[1] != 2 or b.shape != a.shape or hw.shape != (a.shape[0],):
+        raise ShapeError(f'segments must be a, b (E, 2) and half widths (E,), got {a.shape}, '
+                         f'{b.shape}, {hw.shape}')
+    xmin, ymin, xmax, ymax = (float(v) for v in bounds)
+    w = max(1, int(np.ceil((xmax - xmin) / cfg.mpp)))
+    h = max(1, int(np.ceil((ymax - ymin) / cfg.mpp)))
+    canvas = np.zeros((h, w), np.uint8)
+    shift = 4                                  # cv2 fixed point: 1/16 cell precision
+    # cv2 puts integer coordinates on cell centres; a cell here starts at xmin + ix * mpp.
+    pa = np.round(((a - (xmin, ymin)) / cfg.mpp - 0.5) * (1 << shift)).astype(np.int64)
+    pb = np.round(((b - (xmin, ymin)) / cfg.mpp - 0.5) * (1 << shift)).astype(np.int64)
+    # cv2 thickness is a full width in whole cells; at least one cell so no road vanishes.
+    thick = np.maximum(1, np.round(2.0 * (hw + cfg.margin_m) / cfg.mpp)).astype(int)
+    for p, q, t in zip(pa.tolist(), pb.tolist(), thick.tolist()):
+        cv2.line(canvas, tuple(p), tuple(q), 1, thickness=t, lineType=cv2.LINE_8, shift=shift)
+    return DrivableMap(canvas.astype(bool), xmin, ymin, cfg.mpp)
+
+
+def from_world(world_dir: str | Path, bounds: tuple[float, float, float, float] | None = None,
+               cfg: DrivableConfig = DrivableConfig()) -> tuple[DrivableMap, dict]:
+    """Drivable map of a simulator world's road graph (+ a source description for the YAML)."""
+    # lazy: core runs without the simulator. The stored graph is read directly: regenerating a
+    # city-scale world just for its roads takes minutes.
+    from rewag_ros.sim.roads import RoadNetwork
+    from rewag_ros.sim.world import ROADS_FILE, WORLD_FILE
+
+    world_dir = Path(world_dir)
+    try:
+        meta = yaml.safe_load((world_dir / WORLD_FILE).read_text()) or {}
+        net = RoadNetwork.load(world_dir / ROADS_FILE)
+        world_bounds = tuple(float(v) for v in meta['bounds'])
+    except (OSError, KeyError, TypeError, ValueError, RewagError) as exc:
+        raise DatabaseError(f'{world_dir}: no usable world roads ({exc}); give a world made '
+                            f'by `rewag sim world`') from exc
+    a, b = net.segments()
+    m = from_segments(a, b, 0.5 * net.edge_width_m, bounds or world_bounds, cfg)
+    return m, {'type': 'world', 'path': str(world_dir.resolve()),
+               'road_edges': int(net.num_edges)}

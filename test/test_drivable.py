@@ -1,0 +1,84 @@
+"""Drivable-area map: rasterisation, lookup, file round trip, and the localizer's road prior."""
+
+import numpy as np
+import pytest
+from test_filter_localizer import StripeSource
+
+from rewag_ros.core.drivable import DrivableConfig, DrivableMap, from_segments
+from rewag_ros.core.errors import ConfigError, DatabaseError, ShapeError
+from rewag_ros.core.localizer import Localizer, LocalizerConfig
+from rewag_ros.core.model import ModelConfig, build_model
+from rewag_ros.core.tile_db import DbBuildConfig, TileDatabase
+
+
+def _road(margin=1.0, mpp=0.5):
+    # One 10 m wide east-west road from (20, 50) to (120, 50) over a 200 x 100 m area.
+    return from_segments(np.array([[20.0, 50.0]]), np.array([[120.0, 50.0]]), np.array([5.0]),
+                         (0.0, 0.0, 200.0, 100.0), DrivableConfig(mpp=mpp, margin_m=margin))
+
+
+def test_segment_band_width_caps_and_outside():
+    m = _road()
+    assert m.mask.shape == (200, 400) and m.bounds == (0.0, 0.0, 200.0, 100.0)
+    pts = np.array([[70.0, 50.0], [70.0, 55.5], [70.0, 44.6], [70.0, 57.0], [70.0, 43.0],
+                    [15.0, 50.0], [127.5, 50.0], [170.0, 50.0], [-1.0, 50.0], [np.nan, 50.0]])
+    np.testing.assert_array_equal(
+        m.contains(pts), [True, True, True, False, False, True, False, False, False, False])
+    # Band area ~ 12 m x 100 m (+ round caps) of 200 x 100 m.
+    assert 0.06 < m.fraction < 0.07
+    with pytest.raises(ShapeError):
+        m.contains(np.zeros((3, 3)))
+
+
+def test_thin_road_never_vanishes_and_config_checks():
+    m = from_segments(np.array([[0.0, 0.0]]), np.array([[50.0, 0.0]]), np.array([0.1]),
+                      (-10.0, -10.0, 60.0, 10.0), DrivableConfig(mpp=4.0, margin_m=0.0))
+    assert m.contains(np.array([[25.0, 0.0]]))[0]
+    with pytest.raises(ConfigError, match='mpp'):
+        DrivableConfig(mpp=0.0)
+    with pytest.raises(ConfigError, match='margin'):
+        DrivableConfig(margin_m=-1.0)
+    with pytest.raises(ShapeError):
+        from_segments(np.zeros((2, 2)), np.zeros((2, 2)), np.zeros(3), (0, 0, 1, 1))
+
+
+def test_file_round_trip_and_corrupt_file(tmp_path):
+    m = _road()
+    m.save(tmp_path, DrivableConfig(mpp=0.5, margin_m=1.0), {'type': 'test'})
+    back = DrivableMap.load(tmp_path)
+    np.testing.assert_array_equal(back.mask, m.mask)
+    assert (back.xmin, back.ymin, back.mpp) == (m.xmin, m.ymin, m.mpp)
+    assert 'margin_m: 1.0' in (tmp_path / 'drivable.yaml').read_text()
+    (tmp_path / 'drivable.npz').write_bytes(b'not an npz')
+    with pytest.raises(DatabaseError, match='rewag db drivable'):
+        DrivableMap.load(tmp_path)
+
+
+@pytest.fixture(scope='module')
+def setup(tmp_path_factory):
+    model = build_model(ModelConfig(backbone='tiny'), seed=0)
+    db = TileDatabase.build(StripeSource(), model, tmp_path_factory.mktemp('db'),
+                            DbBuildConfig(show_progress=False))
+    return model, db
+
+
+def test_localizer_road_prior_is_an_exact_log_penalty(setup, tmp_path):
+    model, db = setup
+    with pytest.raises(ConfigError, match='rewag db drivable'):
+        Localizer(LocalizerConfig(particles=10, drivable_penalty=2.0), model, db)
+    road = from_segments(np.array([[0.0, 90.0]]), np.array([[240.0, 90.0]]), np.array([6.0]),
+                         db.bounds, DrivableConfig(mpp=1.0, margin_m=0.0))
+    road.save(db.path)
+    with_map = TileDatabase.open(db.path)
+    assert with_map.drivable is not None
+    frame = np.random.default_rng(0).integers(0, 255, (96, 128, 3), dtype=np.uint8)
+    lls = []
+    for pen in (0.0, 2.5):
+        loc = Localizer(LocalizerConfig(particles=6, drivable_penalty=pen), model, with_map)
+        loc.filter.xy = np.array([[10.0, 90.0], [100.0, 93.0], [200.0, 20.0], [50.0, 150.0],
+                                  [120.0, 110.0], [-5.0, 90.0]])
+        loc.filter.yaw = np.zeros(6)
+        lls.append(loc.log_likelihood(loc.ground_base(frame, None)))
+    diff = lls[1][:5] - lls[0][:5]
+    np.testing.assert_allclose(diff, [0.0, 0.0, -2.5, -2.5, -2.5], atol=1e-12)
+    assert np.isneginf(lls[0][5]) and np.isneginf(lls[1][5])   # outside the DB: zero weight
