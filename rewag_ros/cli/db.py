@@ -1,4 +1,4 @@
-"""``rewag db``: build and inspect satellite tile databases."""
+"""``rewag db``: build and inspect satellite tile databases, add a drivable-area map."""
 
 from __future__ import annotations
 
