@@ -67,6 +67,9 @@ geolocalizer:
       heading_noise_frac: 0.01
       # sigma of the Gaussian measurement model on similarities
       measurement_sigma: 0.3
+      # outlier mixture weight z: p = (1 - z) N(1 - s; sigma) + z bounds what one bad frame costs
+      #   (0: off)
+      measurement_outlier: 0.0
       # tiles compared per particle: 1 (its own tile) or 4 (+ the 3 neighbours whose footprint
       #   holds it, similarities averaged)
       measurement_tiles: 1

@@ -145,6 +145,18 @@ def test_measurement_model_formula():
         GaussianMeasurementModel(sigma=0.0)
 
 
+def test_measurement_outlier_mixture_bounds_the_cost_of_a_bad_frame():
+    s = np.array([1.0, 0.8, 0.0, -1.0, np.nan])
+    plain = GaussianMeasurementModel(sigma=0.2).log_likelihood(s)
+    mixed = GaussianMeasurementModel(sigma=0.2, outlier_weight=0.05).log_likelihood(s)
+    np.testing.assert_allclose(np.exp(mixed[:4]), 0.95 * np.exp(plain[:4]) + 0.05, rtol=1e-12)
+    assert mixed[3] == pytest.approx(np.log(0.05 + 0.95 * np.exp(-50.0)))   # floor ~ log z
+    assert mixed[4] == -np.inf
+    for bad in (-0.1, 1.0):
+        with pytest.raises(ConfigError, match='outlier_weight'):
+            GaussianMeasurementModel(sigma=0.2, outlier_weight=bad)
+
+
 def test_roughening_spreads_resampled_duplicates_by_its_std():
     pf = ParticleFilter((-1e4, -1e4, 1e4, 1e4), 20000, roughening_m=3.0, seed=4)
     pf.initialize_pose([100.0, -50.0])            # every particle on one point

@@ -50,6 +50,7 @@ class LocalizerConfig:
     dist_noise_frac: float = 0.02            # translation noise: fraction of distance
     heading_noise_frac: float = 0.01         # heading noise: fraction of a full turn (2 pi)
     measurement_sigma: float = 0.3           # sigma of the Gaussian on (1 - cosine)
+    measurement_outlier: float = 0.0         # outlier mixture weight z of the measurement model
     measurement_tiles: int = 1               # 1: the particle's tile; 4: + the 3 neighbours
     update_min_d: float = 5.0                # metres moved before the next update
     update_min_a: float = 0.35               # radians turned before the next update
@@ -76,6 +77,9 @@ class LocalizerConfig:
                 raise ConfigError(f'{name} must be >= 0, got {getattr(self, name)}')
         if not self.measurement_sigma > 0:
             raise ConfigError(f'measurement_sigma must be > 0, got {self.measurement_sigma}')
+        if not 0.0 <= self.measurement_outlier < 1.0:
+            raise ConfigError(f'measurement_outlier must be in [0, 1), got '
+                              f'{self.measurement_outlier}')
         if self.measurement_tiles not in MEASUREMENT_TILES:
             raise ConfigError(f'measurement_tiles must be one of {list(MEASUREMENT_TILES)}, '
                               f'got {self.measurement_tiles}')
@@ -98,7 +102,8 @@ class Localizer:
             raise ConfigError(f'drivable_penalty={cfg.drivable_penalty} needs a drivable-area '
                               f'map in the tile DB {db.path}; add one with `rewag db drivable '
                               f'--world WORLD --db DB` or set drivable_penalty: 0')
-        self.measurement = GaussianMeasurementModel(cfg.measurement_sigma)
+        self.measurement = GaussianMeasurementModel(cfg.measurement_sigma,
+                                                    cfg.measurement_outlier)
         self.filter = ParticleFilter(
             db.bounds, cfg.particles,
             motion=MotionModel(cfg.dist_noise_frac, cfg.heading_noise_frac),

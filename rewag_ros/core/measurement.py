@@ -16,6 +16,13 @@ localised 24 of 24 runs, 0.25 locked 3 of 8 runs of one drive onto a wrong place
 0.15 / 0.1 every run tried; smaller sigma converges sooner when it is right.
 Particles outside the tile database have no satellite evidence and get ``log p = -inf`` (zero
 weight).
+
+Optional outlier mixture (``outlier_weight = z > 0``, AMCL's ``z_rand`` idea): a frame may be
+useless (a truck in front of the camera, a view the network gets wrong), so::
+
+    p(z | x_i) = (1 - z) exp(-(1 - s_i)^2 / (2 sigma^2)) + z
+
+bounds what one bad frame can cost the true pose at ``log z`` below the best particle.
 """
 
 from __future__ import annotations
@@ -29,13 +36,17 @@ from rewag_ros.core.errors import ConfigError, ShapeError
 
 @dataclass(frozen=True)
 class GaussianMeasurementModel:
-    """``log p(z | x) = -(1 - s)^2 / (2 sigma^2)`` on cosine similarities ``s``."""
+    """``log p(z | x) = -(1 - s)^2 / (2 sigma^2)`` on cosine similarities ``s`` (+ outliers)."""
 
     sigma: float = 0.3
+    outlier_weight: float = 0.0
 
     def __post_init__(self):
         if not self.sigma > 0:
             raise ConfigError(f'measurement sigma must be > 0, got {self.sigma}')
+        if not 0.0 <= self.outlier_weight < 1.0:
+            raise ConfigError(f'measurement outlier_weight must be in [0, 1), got '
+                              f'{self.outlier_weight}')
 
     def log_likelihood(self, similarity, valid=None) -> np.ndarray:
         """
@@ -47,6 +58,10 @@ class GaussianMeasurementModel:
         if s.ndim != 1:
             raise ShapeError(f'similarities must have shape (N,), got {s.shape}')
         out = -np.square(1.0 - s) / (2.0 * self.sigma ** 2)
+        if self.outlier_weight > 0:
+            z = self.outlier_weight
+            with np.errstate(invalid='ignore'):
+                out = np.logaddexp(np.log1p(-z) + out, np.log(z))
         bad = ~np.isfinite(out)
         if valid is not None:
             valid = np.asarray(valid, dtype=bool)

@@ -109,6 +109,8 @@ LOCALIZER_DOCS: dict[str, tuple[str, tuple | None]] = {
     'update_min_a': ('filter update after this much rotation (rad)', (0.0, 2 * math.pi)),
     'measurement_sigma': ('sigma of the Gaussian measurement model on similarities',
                           (1e-6, 10.0)),
+    'measurement_outlier': (('outlier mixture weight z: p = (1 - z) N(1 - s; sigma) + z bounds '
+                             'what one bad frame costs (0: off)'), (0.0, 0.999)),
     'measurement_tiles': (('tiles compared per particle: 1 (its own tile) or 4 (+ the 3 '
                            'neighbours whose footprint holds it, similarities averaged)'), (1, 4)),
     'resample_threshold': ('resample when ESS < threshold * N', (0.0, 1.0)),
