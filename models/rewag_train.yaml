@@ -23,8 +23,8 @@ loss:
 batch_size: 32
 lr: 0.003
 weight_decay: 0.0001
-epochs_triplet: 18
-epochs_trinomial: 8
+epochs_triplet: 16
+epochs_trinomial: 7
 steps_per_epoch: 0
 pano_width: 512
 max_train_pairs: 0

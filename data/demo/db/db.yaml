@@ -18,7 +18,7 @@ frame:
   - 8.5417
 metres_per_pixel: 0.9375
 model:
-  identity: 5da94067780001df-636ee17bcfdd6e2c
+  identity: 5da94067780001df-c7c784f573139671
   config_hash: 5da94067780001df
   variant: rewag
   backbone: tiny
@@ -48,11 +48,11 @@ build:
   cover: full
   show_progress: true
   workers: 1
-  seconds: 21.22554462700009
-  render_seconds: 20.93624486600038
-  embed_seconds: 0.28339449699888064
+  seconds: 19.166977800001405
+  render_seconds: 19.059457189996465
+  embed_seconds: 0.10454573300012271
   models_in_build: 1
-  tiles_per_second: 13.615669471791819
+  tiles_per_second: 15.078016107473074
   num_tiles: 289
   num_valid: 289
   bytes_embeddings: 73984
