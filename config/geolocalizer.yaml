@@ -78,7 +78,7 @@ geolocalizer:
       # filter update after this much rotation (rad)
       update_min_a: 0.35
       # resample when ESS < threshold * N
-      resample_threshold: 0.5
+      resample_threshold: 0.1
       # resampling scheme: 'systematic', 'stratified' or 'multinomial'
       resampler: systematic
       # AMCL-style slow likelihood average rate (0 disables injection)
