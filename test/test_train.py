@@ -2,6 +2,7 @@
 
 import json
 import math
+import os
 
 import numpy as np
 import pytest
@@ -169,6 +170,11 @@ def test_loader_cache_is_shared_and_identical(tmp_path):
     assert torch.equal(b.ground, b_plain.ground) and torch.equal(b.sat_pos, b_plain.sat_pos)
     VigorPairs(data_dir, split, cfg, pano_width=64, progress=False, cache_dir=cache)
     assert len(list(cache.glob('panos_*.npy'))) == 2      # other size: other key, not reused
+    pano = data_dir / CITY / 'panorama' / first.labels[0].pano
+    st = pano.stat()
+    os.utime(pano, ns=(st.st_atime_ns, st.st_mtime_ns + 10**9))   # rewritten later: not reused
+    VigorPairs(data_dir, split, cfg, pano_width=128, progress=False, cache_dir=cache)
+    assert len(list(cache.glob('panos_*.npy'))) == 3
 
 
 def test_array_cache_concurrent_processes_decode_once(tmp_path):

@@ -6,8 +6,9 @@ trained side by side would hold three private copies (about 400 kB per panorama 
 8.6 GB each for 22,000 panoramas). With a cache directory the first process decodes into an
 ``.npy`` file under an exclusive ``flock`` and every process (itself included) maps it
 read-only: the page cache then holds one copy for all of them. The file name carries a hash
-of everything that determines the content (image paths, sizes, crop), so a changed data set or
-model input size never reuses a stale array.
+of everything that determines the content (image paths with their byte sizes and modification
+times, output sizes, crop), so a regenerated data set or a changed model input size never
+reuses a stale array.
 """
 
 from __future__ import annotations
@@ -23,13 +24,22 @@ import numpy as np
 
 from rewag_ros.core.errors import DataError
 
-__all__ = ['cached_array', 'content_key']
+__all__ = ['cached_array', 'content_key', 'file_stamps']
 
 
 def content_key(*parts) -> str:
     """Short stable hash of JSON-serialisable ``parts`` (paths are stringified)."""
     blob = json.dumps(parts, sort_keys=True, default=str).encode()
     return hashlib.sha256(blob).hexdigest()[:16]
+
+
+def file_stamps(paths) -> list[tuple[str, int, int]]:
+    """``(path, size, mtime_ns)`` of each file: what a cache key needs to notice a rewrite."""
+    out = []
+    for p in paths:
+        st = Path(p).stat()
+        out.append((str(p), st.st_size, st.st_mtime_ns))
+    return out
 
 
 def cached_array(cache_dir: str | Path | None, name: str, key: str, shape: tuple[int, ...],

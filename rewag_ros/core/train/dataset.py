@@ -26,7 +26,7 @@ from rewag_ros.core.errors import DataError
 from rewag_ros.core.frames import bearing_deg_to_yaw
 from rewag_ros.core.model.config import ModelConfig
 from rewag_ros.core.model.preprocess import panorama_crop, satellite_uint8
-from rewag_ros.core.train.array_cache import cached_array, content_key
+from rewag_ros.core.train.array_cache import cached_array, content_key, file_stamps
 from rewag_ros.core.vigor import DatasetInfo, delta_px_to_offset_m, read_split
 
 WRONG_SHIFT_M = (15.0, 45.0)
@@ -156,11 +156,14 @@ class VigorPairs:
                 out[t] = self._sat(read_rgb(r / city / 'satellite' / name), fp)
 
         # (M, W/2, W, 3) and (T, S, S, 3) uint8; with cache_dir, one mapped copy per machine.
-        self.panos = cached_array(cache_dir, 'panos', content_key(pano_files, pano_width),
+        key = None if cache_dir is None else content_key(file_stamps(pano_files), pano_width)
+        self.panos = cached_array(cache_dir, 'panos', key,
                                   (len(labels), pano_width // 2, pano_width, 3), fill_panos)
-        sat_key = content_key([(str(sources[si][0]), sources[si][1], sources[si][3], name)
-                               for si, name in self.tile_keys],
-                              cfg.sat_px, cfg.sat_footprint_m)
+        sat_files = [sources[si][0] / sources[si][1] / 'satellite' / name
+                     for si, name in self.tile_keys]
+        sat_key = None if cache_dir is None else content_key(
+            file_stamps(sat_files), [sources[si][3] for si, _ in self.tile_keys],
+            cfg.sat_px, cfg.sat_footprint_m)
         self.sats = cached_array(cache_dir, 'sats', sat_key,
                                  (len(self.tile_keys), cfg.sat_px, cfg.sat_px, 3), fill_sats)
 
