@@ -2,13 +2,12 @@
 
 import numpy as np
 import pytest
-from test_filter_localizer import StripeSource
+from test_filter_localizer import stripe_model_and_db
 
 from rewag_ros.core.drivable import DrivableConfig, DrivableMap, from_segments
 from rewag_ros.core.errors import ConfigError, DatabaseError, ShapeError
 from rewag_ros.core.localizer import Localizer, LocalizerConfig
-from rewag_ros.core.model import ModelConfig, build_model
-from rewag_ros.core.tile_db import DbBuildConfig, TileDatabase
+from rewag_ros.core.tile_db import TileDatabase
 
 
 def _road(margin=1.0, mpp=0.5):
@@ -56,10 +55,7 @@ def test_file_round_trip_and_corrupt_file(tmp_path):
 
 @pytest.fixture(scope='module')
 def setup(tmp_path_factory):
-    model = build_model(ModelConfig(backbone='tiny'), seed=0)
-    db = TileDatabase.build(StripeSource(), model, tmp_path_factory.mktemp('db'),
-                            DbBuildConfig(show_progress=False))
-    return model, db
+    return stripe_model_and_db(tmp_path_factory.mktemp('db'))
 
 
 def test_localizer_road_prior_is_an_exact_log_penalty(setup, tmp_path):

@@ -25,12 +25,16 @@ class StripeSource:
         return np.stack([v, 255 - v, (x + y) % 255], -1).clip(0, 255).astype(np.uint8)
 
 
+def stripe_model_and_db(folder):
+    """A tiny random model and the `StripeSource` tile DB it embeds, built in ``folder``."""
+    model = build_model(ModelConfig(backbone='tiny'), seed=0)
+    db = TileDatabase.build(StripeSource(), model, folder, DbBuildConfig(show_progress=False))
+    return model, db
+
+
 @pytest.fixture(scope='module')
 def setup(tmp_path_factory):
-    model = build_model(ModelConfig(backbone='tiny'), seed=0)
-    db = TileDatabase.build(StripeSource(), model, tmp_path_factory.mktemp('db'),
-                            DbBuildConfig(show_progress=False))
-    return model, db
+    return stripe_model_and_db(tmp_path_factory.mktemp('db'))
 
 
 def _frame(seed=0):
