@@ -26,7 +26,7 @@ class StripeSource:
 
 
 def stripe_model_and_db(folder):
-    """A tiny random model and the `StripeSource` tile DB it embeds, built in ``folder``."""
+    """Build a tiny random model and its `StripeSource` tile DB in ``folder``."""
     model = build_model(ModelConfig(backbone='tiny'), seed=0)
     db = TileDatabase.build(StripeSource(), model, folder, DbBuildConfig(show_progress=False))
     return model, db
