@@ -55,7 +55,7 @@ class LocalizerConfig:
     update_min_d: float = 5.0                # metres moved before the next update
     update_min_a: float = 0.35               # radians turned before the next update
     # 0.1, not the textbook 0.5: rarer resampling keeps more hypotheses alive while consecutive,
-    # correlated frames favour one place (doc/city.md: fixed the one wrong lock at no cost)
+    # correlated frames favour one place (doc/city.md: it fixed the one city wrong lock)
     resample_threshold: float = 0.1          # resample when ESS < this * N
     resampler: str = 'systematic'
     alpha_slow: float = 0.0                  # AMCL-style injection (0 = off)
