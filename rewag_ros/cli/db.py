@@ -45,9 +45,12 @@ def run(ns: argparse.Namespace) -> int:
     from rewag_ros.core.config import load_config, replace
     if ns.db_command == 'drivable':
         dcfg = load_config(drivable.DrivableConfig, ns.config)
+        maps: dict = {}              # DBs of one world share bounds: rasterise once per extent
         for path in ns.db:
-            db = tile_db.TileDatabase.open(path)
-            m, source = drivable.from_world(ns.world, db.bounds, dcfg)
+            bounds = tile_db.TileDatabase.open(path).bounds
+            if bounds not in maps:
+                maps[bounds] = drivable.from_world(ns.world, bounds, dcfg)
+            m, source = maps[bounds]
             out = m.save(path, dcfg, source)
             print(f'wrote {out}: {m.mask.shape[1]}x{m.mask.shape[0]} cells of {m.mpp} m, '
                   f'{100 * m.fraction:.1f} % drivable')

@@ -94,7 +94,8 @@ class DrivableMap:
         np.savez_compressed(path, bits=np.packbits(self.mask, axis=None),
                             shape=np.asarray(self.mask.shape, np.int64),
                             origin=np.asarray([self.xmin, self.ymin, self.mpp], np.float64))
-        meta = {'config': to_dict(cfg or DrivableConfig(mpp=self.mpp)),
+        # Without the config only the cell size is known (the margin is baked into the mask).
+        meta = {'config': to_dict(cfg) if cfg is not None else {'mpp': self.mpp},
                 'source': source or {}, 'shape': list(self.mask.shape),
                 'bounds': list(self.bounds), 'drivable_fraction': round(self.fraction, 6)}
         (folder / CONFIG_NAME).write_text(yaml.safe_dump(meta, sort_keys=False))

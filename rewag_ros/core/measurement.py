@@ -11,9 +11,10 @@ distance from 1 (as in WAG/ReWAG)::
 ``sigma`` (default 0.3 in cosine units) sets how peaked the posterior is. When similarities are
 well below 1 the log-likelihood is nearly linear in ``s`` with slope ``(1 - s) / sigma^2``.
 Consecutive frames (10 m apart, mostly the same tile) are far from independent, so a small sigma
-over-counts them: on the 256 x 256-tile city with the shipped model (doc/city.md) sigma = 0.3
-localised 24 of 24 runs, 0.25 locked 3 of 8 runs of one drive onto a wrong place, 0.2 2 of 3, and
-0.15 / 0.1 every run tried; smaller sigma converges sooner when it is right.
+over-counts them: on the 256 x 256-tile city with the shipped model and the default resample
+threshold (doc/city.md) sigma = 0.3 localised 24 of 24 runs and 0.25 locked 1 of 8 runs of one
+drive onto a wrong place; with the old threshold 0.5, 0.2 locked 2 of 5 of that drive; smaller
+sigma converges sooner when it is right.
 Particles outside the tile database have no satellite evidence and get ``log p = -inf`` (zero
 weight).
 
