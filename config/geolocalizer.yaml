@@ -90,6 +90,9 @@ geolocalizer:
       # log-weight (nats) a particle off the DB's drivable-area map loses per update (0: off; needs
       #   `rewag db drivable`)
       drivable_penalty: 0.0
+      # draw initial, re-initialised and injected particles on the DB's drivable-area map only
+      #   (needs `rewag db drivable`)
+      init_on_drivable: false
       # converged when the RMS spread is below this (m); unset: the tile size (empty/NaN: unset)
       converged_spread_m: .nan
       # random seed of the filter (same seed -> same particles)

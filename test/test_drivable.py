@@ -1,4 +1,4 @@
-"""Drivable-area map: rasterisation, lookup, file round trip, and the localizer's road prior."""
+"""Drivable-area map: rasterisation, lookup, file round trip, the road prior and road init."""
 
 import numpy as np
 import pytest
@@ -62,6 +62,8 @@ def test_localizer_road_prior_is_an_exact_log_penalty(setup, tmp_path):
     model, db = setup
     with pytest.raises(ConfigError, match='rewag db drivable'):
         Localizer(LocalizerConfig(particles=10, drivable_penalty=2.0), model, db)
+    with pytest.raises(ConfigError, match='init_on_drivable'):
+        Localizer(LocalizerConfig(particles=10, init_on_drivable=True), model, db)
     road = from_segments(np.array([[0.0, 90.0]]), np.array([[240.0, 90.0]]), np.array([6.0]),
                          db.bounds, DrivableConfig(mpp=1.0, margin_m=0.0))
     road.save(db.path)
@@ -78,3 +80,19 @@ def test_localizer_road_prior_is_an_exact_log_penalty(setup, tmp_path):
     diff = lls[1][:5] - lls[0][:5]
     np.testing.assert_allclose(diff, [0.0, 0.0, -2.5, -2.5, -2.5], atol=1e-12)
     assert np.isneginf(lls[0][5]) and np.isneginf(lls[1][5])   # outside the DB: zero weight
+
+
+def test_localizer_init_on_drivable_draws_particles_on_roads_only(setup, tmp_path):
+    model, db = setup
+    road = from_segments(np.array([[0.0, 90.0]]), np.array([[240.0, 90.0]]), np.array([6.0]),
+                         db.bounds, DrivableConfig(mpp=1.0, margin_m=0.0))
+    road.save(db.path)
+    with_map = TileDatabase.open(db.path)
+    cfg = LocalizerConfig(particles=3000, init_on_drivable=True, seed=2)
+    loc = Localizer(cfg, model, with_map)
+    assert with_map.drivable.contains(loc.filter.xy).all()          # uniform init
+    loc.initialize_gaussian([120.0, 100.0], np.eye(2) * 50.0 ** 2)
+    assert with_map.drivable.contains(loc.filter.xy).all()
+    assert np.abs(loc.filter.xy[:, 1] - 90.0).max() <= 6.0 + 1.0   # half width + one cell
+    plain = Localizer(LocalizerConfig(particles=3000, seed=2), model, with_map)
+    assert with_map.drivable.contains(plain.filter.xy).mean() < 0.2

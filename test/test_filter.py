@@ -88,6 +88,33 @@ def test_gaussian_init_statistics_and_estimate():
     assert np.all(pf.xy == [10.0, 20.0]) and pf.estimate().converged
 
 
+def test_support_restricts_init_and_injection_and_falls_back_counted():
+    def band(xy):   # the robot can only be where 900 <= y < 1100
+        return (xy[:, 1] >= 900.0) & (xy[:, 1] < 1100.0)
+    pf = ParticleFilter(BOUNDS, 20000, seed=3, support=band)
+    assert band(pf.xy).all() and pf.init_shortfall == 0        # uniform init in the band
+    assert pf.xy[:, 0].min() < 100 and pf.xy[:, 0].max() > BOUNDS[2] - 100
+    pf.initialize_gaussian([1500.0, 1000.0], np.eye(2) * 300.0 ** 2)
+    assert band(pf.xy).all()
+    # the truncated Gaussian: x keeps its std, y is the N(1000, 300) cut to +-100 m (std 56.3)
+    assert pf.xy[:, 0].std() == pytest.approx(300.0, rel=0.03)
+    assert pf.xy[:, 1].std() == pytest.approx(56.3, rel=0.03)
+    assert pf.xy[:, 1].mean() == pytest.approx(1000.0, abs=2.0)
+    assert np.all(pf.log_w == pf.log_w[0])                     # equal weights: no reweighting
+    pf.initialize_gaussian([1500.0, 2500.0], np.eye(2))          # 1500 m off the band
+    assert pf.init_shortfall == 20000                          # nothing could be placed ...
+    assert pf.xy[:, 1].mean() == pytest.approx(2500.0, abs=1.0)  # ... so the prior is kept
+    pf.initialize_pose([10.0, 20.0], yaw=0.0)                   # an explicit pose is trusted
+    assert np.all(pf.xy == [10.0, 20.0])
+    inj = ParticleFilter(BOUNDS, 4000, seed=4, support=band, alpha_slow=0.05, alpha_fast=0.5)
+    inj.initialize_pose([1500.0, 1000.0])
+    for k in range(6):   # a likelihood collapse after 3 updates triggers injection
+        inj.update(np.full(4000, 0.0 if k < 3 else -20.0))
+    assert inj.n_injected > 0
+    moved = ~np.all(inj.xy == [1500.0, 1000.0], axis=1)
+    assert moved.sum() > 1000 and band(inj.xy[moved]).all()   # injected only inside the band
+
+
 def test_same_seed_same_particles():
     def run(seed):
         pf = ParticleFilter(BOUNDS, 2000, seed=seed)

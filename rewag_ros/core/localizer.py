@@ -62,6 +62,7 @@ class LocalizerConfig:
     alpha_fast: float = 0.0
     roughening_m: float = 0.0                # jitter std after resampling (0 = off)
     drivable_penalty: float = 0.0            # nats lost per update off the DB's drivable area
+    init_on_drivable: bool = False           # draw initial/injected particles on roads only
     converged_spread_m: float | None = None  # default: the DB tile size
     seed: int = 0
     variant: str = 'auto'                    # must match the model's variant ('auto': any)
@@ -104,6 +105,10 @@ class Localizer:
             raise ConfigError(f'drivable_penalty={cfg.drivable_penalty} needs a drivable-area '
                               f'map in the tile DB {db.path}; add one with `rewag db drivable '
                               f'--world WORLD --db DB` or set drivable_penalty: 0')
+        if cfg.init_on_drivable and db.drivable is None:
+            raise ConfigError(f'init_on_drivable needs a drivable-area map in the tile DB '
+                              f'{db.path}; add one with `rewag db drivable --world WORLD --db DB` '
+                              f'or set init_on_drivable: false')
         self.measurement = GaussianMeasurementModel(cfg.measurement_sigma,
                                                     cfg.measurement_outlier)
         self.filter = ParticleFilter(
@@ -111,7 +116,8 @@ class Localizer:
             motion=MotionModel(cfg.dist_noise_frac, cfg.heading_noise_frac),
             resample_threshold=cfg.resample_threshold, resampler=cfg.resampler,
             alpha_slow=cfg.alpha_slow, alpha_fast=cfg.alpha_fast, roughening_m=cfg.roughening_m,
-            converged_spread_m=cfg.converged_spread_m or db.tile_size_m, seed=cfg.seed)
+            converged_spread_m=cfg.converged_spread_m or db.tile_size_m,
+            support=db.drivable.contains if cfg.init_on_drivable else None, seed=cfg.seed)
         self.motion = OdometryAccumulator()
         self._half = db.tile_size_m / 2.0
         self.n_updates = 0

@@ -22,16 +22,28 @@ short-term likelihood collapses relative to the long-term one (kidnapping, diver
 fresh hypotheses enter. While that probability is positive the filter resamples at every update
 even if the ESS is high (a kidnapped filter sees uniformly bad likelihoods, which leave the ESS
 untouched). Both alphas 0 (default) disables it, as in AMCL.
+
+Support (optional, ``support``: points ``(K, 2)`` -> bool ``(K,)``): where the robot can be,
+e.g. the drivable area. Initial, re-initialised and injected particles are drawn from their
+distribution *restricted* to it (rejection sampling), as AMCL draws its global initialisation
+from the map's free cells only. With 30 % of a city drivable that is about three times the
+particle density where the robot can actually be, at no cost per update. It changes no weight.
+If the restricted distribution is nearly empty (an initial pose off every road), the draws
+that could not be placed after ``SUPPORT_ROUNDS`` rounds come from the unrestricted
+distribution and are counted in ``init_shortfall`` (never silently dropped).
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
 from rewag_ros.core import resampling
 from rewag_ros.core.errors import ConfigError, GeometryError, ShapeError, check_registry
+
+SUPPORT_ROUNDS = 64   # rejection-sampling rounds before falling back to the unrestricted draw
 from rewag_ros.core.frames import wrap_angle
 from rewag_ros.core.motion import MotionModel
 
@@ -78,6 +90,7 @@ class ParticleFilter:
                  alpha_slow: float = 0.0, alpha_fast: float = 0.0,
                  roughening_m: float = 0.0,
                  converged_spread_m: float = 60.0,
+                 support: Callable[[np.ndarray], np.ndarray] | None = None,
                  seed: int | np.random.Generator = 0):
         if n_particles < 1:
             raise ConfigError(f'n_particles must be >= 1, got {n_particles}')
@@ -99,6 +112,8 @@ class ParticleFilter:
         self.roughening_m = float(roughening_m)
         self.converged_spread_m = float(converged_spread_m)
         self.rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
+        self.support = support
+        self.init_shortfall = 0
         self.xy = np.zeros((self.n, 2))
         self.yaw = np.zeros(self.n)
         self.log_w = np.full(self.n, -np.log(self.n))
@@ -115,9 +130,31 @@ class ParticleFilter:
         self.log_w = np.full(self.n, -np.log(self.n))
         self.w_slow = self.w_fast = 0.0
 
+    def _draw(self, draw: Callable[[int], np.ndarray], k: int,
+              restrict: bool = True) -> np.ndarray:
+        """``k`` points ``(k, 2)`` from ``draw``, restricted to the support when there is one."""
+        if self.support is None or not restrict:
+            return draw(k)
+        parts, have = [], 0
+        for _ in range(SUPPORT_ROUNDS):
+            xy = draw(k)
+            xy = xy[np.asarray(self.support(xy), dtype=bool)][:k - have]
+            parts.append(xy)
+            have += len(xy)
+            if have == k:
+                break
+        self.init_shortfall = k - have
+        if have < k:
+            parts.append(draw(k - have))
+        return np.concatenate(parts)
+
     def _uniform_xy(self, k: int) -> np.ndarray:
         xmin, ymin, xmax, ymax = self.bounds
-        return np.column_stack([self.rng.uniform(xmin, xmax, k), self.rng.uniform(ymin, ymax, k)])
+
+        def draw(m):
+            return np.column_stack([self.rng.uniform(xmin, xmax, m),
+                                    self.rng.uniform(ymin, ymax, m)])
+        return self._draw(draw, k)
 
     def initialize_uniform(self, yaw: float = 0.0) -> None:
         """Spread the particles uniformly over the bounds, equal weights."""
@@ -125,8 +162,8 @@ class ParticleFilter:
         self.yaw = np.full(self.n, float(yaw))
         self._reset_weights()
 
-    def initialize_gaussian(self, mean_xy, cov, yaw: float = 0.0) -> None:
-        """Draw particles from ``N(mean_xy (2,), cov (2, 2))``, equal weights."""
+    def initialize_gaussian(self, mean_xy, cov, yaw: float = 0.0, restrict: bool = True) -> None:
+        """Draw particles from ``N(mean_xy (2,), cov (2, 2))`` (on the support), equal weights."""
         mean_xy = np.asarray(mean_xy, dtype=float)
         cov = np.asarray(cov, dtype=float)
         if mean_xy.shape != (2,) or cov.shape != (2, 2):
@@ -138,13 +175,17 @@ class ParticleFilter:
         if evals.min() < -1e-9 * max(1.0, evals.max()):
             raise GeometryError(f'covariance is not positive semi-definite: eigenvalues {evals}')
         root = evecs * np.sqrt(np.clip(evals, 0.0, None))
-        self.xy = mean_xy + self.rng.standard_normal((self.n, 2)) @ root.T
+        self.xy = self._draw(lambda m: mean_xy + self.rng.standard_normal((m, 2)) @ root.T,
+                             self.n, restrict)
         self.yaw = np.full(self.n, float(yaw))
         self._reset_weights()
 
     def initialize_pose(self, xy, yaw: float = 0.0, std_m: float = 0.0) -> None:
-        """Put every particle at ``xy (2,)`` (isotropic ``std_m`` scatter), equal weights."""
-        self.initialize_gaussian(xy, np.eye(2) * float(std_m) ** 2, yaw)
+        """Put every particle at ``xy (2,)`` (isotropic ``std_m`` scatter), equal weights.
+
+        An explicit pose is trusted as given: it is not restricted to the support.
+        """
+        self.initialize_gaussian(xy, np.eye(2) * float(std_m) ** 2, yaw, restrict=False)
 
     # ---- prediction / update ----------------------------------------------------------------
     def predict(self, d_map, distance_m: float, heading_yaw: float) -> None:

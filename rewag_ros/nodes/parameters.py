@@ -120,6 +120,8 @@ LOCALIZER_DOCS: dict[str, tuple[str, tuple | None]] = {
                      (0.0, 1000.0)),
     'drivable_penalty': (('log-weight (nats) a particle off the DB\'s drivable-area map loses '
                           'per update (0: off; needs `rewag db drivable`)'), (0.0, 100.0)),
+    'init_on_drivable': (('draw initial, re-initialised and injected particles on the DB\'s '
+                          'drivable-area map only (needs `rewag db drivable`)'), None),
     'dist_noise_frac': ('odometry translation noise as a fraction of distance', (0.0, 1.0)),
     'heading_noise_frac': ('heading noise per update as a fraction of a full turn',
                            (0.0, 1.0)),
