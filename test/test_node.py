@@ -148,3 +148,43 @@ def test_bad_parameters_fail_configure_clearly(tmp_path, request, assets):
     finally:
         node.stop()
         lis.close()
+
+
+def test_init_on_drivable_parameter_and_off_road_initialpose_warning(tmp_path, request, assets):
+    """With init_on_drivable the cloud starts on the roads; an off-road pose is kept, logged."""
+    import shutil
+
+    from rewag_ros.core.drivable import DrivableConfig, from_segments
+
+    weights, db = assets
+    db_copy = tmp_path / 'db_roads'
+    shutil.copytree(db, db_copy)
+    # one 20 m wide east-west road at y = 300 across the 600 m square
+    from_segments(np.array([[0.0, 300.0]]), np.array([[600.0, 300.0]]), np.array([10.0]),
+                  (0.0, 0.0, 600.0, 600.0), DrivableConfig(mpp=1.0, margin_m=0.0)).save(db_copy)
+    domain = domain_for(request.node.name)
+    lis = Listener(domain)
+    node = start_geolocalizer(domain, tmp_path, {
+        'weights_path': str(weights), 'db_path': str(db_copy), 'localizer.particles': 2000,
+        'localizer.init_on_drivable': True, 'max_published_particles': 400})
+    try:
+        lis.subscribe(PoseArray, '/geolocalizer/particles', qos_profile_sensor_data)
+        init = lis.publisher(PoseWithCovarianceStamped, '/initialpose')
+        assert lis.call(Empty, '/geolocalizer/reinitialize_global_localization',
+                        timeout=30.0) is not None, node.output()
+        assert lis.spin_until(lambda: len(lis.got['/geolocalizer/particles']) > 0, 10)
+        cloud = _cloud(lis)
+        assert np.all(np.abs(cloud[:, 1] - 300.0) <= 11.0), cloud[:, 1].min()
+        assert cloud[:, 0].std() > 120.0                       # uniform along the road
+        lis.spin_until(lambda: init.get_subscription_count() > 0, 10)
+        n0 = len(lis.got['/geolocalizer/particles'])
+        init.publish(cv.initialpose_msg(100.0, 500.0, 0.0, np.eye(2) * 4.0, 0.1))
+        assert lis.spin_until(lambda: len(lis.got['/geolocalizer/particles']) > n0, 10)
+        np.testing.assert_allclose(_cloud(lis).mean(axis=0), [100.0, 500.0], atol=1.0)
+        assert lis.spin_until(lambda: 'could not be placed on the drivable map'
+                              in node.output(), 5), node.output()
+    finally:
+        code = node.stop()
+        lis.close()
+    assert code == 0, node.output()
+    assert 'Traceback' not in node.output()

@@ -42,10 +42,10 @@ import numpy as np
 
 from rewag_ros.core import resampling
 from rewag_ros.core.errors import ConfigError, GeometryError, ShapeError, check_registry
-
-SUPPORT_ROUNDS = 64   # rejection-sampling rounds before falling back to the unrestricted draw
 from rewag_ros.core.frames import wrap_angle
 from rewag_ros.core.motion import MotionModel
+
+SUPPORT_ROUNDS = 64   # rejection-sampling rounds before falling back to the unrestricted draw
 
 
 @dataclass(frozen=True)
@@ -181,7 +181,8 @@ class ParticleFilter:
         self._reset_weights()
 
     def initialize_pose(self, xy, yaw: float = 0.0, std_m: float = 0.0) -> None:
-        """Put every particle at ``xy (2,)`` (isotropic ``std_m`` scatter), equal weights.
+        """
+        Put every particle at ``xy (2,)`` (isotropic ``std_m`` scatter), equal weights.
 
         An explicit pose is trusted as given: it is not restricted to the support.
         """

@@ -354,6 +354,11 @@ class Geolocalizer(LifecycleNode):
                     cov_xy = np.eye(2) * loc.cfg.init_std_m ** 2
                 loc.initialize_gaussian(mean[:2], cov_xy)
                 self.health.reinitializations += 1
+                if loc.filter.init_shortfall:   # init_on_drivable found no road near the pose
+                    self.get_logger().warning(
+                        f'initial pose ({mean[0]:.1f}, {mean[1]:.1f}): '
+                        f'{loc.filter.init_shortfall} of {loc.filter.n} particles could not be '
+                        f'placed on the drivable map and were drawn from the pose as given')
                 self._publish_cloud(cv.sec_to_stamp(self._last_image_t or 0.0))
             elif kind == 'reinit':
                 loc.reinitialize_global()
