@@ -93,6 +93,9 @@ geolocalizer:
       # draw initial, re-initialised and injected particles on the DB's drivable-area map only
       #   (needs `rewag db drivable`)
       init_on_drivable: false
+      # > 0: with init_on_drivable, start particles only on roads running within this angle of the
+      #   compass heading (deg)
+      init_heading_tolerance_deg: 0.0
       # converged when the RMS spread is below this (m); unset: the tile size (empty/NaN: unset)
       converged_spread_m: .nan
       # random seed of the filter (same seed -> same particles)

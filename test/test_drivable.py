@@ -53,6 +53,43 @@ def test_file_round_trip_and_corrupt_file(tmp_path):
         DrivableMap.load(tmp_path)
 
 
+def _cross():
+    # an east-west road (y = 50) and a north-south one (x = 100) crossing, 10 m wide each
+    return from_segments(np.array([[0.0, 50.0], [100.0, 0.0]]),
+                         np.array([[200.0, 50.0], [100.0, 100.0]]), np.array([5.0, 5.0]),
+                         (0.0, 0.0, 200.0, 100.0), DrivableConfig(mpp=1.0, margin_m=0.0))
+
+
+def test_road_directions_answer_along_which_heading_a_cell_can_be_driven(tmp_path):
+    m = _cross()
+    ew, ns, cross = [40.0, 50.0], [100.0, 20.0], [100.0, 50.0]
+    pts = np.array([ew, ns, cross, [40.0, 80.0]])
+    np.testing.assert_array_equal(m.contains(pts), [True, True, True, False])
+    tol = np.radians(20.0)
+    for heading, want in ((0.0, [True, False, True, False]),      # east
+                          (np.pi, [True, False, True, False]),    # west: a road has no way
+                          (np.pi / 2, [False, True, True, False]),  # north
+                          (np.radians(-80.0), [False, True, True, False]),
+                          (np.pi / 4, [False, False, False, False])):  # diagonal: no such road
+        np.testing.assert_array_equal(m.contains(pts, heading, tol), want, err_msg=str(heading))
+    assert m.contains(pts, np.pi / 4, np.radians(50.0))[:3].all()  # wide enough for both
+    assert m.direction_bits(np.radians(10.0), 0.0) == 0b1            # bin 0: [0, 22.5) deg
+    assert m.direction_bits(np.radians(190.0), 0.0) == 0b1           # mod 180
+    assert m.direction_bits(0.0, np.radians(30.0)).bit_count() == 4  # bins 6, 7, 0, 1
+    assert m.direction_bits(0.0, np.pi / 2) == 0xFF
+    m.save(tmp_path)
+    back = DrivableMap.load(tmp_path)
+    np.testing.assert_array_equal(back.directions, m.directions)
+    old = DrivableMap(m.mask, m.xmin, m.ymin, m.mpp)    # a file written before directions
+    old.save(tmp_path / 'old')
+    old = DrivableMap.load(tmp_path / 'old')
+    assert old.directions is None and old.contains(pts)[:3].all()
+    with pytest.raises(DatabaseError, match='no road directions'):
+        old.contains(pts, 0.0, tol)
+    with pytest.raises(ShapeError, match='road directions'):
+        DrivableMap(m.mask, 0.0, 0.0, 1.0, m.directions[1:])
+
+
 @pytest.fixture(scope='module')
 def setup(tmp_path_factory):
     return stripe_model_and_db(tmp_path_factory.mktemp('db'))
@@ -96,3 +133,29 @@ def test_localizer_init_on_drivable_draws_particles_on_roads_only(setup, tmp_pat
     assert np.abs(loc.filter.xy[:, 1] - 90.0).max() <= 6.0 + 1.0   # half width + one cell
     plain = Localizer(LocalizerConfig(particles=3000, seed=2), model, with_map)
     assert with_map.drivable.contains(plain.filter.xy).mean() < 0.2
+
+
+def test_localizer_start_on_roads_along_the_compass_heading(setup):
+    model, db = setup
+    with pytest.raises(ConfigError, match='needs init_on_drivable'):
+        LocalizerConfig(init_heading_tolerance_deg=20.0)
+    with pytest.raises(ConfigError, match=r'\[0, 90\]'):
+        LocalizerConfig(init_on_drivable=True, init_heading_tolerance_deg=120.0)
+    xmin, ymin, xmax, ymax = db.bounds
+    ym, xm = 0.5 * (ymin + ymax), 0.5 * (xmin + xmax)
+    roads = from_segments(np.array([[xmin, ym], [xm, ymin]]), np.array([[xmax, ym], [xm, ymax]]),
+                          np.array([5.0, 5.0]), db.bounds, DrivableConfig(mpp=1.0, margin_m=0.0))
+    DrivableMap(roads.mask, roads.xmin, roads.ymin, roads.mpp).save(db.path)   # no directions
+    cfg = LocalizerConfig(particles=2000, init_on_drivable=True, init_heading_tolerance_deg=20.0)
+    with pytest.raises(ConfigError, match='road directions'):
+        Localizer(cfg, model, TileDatabase.open(db.path))
+    roads.save(db.path)
+    loc = Localizer(cfg, model, TileDatabase.open(db.path))
+    on_ns = np.abs(loc.filter.xy[:, 0] - xm) <= 6.0
+    on_ew = np.abs(loc.filter.xy[:, 1] - ym) <= 6.0
+    assert (on_ns | on_ew).all() and on_ns.mean() > 0.2 and on_ew.mean() > 0.2   # no compass
+    loc.set_heading(0.0, np.pi / 2)             # heading north: the north-south road only
+    loc.initialize_uniform()
+    assert (np.abs(loc.filter.xy[:, 0] - xm) <= 6.0).all()
+    loc.initialize_gaussian([xm + 40.0, ym], np.eye(2) * 30.0 ** 2)
+    assert (np.abs(loc.filter.xy[:, 0] - xm) <= 6.0).all()

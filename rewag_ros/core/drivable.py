@@ -11,6 +11,12 @@ Layout: ``mask[iy, ix]`` covers ``x in [xmin + ix mpp, xmin + (ix + 1) mpp)`` an
 ``y`` from ``ymin`` (row 0 is the *south* edge: array rows follow the map frame's +y, not an
 image's). File: ``drivable.npz`` in the DB folder (bit-packed mask, no pickle) plus
 ``drivable.yaml`` with the resolved `DrivableConfig` and the source.
+
+Road directions (optional, ``directions (H, W) uint8``): bit ``k`` of a cell is set when a road
+running at an angle in ``[k, k + 1) * 180 / DIRECTION_BINS`` degrees (mod 180: a road has no
+way) covers it. `contains` with a ``heading`` then answers "on a road that runs along this
+heading", which the localizer can use to start particles only where the robot could be driving
+with its compass heading (`LocalizerConfig.init_heading_tolerance_deg`).
 """
 
 from __future__ import annotations
@@ -25,10 +31,11 @@ import yaml
 from rewag_ros.core.config import to_dict
 from rewag_ros.core.errors import ConfigError, DatabaseError, RewagError, ShapeError
 
+DIRECTION_BINS = 8           # road-direction bins over [0, 180) degrees: 22.5 degrees each
 FILE_NAME = 'drivable.npz'
 CONFIG_NAME = 'drivable.yaml'
-__all__ = ['CONFIG_NAME', 'FILE_NAME', 'DrivableConfig', 'DrivableMap', 'from_segments',
-           'from_world']
+__all__ = ['CONFIG_NAME', 'DIRECTION_BINS', 'FILE_NAME', 'DrivableConfig', 'DrivableMap',
+           'from_segments', 'from_world']
 
 
 @dataclass(frozen=True)
@@ -47,17 +54,26 @@ class DrivableConfig:
 
 @dataclass(frozen=True)
 class DrivableMap:
-    """Boolean raster ``mask (H, W)`` with south-west corner ``(xmin, ymin)`` and cell ``mpp``."""
+    """
+    Boolean raster ``mask (H, W)`` with south-west corner ``(xmin, ymin)`` and cell ``mpp``.
+
+    ``directions (H, W) uint8`` (optional): road-direction bits per cell (module docstring).
+    """
 
     mask: np.ndarray
     xmin: float
     ymin: float
     mpp: float
+    directions: np.ndarray | None = None
 
     def __post_init__(self):
         if self.mask.ndim != 2 or self.mask.dtype != np.bool_:
             raise ShapeError(f'drivable mask must be a 2-D bool array, got '
                              f'{self.mask.dtype}{self.mask.shape}')
+        if self.directions is not None and (self.directions.shape != self.mask.shape
+                                            or self.directions.dtype != np.uint8):
+            raise ShapeError(f'road directions must be uint8{self.mask.shape}, got '
+                             f'{self.directions.dtype}{self.directions.shape}')
         if not self.mpp > 0:
             raise ConfigError(f'drivable mpp must be > 0, got {self.mpp}')
 
@@ -72,8 +88,25 @@ class DrivableMap:
         """Share of the raster that is drivable."""
         return float(self.mask.mean()) if self.mask.size else 0.0
 
-    def contains(self, xy: np.ndarray) -> np.ndarray:
-        """Points ``(N, 2)`` map-frame metres -> bool ``(N,)``; ``False`` outside the raster."""
+    def direction_bits(self, heading: float, tolerance_rad: float) -> int:
+        """Bits of the direction bins whose centre is within ``tolerance_rad`` of ``heading``."""
+        width = np.pi / DIRECTION_BINS
+        centres = (np.arange(DIRECTION_BINS) + 0.5) * width
+        d = np.abs(np.mod(centres - heading + np.pi / 2, np.pi) - np.pi / 2)   # mod 180 deg
+        # half a bin more: a road anywhere in a bin may run exactly along the heading
+        return int(sum(1 << k for k in np.flatnonzero(d <= tolerance_rad + width / 2)))
+
+    def contains(self, xy: np.ndarray, heading: float | None = None,
+                 tolerance_rad: float = 0.0) -> np.ndarray:
+        """
+        Points ``(N, 2)`` map-frame metres -> bool ``(N,)``; ``False`` outside the raster.
+
+        With ``heading`` (ENU yaw, rad): only cells of a road running within ``tolerance_rad``
+        of it (either way); needs ``directions``.
+        """
+        if heading is not None and self.directions is None:
+            raise DatabaseError('this drivable map has no road directions; rebuild it with '
+                                '`rewag db drivable` to use a heading')
         xy = np.asarray(xy, dtype=np.float64)
         if xy.ndim != 2 or xy.shape[1] != 2:
             raise ShapeError(f'points must have shape (N, 2), got {xy.shape}')
@@ -82,7 +115,12 @@ class DrivableMap:
         iy = np.floor((xy[:, 1] - self.ymin) / self.mpp)
         inside = (ix >= 0) & (ix < w) & (iy >= 0) & (iy < h)   # NaN compares False: outside
         out = np.zeros(xy.shape[0], dtype=bool)
-        out[inside] = self.mask[iy[inside].astype(np.intp), ix[inside].astype(np.intp)]
+        iy, ix = iy[inside].astype(np.intp), ix[inside].astype(np.intp)
+        if heading is None:
+            out[inside] = self.mask[iy, ix]
+        else:
+            out[inside] = (self.directions[iy, ix]
+                           & self.direction_bits(float(heading), float(tolerance_rad))) > 0
         return out
 
     def save(self, folder: str | Path, cfg: DrivableConfig | None = None,
@@ -91,9 +129,11 @@ class DrivableMap:
         folder = Path(folder)
         folder.mkdir(parents=True, exist_ok=True)
         path = folder / FILE_NAME
+        extra = {} if self.directions is None else {'directions': self.directions}
         np.savez_compressed(path, bits=np.packbits(self.mask, axis=None),
                             shape=np.asarray(self.mask.shape, np.int64),
-                            origin=np.asarray([self.xmin, self.ymin, self.mpp], np.float64))
+                            origin=np.asarray([self.xmin, self.ymin, self.mpp], np.float64),
+                            **extra)
         # Without the config only the cell size is known (the margin is baked into the mask).
         meta = {'config': to_dict(cfg) if cfg is not None else {'mpp': self.mpp},
                 'source': source or {}, 'shape': list(self.mask.shape),
@@ -110,6 +150,7 @@ class DrivableMap:
                 shape = tuple(int(v) for v in z['shape'])
                 xmin, ymin, mpp = (float(v) for v in z['origin'])
                 bits = z['bits']
+                directions = z['directions'] if 'directions' in z.files else None
         except (OSError, KeyError, ValueError) as exc:
             raise DatabaseError(f'{path}: unreadable drivable map ({exc}); rebuild it with '
                                 f'`rewag db drivable`') from exc
@@ -118,7 +159,10 @@ class DrivableMap:
             raise DatabaseError(f'{path}: drivable map of shape {shape} holds only '
                                 f'{bits.size * 8} bits; rebuild it with `rewag db drivable`')
         mask = np.unpackbits(bits, count=n).astype(bool).reshape(shape)
-        return cls(mask, xmin, ymin, mpp)
+        try:
+            return cls(mask, xmin, ymin, mpp, directions)
+        except ShapeError as exc:
+            raise DatabaseError(f'{path}: {exc}; rebuild it with `rewag db drivable`') from exc
 
 
 def from_segments(a: np.ndarray, b: np.ndarray, half_width_m: np.ndarray,
@@ -128,7 +172,7 @@ def from_segments(a: np.ndarray, b: np.ndarray, half_width_m: np.ndarray,
     Rasterise road segments ``a, b (E, 2)`` of half-widths ``(E,)`` over ``bounds``.
 
     Each segment becomes a band of half-width ``half_width_m + cfg.margin_m`` with round caps
-    (so junctions and bends are closed).
+    (so junctions and bends are closed). Each band also sets its direction bit.
     """
     a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
     hw = np.asarray(half_width_m, np.float64).reshape(-1)
@@ -138,16 +182,23 @@ def from_segments(a: np.ndarray, b: np.ndarray, half_width_m: np.ndarray,
     xmin, ymin, xmax, ymax = (float(v) for v in bounds)
     w = max(1, int(np.ceil((xmax - xmin) / cfg.mpp)))
     h = max(1, int(np.ceil((ymax - ymin) / cfg.mpp)))
-    canvas = np.zeros((h, w), np.uint8)
+    directions = np.zeros((h, w), np.uint8)
     shift = 4                                  # cv2 fixed point: 1/16 cell precision
     # cv2 puts integer coordinates on cell centres; a cell here starts at xmin + ix * mpp.
     pa = np.round(((a - (xmin, ymin)) / cfg.mpp - 0.5) * (1 << shift)).astype(np.int64)
     pb = np.round(((b - (xmin, ymin)) / cfg.mpp - 0.5) * (1 << shift)).astype(np.int64)
     # cv2 thickness is a full width in whole cells; at least one cell so no road vanishes.
     thick = np.maximum(1, np.round(2.0 * (hw + cfg.margin_m) / cfg.mpp)).astype(int)
-    for p, q, t in zip(pa.tolist(), pb.tolist(), thick.tolist()):
-        cv2.line(canvas, tuple(p), tuple(q), 1, thickness=t, lineType=cv2.LINE_8, shift=shift)
-    return DrivableMap(canvas.astype(bool), xmin, ymin, cfg.mpp)
+    angle = np.mod(np.arctan2(b[:, 1] - a[:, 1], b[:, 0] - a[:, 0]), np.pi)
+    kbin = np.minimum((angle / (np.pi / DIRECTION_BINS)).astype(int), DIRECTION_BINS - 1)
+    for k in np.unique(kbin).tolist():
+        canvas = np.zeros((h, w), np.uint8)   # cv2 draws values, not bits: one canvas per bin
+        for p, q, t in zip(pa[kbin == k].tolist(), pb[kbin == k].tolist(),
+                           thick[kbin == k].tolist()):
+            cv2.line(canvas, tuple(p), tuple(q), 1, thickness=t, lineType=cv2.LINE_8,
+                     shift=shift)
+        directions |= canvas << k
+    return DrivableMap(directions > 0, xmin, ymin, cfg.mpp, directions)
 
 
 def from_world(world_dir: str | Path, bounds: tuple[float, float, float, float] | None = None,

@@ -63,6 +63,7 @@ class LocalizerConfig:
     roughening_m: float = 0.0                # jitter std after resampling (0 = off)
     drivable_penalty: float = 0.0            # nats lost per update off the DB's drivable area
     init_on_drivable: bool = False           # draw initial/injected particles on roads only
+    init_heading_tolerance_deg: float = 0.0  # > 0: only on roads within this of the compass
     converged_spread_m: float | None = None  # default: the DB tile size
     seed: int = 0
     variant: str = 'auto'                    # must match the model's variant ('auto': any)
@@ -83,6 +84,12 @@ class LocalizerConfig:
         if not 0.0 <= self.measurement_outlier < 1.0:
             raise ConfigError(f'measurement_outlier must be in [0, 1), got '
                               f'{self.measurement_outlier}')
+        if not 0.0 <= self.init_heading_tolerance_deg <= 90.0:
+            raise ConfigError(f'init_heading_tolerance_deg must be in [0, 90], got '
+                              f'{self.init_heading_tolerance_deg}')
+        if self.init_heading_tolerance_deg > 0 and not self.init_on_drivable:
+            raise ConfigError('init_heading_tolerance_deg > 0 restricts where particles start on '
+                              'the roads; it needs init_on_drivable: true')
         if self.measurement_tiles not in MEASUREMENT_TILES:
             raise ConfigError(f'measurement_tiles must be one of {list(MEASUREMENT_TILES)}, '
                               f'got {self.measurement_tiles}')
@@ -109,16 +116,20 @@ class Localizer:
             raise ConfigError(f'init_on_drivable needs a drivable-area map in the tile DB '
                               f'{db.path}; add one with `rewag db drivable --world WORLD --db DB` '
                               f'or set init_on_drivable: false')
+        if cfg.init_heading_tolerance_deg > 0 and db.drivable.directions is None:
+            raise ConfigError(f'init_heading_tolerance_deg needs road directions in '
+                              f'{db.path}/drivable.npz (an older file); rebuild it with '
+                              f'`rewag db drivable --world WORLD --db DB`')
         self.measurement = GaussianMeasurementModel(cfg.measurement_sigma,
                                                     cfg.measurement_outlier)
+        self.motion = OdometryAccumulator()   # before the filter: its first draw asks _support
         self.filter = ParticleFilter(
             db.bounds, cfg.particles,
             motion=MotionModel(cfg.dist_noise_frac, cfg.heading_noise_frac),
             resample_threshold=cfg.resample_threshold, resampler=cfg.resampler,
             alpha_slow=cfg.alpha_slow, alpha_fast=cfg.alpha_fast, roughening_m=cfg.roughening_m,
             converged_spread_m=cfg.converged_spread_m or db.tile_size_m,
-            support=db.drivable.contains if cfg.init_on_drivable else None, seed=cfg.seed)
-        self.motion = OdometryAccumulator()
+            support=self._support if cfg.init_on_drivable else None, seed=cfg.seed)
         self._half = db.tile_size_m / 2.0
         self.n_updates = 0
         self.last_update_t: float | None = None
@@ -138,6 +149,14 @@ class Localizer:
             self.initialize_gaussian(c.init_mean, np.eye(2) * c.init_std_m ** 2)
         else:
             self.filter.initialize_pose(np.asarray(c.init_mean, float), self._yaw0(), 0.0)
+
+    def _support(self, xy: np.ndarray) -> np.ndarray:
+        """Where particles may start: ``(K, 2)`` -> bool ``(K,)`` on the DB's drivable map."""
+        tol = np.radians(self.cfg.init_heading_tolerance_deg)
+        heading = self.motion.heading() if tol > 0 else None   # None: no compass yet
+        if heading is None:
+            return self.db.drivable.contains(xy)
+        return self.db.drivable.contains(xy, heading, tol)
 
     def _yaw0(self) -> float:
         h = self.motion.heading()

@@ -122,6 +122,9 @@ LOCALIZER_DOCS: dict[str, tuple[str, tuple | None]] = {
                           'per update (0: off; needs `rewag db drivable`)'), (0.0, 100.0)),
     'init_on_drivable': (('draw initial, re-initialised and injected particles on the DB\'s '
                           'drivable-area map only (needs `rewag db drivable`)'), None),
+    'init_heading_tolerance_deg': (('> 0: with init_on_drivable, start particles only on roads '
+                                    'running within this angle of the compass heading (deg)'),
+                                   (0.0, 90.0)),
     'dist_noise_frac': ('odometry translation noise as a fraction of distance', (0.0, 1.0)),
     'heading_noise_frac': ('heading noise per update as a fraction of a full turn',
                            (0.0, 1.0)),
