@@ -18,7 +18,7 @@ frame:
   - 8.5417
 metres_per_pixel: 0.9375
 model:
-  identity: 5da94067780001df-c7c784f573139671
+  identity: 5da94067780001df-0e2f3fbf6a2ccb0e
   config_hash: 5da94067780001df
   variant: rewag
   backbone: tiny
@@ -48,11 +48,11 @@ build:
   cover: full
   show_progress: true
   workers: 1
-  seconds: 19.166977800001405
-  render_seconds: 19.059457189996465
-  embed_seconds: 0.10454573300012271
+  seconds: 22.50533364399962
+  render_seconds: 22.347906880000664
+  embed_seconds: 0.1529820999930962
   models_in_build: 1
-  tiles_per_second: 15.078016107473074
+  tiles_per_second: 12.841400379640818
   num_tiles: 289
   num_valid: 289
   bytes_embeddings: 73984
