@@ -179,8 +179,9 @@ def test_init_on_drivable_parameter_and_off_road_initialpose_warning(tmp_path, r
         lis.spin_until(lambda: init.get_subscription_count() > 0, 10)
         n0 = len(lis.got['/geolocalizer/particles'])
         init.publish(cv.initialpose_msg(100.0, 500.0, 0.0, np.eye(2) * 4.0, 0.1))
-        assert lis.spin_until(lambda: len(lis.got['/geolocalizer/particles']) > n0, 10)
-        np.testing.assert_allclose(_cloud(lis).mean(axis=0), [100.0, 500.0], atol=1.0)
+        # a cloud of the earlier re-initialisation may still arrive first: wait for this one
+        assert lis.spin_until(lambda: len(lis.got['/geolocalizer/particles']) > n0 and np.allclose(
+            _cloud(lis).mean(axis=0), [100.0, 500.0], atol=1.0), 10), _cloud(lis).mean(axis=0)
         assert lis.spin_until(lambda: 'could not be placed on the drivable map'
                               in node.output(), 5), node.output()
     finally:
