@@ -4,8 +4,9 @@ Drivable-area map: where a ground vehicle can be, as a raster next to the tile d
 A car drives on roads. `DrivableMap` is a boolean raster over the map frame (``True`` on a
 carriageway, widened by a margin for odometry drift and mapping error) that the localizer can use
 as a prior: particles can start on it only (``init_on_drivable``), and a particle off it can
-lose ``drivable_penalty`` nats of log-weight per update (`rewag_ros.core.localizer`). It is not part of ReWAG; it is the map prior robotics teams
-add when a road map (OpenStreetMap, or the simulator's road graph) is at hand.
+lose ``drivable_penalty`` nats of log-weight per update (`rewag_ros.core.localizer`). It is not
+part of ReWAG; it is the map prior robotics teams add when a road map (OpenStreetMap, or the
+simulator's road graph) is at hand.
 
 Layout: ``mask[iy, ix]`` covers ``x in [xmin + ix mpp, xmin + (ix + 1) mpp)`` and the same for
 ``y`` from ``ymin`` (row 0 is the *south* edge: array rows follow the map frame's +y, not an
