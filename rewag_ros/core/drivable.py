@@ -194,8 +194,8 @@ def from_segments(a: np.ndarray, b: np.ndarray, half_width_m: np.ndarray,
     kbin = np.minimum((angle / (np.pi / DIRECTION_BINS)).astype(int), DIRECTION_BINS - 1)
     for k in np.unique(kbin).tolist():
         canvas = np.zeros((h, w), np.uint8)   # cv2 draws values, not bits: one canvas per bin
-        for p, q, t in zip(pa[kbin == k].tolist(), pb[kbin == k].tolist(),
-                           thick[kbin == k].tolist()):
+        sel = kbin == k
+        for p, q, t in zip(pa[sel].tolist(), pb[sel].tolist(), thick[sel].tolist()):
             cv2.line(canvas, tuple(p), tuple(q), 1, thickness=t, lineType=cv2.LINE_8,
                      shift=shift)
         directions |= canvas << k

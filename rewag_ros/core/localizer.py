@@ -108,14 +108,12 @@ class Localizer:
         if abs(db.tile_size_m - float(model.cfg.tile_size_m)) > 1e-9:
             raise ConfigError(f'tile DB has {db.tile_size_m} m tiles, the model expects '
                               f'{model.cfg.tile_size_m} m')
-        if cfg.drivable_penalty > 0 and db.drivable is None:
-            raise ConfigError(f'drivable_penalty={cfg.drivable_penalty} needs a drivable-area '
-                              f'map in the tile DB {db.path}; add one with `rewag db drivable '
-                              f'--world WORLD --db DB` or set drivable_penalty: 0')
-        if cfg.init_on_drivable and db.drivable is None:
-            raise ConfigError(f'init_on_drivable needs a drivable-area map in the tile DB '
-                              f'{db.path}; add one with `rewag db drivable --world WORLD --db DB` '
-                              f'or set init_on_drivable: false')
+        for name, wanted, off in (('drivable_penalty', cfg.drivable_penalty > 0, '0'),
+                                  ('init_on_drivable', cfg.init_on_drivable, 'false')):
+            if wanted and db.drivable is None:
+                raise ConfigError(f'{name}={getattr(cfg, name)} needs a drivable-area map in the '
+                                  f'tile DB {db.path}; add one with `rewag db drivable --world '
+                                  f'WORLD --db DB` or set {name}: {off}')
         if cfg.init_heading_tolerance_deg > 0 and db.drivable.directions is None:
             raise ConfigError(f'init_heading_tolerance_deg needs road directions in '
                               f'{db.path}/drivable.npz (an older file); rebuild it with '
@@ -153,9 +151,7 @@ class Localizer:
     def _support(self, xy: np.ndarray) -> np.ndarray:
         """Where particles may start: ``(K, 2)`` -> bool ``(K,)`` on the DB's drivable map."""
         tol = np.radians(self.cfg.init_heading_tolerance_deg)
-        heading = self.motion.heading() if tol > 0 else None   # None: no compass yet
-        if heading is None:
-            return self.db.drivable.contains(xy)
+        heading = self.motion.heading() if tol > 0 else None   # None (no compass yet): any road
         return self.db.drivable.contains(xy, heading, tol)
 
     def _yaw0(self) -> float:
