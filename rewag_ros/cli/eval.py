@@ -33,6 +33,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--no-plots', action='store_true')
     parser.add_argument('--diagnose', type=int, nargs='*', default=[], metavar='K',
                         help='write similarity/likelihood maps around the truth at updates K')
+    parser.add_argument('--ideal-posterior', action='store_true',
+                        help='also compute the exact posterior over shifted copies of the true '
+                             'path (ideal.* in --config; about 0.7 s per update on a city)')
     parser.add_argument('--threads', type=int, default=1,
                         help='torch threads (default 1: on a shared 2-core CPU, 2 OpenMP threads '
                              'are up to 50x slower under contention; 0: torch default)')
@@ -81,7 +84,8 @@ def run(ns: argparse.Namespace) -> int:
         loc_changes['measurement_sigma'] = ns.measurement_sigma
     cfg = replace(cfg, localizer=replace(cfg.localizer, **loc_changes),
                   heading_source=ns.heading_source, max_updates=ns.max_updates,
-                  plots=not ns.no_plots, diagnose_updates=list(ns.diagnose))
+                  plots=not ns.no_plots, diagnose_updates=list(ns.diagnose),
+                  ideal_posterior=cfg.ideal_posterior or ns.ideal_posterior)
     if ns.variant == 'all':
         variants = ['rewag', 'heading_only', 'wag']
     elif ns.variant == 'auto':

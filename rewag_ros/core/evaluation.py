@@ -28,6 +28,7 @@ import numpy as np
 from rewag_ros.core.config import dump_config, replace
 from rewag_ros.core.errors import BagError, ConfigError
 from rewag_ros.core.frames import bearing_deg_to_yaw
+from rewag_ros.core.ideal_posterior import IdealPosterior, IdealPosteriorConfig
 from rewag_ros.core.localizer import Localizer, LocalizerConfig
 from rewag_ros.core.metrics import run_metrics, summarize_timings
 
@@ -46,11 +47,16 @@ class EvalConfig:
     diagnose_updates: tuple[int, ...] = ()  # 1-based updates to write likelihood maps for
     diagnose_radius_m: float = 600.0
     diagnose_spacing_m: float = 10.0
+    ideal_posterior: bool = False         # also compute the shifted-path posterior (slow)
+    ideal: IdealPosteriorConfig = field(default_factory=IdealPosteriorConfig)
 
     def __post_init__(self):
         if self.heading_source not in ('compass', 'imu'):
             raise ConfigError(f'heading_source must be compass or imu, got '
                               f'{self.heading_source!r}')
+        if self.ideal_posterior and self.init_offset_m < 0:
+            raise ConfigError('ideal_posterior needs the Gaussian start (init_offset_m >= 0), '
+                              'not the uniform one')
 
 
 def _heading_stream(bag, cfg: EvalConfig) -> tuple[np.ndarray, np.ndarray]:
@@ -145,6 +151,7 @@ def replay(loc: Localizer, bag_path: Path, cfg: EvalConfig, progress: bool = Tru
     rec: dict[str, list] = {k: [] for k in ('t', 'est', 'cov', 'spread', 'ess', 'truth',
                                             'update_s', 'base_s', 'total_s', 'converged')}
     initialised = False
+    ideal: IdealPosterior | None = None
     bar = tqdm(total=len(bag.frame_t), desc=f'replay {bag_path.name}', unit='frame',
                disable=not progress)
     for t_f, image, K in iter_frames(bag_path):
@@ -163,10 +170,14 @@ def replay(loc: Localizer, bag_path: Path, cfg: EvalConfig, progress: bool = Tru
             if cfg.init_offset_m < 0:
                 loc.initialize_uniform()
             else:
-                loc.initialize_gaussian(init_mean(truth, cfg.init_offset_m, loc.cfg.seed),
-                                        np.eye(2) * cfg.init_std_m ** 2)
+                mean = init_mean(truth, cfg.init_offset_m, loc.cfg.seed)
+                loc.initialize_gaussian(mean, np.eye(2) * cfg.init_std_m ** 2)
+                if cfg.ideal_posterior:
+                    ideal = IdealPosterior(cfg.ideal, loc, mean, cfg.init_std_m)
             initialised = True
         K = K if K is not None else bag.K
+        if ideal is not None:
+            ideal.add(loc.ground_base(image, K), truth, loc.motion.heading())
         if len(rec['t']) + 1 in cfg.diagnose_updates:
             rec.setdefault('diagnostics', []).append(
                 _diagnose(loc, image, K, truth, len(rec['t']) + 1, diag_dir, cfg))
@@ -188,6 +199,8 @@ def replay(loc: Localizer, bag_path: Path, cfg: EvalConfig, progress: bool = Tru
     out['gt_path'] = bag.gt_pose[:, :2]
     out['particles'] = loc.particles.copy()
     out['weights'] = np.exp(loc.log_weights)
+    if ideal is not None:
+        out['ideal'] = ideal.result(loc.filter.converged_spread_m)
     return out
 
 
@@ -218,11 +231,17 @@ def evaluate(cfg: EvalConfig, model, db, bag: Path, out: Path, weights: str | No
         'ess': [float(v) for v in rec['ess']],
         'diagnostics': rec['diagnostics'],
     }
+    if 'ideal' in rec:
+        result['ideal_posterior'] = rec['ideal']
     (out / 'metrics.json').write_text(json.dumps(result, indent=1))
     dump_config(cfg, out / 'eval_config.yaml')
     if cfg.plots:
         from rewag_ros.core.evaluation_plots import plot_run
         plot_run(rec, db, out, title=f'{model.cfg.variant}: {Path(bag).name}')
+        if 'ideal' in rec:
+            from rewag_ros.core.evaluation_plots import plot_ideal
+            plot_ideal(rec, out / 'ideal_posterior.png', title=f'{model.cfg.variant}: '
+                       f'{Path(bag).name}, filter seed {cfg.localizer.seed}')
     return result
 
 

@@ -109,6 +109,32 @@ def plot_run(rec: dict, db, out: Path, title: str = '') -> list[Path]:
     return paths
 
 
+def plot_ideal(rec: dict, path: Path, title: str = '') -> Path:
+    """Filter spread and error against the ideal shifted-path posterior's, per update."""
+    plt = _plt()
+    ideal = rec['ideal']
+    n = ideal['updates']
+    steps = np.arange(1, n + 1)
+    err = np.hypot(*(rec['est'][:n] - rec['truth'][:n]).T)
+    fig, axes = plt.subplots(2, 1, figsize=(8, 7), sharex=True)
+    for ax, filt, ide, label in ((axes[0], rec['spread'][:n], ideal['spread_m'], 'RMS spread'),
+                                 (axes[1], err, ideal['error_m'], 'error of the mean')):
+        ax.semilogy(steps, np.maximum(filt, 1e-1), '-', color='C1', label='particle filter')
+        ax.semilogy(steps, np.maximum(ide, 1e-1), '--', color='k',
+                    label=f"ideal posterior ({ideal['hypotheses']:,} shifted paths)")
+        ax.axhline(ideal['converged_spread_m'], color='gray', ls=':', lw=1)
+        ax.set_ylabel(f'{label} (m)')
+        ax.grid(True, which='both', alpha=0.3)
+        ax.legend(fontsize=8)
+    axes[0].set_title(f"{title}: ideal posterior converged after "
+                      f"{ideal['convergence_step']} updates")
+    axes[1].set_xlabel('update')
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return Path(path)
+
+
 def plot_likelihood_map(lm: dict, truth, db, measurement, path: Path, info: dict) -> Path:
     """Similarity map (left), its likelihood (middle) and the similarity histogram (right)."""
     plt = _plt()

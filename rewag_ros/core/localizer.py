@@ -120,14 +120,14 @@ class Localizer:
                               f'`rewag db drivable --world WORLD --db DB`')
         self.measurement = GaussianMeasurementModel(cfg.measurement_sigma,
                                                     cfg.measurement_outlier)
-        self.motion = OdometryAccumulator()   # before the filter: its first draw asks _support
+        self.motion = OdometryAccumulator()   # before the filter: its first draw needs it
         self.filter = ParticleFilter(
             db.bounds, cfg.particles,
             motion=MotionModel(cfg.dist_noise_frac, cfg.heading_noise_frac),
             resample_threshold=cfg.resample_threshold, resampler=cfg.resampler,
             alpha_slow=cfg.alpha_slow, alpha_fast=cfg.alpha_fast, roughening_m=cfg.roughening_m,
             converged_spread_m=cfg.converged_spread_m or db.tile_size_m,
-            support=self._support if cfg.init_on_drivable else None, seed=cfg.seed)
+            support=self.start_support if cfg.init_on_drivable else None, seed=cfg.seed)
         self._half = db.tile_size_m / 2.0
         self.n_updates = 0
         self.last_update_t: float | None = None
@@ -148,7 +148,7 @@ class Localizer:
         else:
             self.filter.initialize_pose(np.asarray(c.init_mean, float), self._yaw0(), 0.0)
 
-    def _support(self, xy: np.ndarray) -> np.ndarray:
+    def start_support(self, xy: np.ndarray) -> np.ndarray:
         """Where particles may start: ``(K, 2)`` -> bool ``(K,)`` on the DB's drivable map."""
         tol = np.radians(self.cfg.init_heading_tolerance_deg)
         heading = self.motion.heading() if tol > 0 else None   # None (no compass yet): any road

@@ -1,0 +1,101 @@
+"""The ideal shifted-path posterior of `rewag eval --ideal-posterior`."""
+
+import json
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+import torch
+
+from rewag_ros.cli.main import main as rewag
+from rewag_ros.core.errors import ConfigError
+from rewag_ros.core.evaluation import EvalConfig
+from rewag_ros.core.ideal_posterior import IdealPosterior, IdealPosteriorConfig
+from rewag_ros.core.measurement import GaussianMeasurementModel
+from rewag_ros.core.particle_filter import ParticleFilter
+from rewag_ros.sim.bag_reader import read_drive
+from rewag_ros.sim.drive import DriveConfig
+from rewag_ros.sim.drive import main as drive_main
+from rewag_ros.sim.world import World
+
+
+class _FlatModel:
+    """A network that finds every place equally similar: the posterior stays the prior."""
+
+    def ground_similarity(self, base, poses, tiles, idx):
+        return torch.full((poses.shape[0],), 0.5)
+
+
+class _Grid:
+    tile_size_m = 60.0
+    embeddings = np.zeros((1, 4), np.float16)
+    drivable = None
+
+    def locate(self, xy):
+        return np.zeros(len(xy), np.int64), np.zeros((len(xy), 2))
+
+
+def _fake_localizer():
+    filt = ParticleFilter((-1e4, -1e4, 1e4, 1e4), 10)
+    return SimpleNamespace(model=_FlatModel(), db=_Grid(), filter=filt,
+                           measurement=GaussianMeasurementModel(0.3),
+                           cfg=SimpleNamespace(init_on_drivable=False, drivable_penalty=0.0))
+
+
+def test_flat_evidence_leaves_the_prior():
+    """Uninformative frames: the posterior is the Gaussian start, so its moments are known."""
+    std, mean = 200.0, np.array([300.0, -400.0])
+    ideal = IdealPosterior(IdealPosteriorConfig(spacing_m=10.0, radius_m=2000.0, max_updates=3),
+                           _fake_localizer(), mean, std)
+    truth = np.array([0.0, 0.0])
+    rows = [ideal.add(None, truth, 0.0) for _ in range(4)]
+    assert rows[-1] is None                       # max_updates
+    r = rows[2]
+    assert r['error_m'] == pytest.approx(500.0, abs=1.0)          # |mean - truth|
+    assert r['spread_m'] == pytest.approx(np.sqrt(2) * std, rel=0.01)
+    res = ideal.result(60.0)
+    assert res['updates'] == 3 and res['convergence_step'] is None
+    assert res['hypotheses'] == len(ideal.offsets) > 100_000
+
+
+def test_config_errors():
+    with pytest.raises(ConfigError, match='spacing_m'):
+        IdealPosteriorConfig(spacing_m=0.0)
+    with pytest.raises(ConfigError, match='Gaussian start'):
+        EvalConfig(ideal_posterior=True, init_offset_m=-1.0)
+    with pytest.raises(ConfigError, match='Gaussian start'):
+        IdealPosterior(IdealPosteriorConfig(), _fake_localizer(), (0.0, 0.0), 0.0)
+
+
+def test_eval_ideal_posterior_with_the_shipped_model(tmp_path):
+    """Real network on a held-out drive: the filter is unchanged, the ideal finds the truth."""
+    from rewag_ros.core.paths import default_paths
+    weights = default_paths()['model']
+    World.procedural(seed=7778, size_km=0.6).save(tmp_path / 'world')
+    drive_main(DriveConfig(seed=78, length_m=200.0, contact_sheet=False), tmp_path / 'world',
+               tmp_path / 'bag')
+    gt = read_drive(tmp_path / 'bag', load_images=False).gt_pose[:, :2]
+    lo, hi = gt.min(0) - 250.0, gt.max(0) + 250.0
+    assert rewag(['db', 'build', '--weights', str(weights), '--world', str(tmp_path / 'world'),
+                  '--bounds', *map(str, (*lo, *hi)), '--out', str(tmp_path / 'db')]) == 0
+    (tmp_path / 'ideal.yaml').write_text('ideal:\n  spacing_m: 10.0\n  radius_m: 300.0\n')
+
+    def run(out, *extra):
+        assert rewag(['eval', '--db', str(tmp_path / 'db'), '--weights', str(weights),
+                      '--bag', str(tmp_path / 'bag'), '--particles', '3000',
+                      '--init-offset-m', '100', '--init-std-m', '80', '--seed', '1',
+                      '--config', str(tmp_path / 'ideal.yaml'), '--out', str(out),
+                      *extra]) == 0
+        return json.loads((out / 'metrics.json').read_text())
+
+    plain = run(tmp_path / 'plain', '--no-plots')
+    m = run(tmp_path / 'ideal', '--ideal-posterior')
+    assert m['error_m'] == plain['error_m'] and m['std_m'] == plain['std_m']
+    assert 'ideal_posterior' not in plain
+    ideal = m['ideal_posterior']
+    assert ideal['updates'] == m['steps'] == len(ideal['spread_m'])
+    assert 0 < ideal['hypotheses'] <= np.pi * 30 ** 2 + 200
+    assert ideal['weight_near_truth'][-1] > 0.9, ideal['weight_near_truth']
+    assert ideal['error_m'][-1] < 30.0
+    assert ideal['convergence_step'] is not None
+    assert (tmp_path / 'ideal' / 'ideal_posterior.png').read_bytes()[:4] == b'\x89PNG'
