@@ -24,7 +24,7 @@ filter's rule (first spread below the tile size).
 
 It is an idealisation in one way: the hypotheses follow the exact true path shape, while the
 filter's particles follow noisy odometry, so the ideal can only be as fast or faster. Cost:
-one ``ground_similarity`` call over all hypotheses per update (about 265,000 at 5 m within
+one ``ground_similarity`` call over all hypotheses per update (221,469 at 5 m within
 3.5 km of the start of the city's drive 2 with the road start: 0.7 s per update).
 """
 
