@@ -5,7 +5,6 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
-import torch
 
 from rewag_ros.cli.main import main as rewag
 from rewag_ros.core.errors import ConfigError
@@ -19,34 +18,28 @@ from rewag_ros.sim.drive import main as drive_main
 from rewag_ros.sim.world import World
 
 
-class _FlatModel:
+class _FlatLocalizer:
     """A network that finds every place equally similar: the posterior stays the prior."""
 
-    def ground_similarity(self, base, poses, tiles, idx):
-        return torch.full((poses.shape[0],), 0.5)
+    db = SimpleNamespace(tile_size_m=60.0)
+    cfg = SimpleNamespace(init_on_drivable=False)
+    measurement = GaussianMeasurementModel(0.3)
 
+    def __init__(self):
+        self.filter = ParticleFilter((-1e4, -1e4, 1e4, 1e4), 10)
 
-class _Grid:
-    tile_size_m = 60.0
-    embeddings = np.zeros((1, 4), np.float16)
-    drivable = None
+    def similarity_at(self, base, xy, heading_yaw):
+        return np.full(len(xy), 0.5)
 
-    def locate(self, xy):
-        return np.zeros(len(xy), np.int64), np.zeros((len(xy), 2))
-
-
-def _fake_localizer():
-    filt = ParticleFilter((-1e4, -1e4, 1e4, 1e4), 10)
-    return SimpleNamespace(model=_FlatModel(), db=_Grid(), filter=filt,
-                           measurement=GaussianMeasurementModel(0.3),
-                           cfg=SimpleNamespace(init_on_drivable=False, drivable_penalty=0.0))
+    def measurement_log_likelihood(self, sim, valid, xy):
+        return self.measurement.log_likelihood(sim, valid)
 
 
 def test_flat_evidence_leaves_the_prior():
     """Uninformative frames: the posterior is the Gaussian start, so its moments are known."""
     std, mean = 200.0, np.array([300.0, -400.0])
     ideal = IdealPosterior(IdealPosteriorConfig(spacing_m=10.0, radius_m=2000.0, max_updates=3),
-                           _fake_localizer(), mean, std)
+                           _FlatLocalizer(), mean, std)
     truth = np.array([0.0, 0.0])
     rows = [ideal.add(None, truth, 0.0) for _ in range(4)]
     assert rows[-1] is None                       # max_updates
@@ -64,7 +57,7 @@ def test_config_errors():
     with pytest.raises(ConfigError, match='Gaussian start'):
         EvalConfig(ideal_posterior=True, init_offset_m=-1.0)
     with pytest.raises(ConfigError, match='Gaussian start'):
-        IdealPosterior(IdealPosteriorConfig(), _fake_localizer(), (0.0, 0.0), 0.0)
+        IdealPosterior(IdealPosteriorConfig(), _FlatLocalizer(), (0.0, 0.0), 0.0)
 
 
 def test_eval_ideal_posterior_with_the_shipped_model(tmp_path):

@@ -84,24 +84,12 @@ def likelihood_map(loc: Localizer, base, centre, radius_m: float, spacing_m: flo
     ``heading_yaw``. Returns ``xs (W,)``, ``ys (H,)``, ``sim (H, W)`` (NaN outside the DB) and
     the log-likelihood the measurement model gives it. Diagnoses a non-converging filter.
     """
-    import torch
     xmin, ymin, xmax, ymax = loc.db.bounds
     cx, cy = (float(v) for v in centre)
     xs = np.arange(max(xmin, cx - radius_m), min(xmax, cx + radius_m), spacing_m) + spacing_m / 2
     ys = np.arange(max(ymin, cy - radius_m), min(ymax, cy + radius_m), spacing_m) + spacing_m / 2
     gx, gy = np.meshgrid(xs, ys)
-    pts = np.column_stack([gx.ravel(), gy.ravel()])
-    ids, off = loc.db.locate(pts)
-    ok = np.flatnonzero(ids >= 0)
-    sim = np.full(len(pts), np.nan)
-    if ok.size:
-        poses = np.empty((ok.size, 4), np.float32)
-        poses[:, :2] = off[ok] / (loc.db.tile_size_m / 2)
-        poses[:, 2], poses[:, 3] = np.cos(heading_yaw), np.sin(heading_yaw)
-        uniq, inv = np.unique(ids[ok], return_inverse=True)
-        sim[ok] = loc.model.ground_similarity(
-            base, torch.from_numpy(poses), torch.from_numpy(np.asarray(loc.db.embeddings[uniq])),
-            torch.from_numpy(inv.astype(np.int64))).numpy()
+    sim = loc.similarity_at(base, np.column_stack([gx.ravel(), gy.ravel()]), heading_yaw)
     return {'xs': xs, 'ys': ys, 'sim': sim.reshape(gx.shape)}
 
 
@@ -127,13 +115,7 @@ def _diagnose(loc, image, K, truth, k: int, out: Path | None, cfg: EvalConfig) -
 
 
 def _sim_at(loc, base, xy, heading) -> float:
-    import torch
-    ids, off = loc.db.locate(np.asarray(xy, float)[None])
-    pose = np.array([[*(off[0] / (loc.db.tile_size_m / 2)), np.cos(heading), np.sin(heading)]],
-                    np.float32)
-    emb = np.asarray(loc.db.embeddings[ids], np.float32)
-    return float(loc.model.ground_similarity(base, torch.from_numpy(pose),
-                                             torch.from_numpy(emb))[0])
+    return float(loc.similarity_at(base, np.asarray(xy, float)[None], heading)[0])
 
 
 def replay(loc: Localizer, bag_path: Path, cfg: EvalConfig, progress: bool = True,

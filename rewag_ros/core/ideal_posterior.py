@@ -83,27 +83,12 @@ class IdealPosterior:
         """Multiply in one frame (its ``ground_base``) at the true position ``(2,)``."""
         if self.cfg.max_updates and len(self.rows) >= self.cfg.max_updates:
             return None
-        import torch
         truth = np.asarray(truth_xy, float)
         if self.offsets is None:
             self._start(truth)
-        loc, db = self.loc, self.loc.db
         xy = truth + self.offsets
-        ids, off = db.locate(xy)
-        ok = np.flatnonzero(ids >= 0)
-        sim = np.full(len(xy), np.nan)
-        if ok.size:
-            poses = np.empty((ok.size, 4), np.float32)
-            poses[:, :2] = off[ok] / (db.tile_size_m / 2)
-            poses[:, 2], poses[:, 3] = np.cos(heading_yaw), np.sin(heading_yaw)
-            uniq, inv = np.unique(ids[ok], return_inverse=True)
-            sim[ok] = loc.model.ground_similarity(
-                base, torch.from_numpy(poses),
-                torch.from_numpy(np.asarray(db.embeddings[uniq], np.float32)),
-                torch.from_numpy(inv.astype(np.int64))).numpy()
-        ll = loc.measurement.log_likelihood(sim, ids >= 0)
-        if loc.cfg.drivable_penalty > 0:
-            ll[~db.drivable.contains(xy)] -= loc.cfg.drivable_penalty
+        sim = self.loc.similarity_at(base, xy, heading_yaw)
+        ll = self.loc.measurement_log_likelihood(sim, np.isfinite(sim), xy)
         self.log_post = self.log_post + ll
         row = self.summary()
         self.rows.append(row)

@@ -271,12 +271,40 @@ class Localizer:
             sim = np.where(count > 0, np.nansum(views, 0) / np.maximum(count, 1), np.nan)
         t2 = time.perf_counter()
         self.last_similarity = sim
-        ll = self.measurement.log_likelihood(sim, inside[:n])
-        if self.cfg.drivable_penalty > 0:
-            ll[~self.db.drivable.contains(self.filter.xy)] -= self.cfg.drivable_penalty
+        ll = self.measurement_log_likelihood(sim, inside[:n], self.filter.xy)
         self.last_timing.update(bookkeeping_s=t1 - t0, similarity_s=t2 - t1,
                                 unique_tiles=float(uniq.size))
         return ll
+
+    def measurement_log_likelihood(self, sim: np.ndarray, valid: np.ndarray,
+                                   xy: np.ndarray) -> np.ndarray:
+        """Similarities ``(K,)`` at points ``(K, 2)`` -> log-likelihoods ``(K,)`` (+ penalty)."""
+        ll = self.measurement.log_likelihood(sim, valid)
+        if self.cfg.drivable_penalty > 0:
+            ll[~self.db.drivable.contains(xy)] -= self.cfg.drivable_penalty
+        return ll
+
+    def similarity_at(self, base, xy: np.ndarray, heading_yaw: float) -> np.ndarray:
+        """
+        Similarity ``(K,)`` of a frame's ``base`` at points ``(K, 2)``, all with one heading.
+
+        For diagnostics (likelihood maps, the ideal posterior); NaN outside the database.
+        """
+        import torch
+
+        ids, off = self.db.locate(np.asarray(xy, dtype=float))
+        ok = np.flatnonzero(ids >= 0)
+        sim = np.full(len(ids), np.nan)
+        if ok.size:
+            poses = np.empty((ok.size, 4), np.float32)
+            poses[:, :2] = off[ok] / self._half
+            poses[:, 2], poses[:, 3] = np.cos(heading_yaw), np.sin(heading_yaw)
+            uniq, inv = self._dedup(ids[ok])
+            sim[ok] = self.model.ground_similarity(
+                base, torch.from_numpy(poses),
+                torch.from_numpy(np.asarray(self.db.embeddings[uniq], np.float32)),
+                torch.from_numpy(inv)).numpy()
+        return sim
 
     def _dedup(self, ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """
