@@ -22,7 +22,7 @@ class _FlatLocalizer:
     """A network that finds every place equally similar: the posterior stays the prior."""
 
     db = SimpleNamespace(tile_size_m=60.0)
-    cfg = SimpleNamespace(init_on_drivable=False)
+    cfg = SimpleNamespace(init_on_drivable=False, seed=3)
     measurement = GaussianMeasurementModel(0.3)
 
     def __init__(self):
@@ -31,15 +31,24 @@ class _FlatLocalizer:
     def similarity_at(self, base, xy, heading_yaw):
         return np.full(len(xy), 0.5)
 
-    def measurement_log_likelihood(self, sim, valid, xy):
-        return self.measurement.log_likelihood(sim, valid)
+    def map_log_likelihood(self, xy):
+        return np.zeros(len(xy))
+
+
+class _TwoRoadsLocalizer(_FlatLocalizer):
+    """Flat network, and a road map of two 20 m x 2 m patches: at the truth and 102 m north."""
+
+    def map_log_likelihood(self, xy):
+        x, y = np.asarray(xy).T
+        road = (np.abs(x) < 10) & ((np.abs(y) < 1) | (np.abs(y - 102) < 1))
+        return np.where(road, 0.0, -5.0)
 
 
 def test_flat_evidence_leaves_the_prior():
     """Uninformative frames: the posterior is the Gaussian start, so its moments are known."""
     std, mean = 200.0, np.array([300.0, -400.0])
-    ideal = IdealPosterior(IdealPosteriorConfig(spacing_m=10.0, radius_m=2000.0, max_updates=3),
-                           _FlatLocalizer(), mean, std)
+    ideal = IdealPosterior(IdealPosteriorConfig(spacing_m=10.0, subgrid=2, radius_m=2000.0,
+                                                max_updates=3), _FlatLocalizer(), mean, std)
     truth = np.array([0.0, 0.0])
     rows = [ideal.add(None, truth, 0.0) for _ in range(4)]
     assert rows[-1] is None                       # max_updates
@@ -51,9 +60,29 @@ def test_flat_evidence_leaves_the_prior():
     assert res['hypotheses'] == len(ideal.offsets) > 100_000
 
 
+def test_the_grid_does_not_favour_the_truth():
+    """A wrong place between the 5 m lattice points is on the road as much as the truth."""
+    def near_truth(cfg):
+        ideal = IdealPosterior(cfg, _TwoRoadsLocalizer(), (0.0, 50.0), 1e5)
+        for _ in range(5):
+            ideal.add(None, np.zeros(2), 0.0)
+        w = np.exp(ideal.log_post - ideal.log_post.max())
+        return w[np.hypot(*ideal.offsets.T) < 30].sum() / w.sum()
+
+    fair = IdealPosteriorConfig(radius_m=150.0)               # 1 m map terms, random phase
+    assert near_truth(fair) == pytest.approx(0.5, abs=0.01)
+    # the first version (lattice on the truth, map terms per 5 m point) kept only the truth
+    aligned = IdealPosteriorConfig(radius_m=150.0, subgrid=1, grid_phase='truth')
+    assert near_truth(aligned) > 0.999
+
+
 def test_config_errors():
     with pytest.raises(ConfigError, match='spacing_m'):
         IdealPosteriorConfig(spacing_m=0.0)
+    with pytest.raises(ConfigError, match="valid: \\['random', 'truth'\\]"):
+        IdealPosteriorConfig(grid_phase='lattice')
+    with pytest.raises(ConfigError, match='subgrid'):
+        IdealPosteriorConfig(subgrid=0)
     with pytest.raises(ConfigError, match='Gaussian start'):
         EvalConfig(ideal_posterior=True, init_offset_m=-1.0)
     with pytest.raises(ConfigError, match='Gaussian start'):
@@ -87,7 +116,9 @@ def test_eval_ideal_posterior_with_the_shipped_model(tmp_path):
     assert 'ideal_posterior' not in plain
     ideal = m['ideal_posterior']
     assert ideal['updates'] == m['steps'] == len(ideal['spread_m'])
-    assert 0 < ideal['hypotheses'] <= np.pi * 30 ** 2 + 200
+    # 10 m similarity cells within 300 m, 2 m map offsets (subgrid 5)
+    assert 0 < ideal['similarity_cells'] <= np.pi * 31 ** 2 + 200
+    assert 20 * ideal['similarity_cells'] <= ideal['hypotheses'] <= 25 * np.pi * 150 ** 2
     assert ideal['weight_near_truth'][-1] > 0.9, ideal['weight_near_truth']
     assert ideal['error_m'][-1] < 30.0
     assert ideal['convergence_step'] is not None

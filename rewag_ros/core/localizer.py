@@ -279,9 +279,13 @@ class Localizer:
     def measurement_log_likelihood(self, sim: np.ndarray, valid: np.ndarray,
                                    xy: np.ndarray) -> np.ndarray:
         """Similarities ``(K,)`` at points ``(K, 2)`` -> log-likelihoods ``(K,)`` (+ penalty)."""
-        ll = self.measurement.log_likelihood(sim, valid)
+        return self.measurement.log_likelihood(sim, valid) + self.map_log_likelihood(xy)
+
+    def map_log_likelihood(self, xy: np.ndarray) -> np.ndarray:
+        """Return the road map term ``(K,)`` at points ``(K, 2)``: minus the penalty off roads."""
+        ll = np.zeros(len(xy))
         if self.cfg.drivable_penalty > 0:
-            ll[~self.db.drivable.contains(xy)] -= self.cfg.drivable_penalty
+            ll[~self.db.drivable.contains(xy)] = -self.cfg.drivable_penalty
         return ll
 
     def similarity_at(self, base, xy: np.ndarray, heading_yaw: float) -> np.ndarray:
