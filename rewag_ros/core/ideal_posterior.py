@@ -32,8 +32,8 @@ Two resolutions and a random phase, so that the grid does not favour the truth:
   seed), so the truth is not a lattice point. With the lattice on the truth (``grid_phase:
   truth``, ``subgrid: 1``: the first version) the truth's path lay exactly on the road and was
   scored at its own pose, while a wrong place got the nearest 5 m lattice offset: on the city's
-  drive 2 that offset left the road in 11 of 45 updates where an offset 4 m away stays on it
-  throughout, so the road penalty removed a mode that the filter rightly kept.
+  drive 2 the lattice offset nearest a place 1.9 km off leaves the road in 11 of 45 updates,
+  and an offset 4 m away stays on it throughout.
 
 It is an idealisation in one way: the hypotheses follow the exact true path shape, while the
 filter's particles follow noisy odometry. Cost per update: one ``ground_similarity`` call over
