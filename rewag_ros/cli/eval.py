@@ -35,7 +35,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='write similarity/likelihood maps around the truth at updates K')
     parser.add_argument('--ideal-posterior', action='store_true',
                         help='also compute the exact posterior over shifted copies of the true '
-                             'path (ideal.* in --config; about 0.7 s per update on a city)')
+                             'path (ideal.* in --config; about 2.5 s per update on a city)')
     parser.add_argument('--threads', type=int, default=1,
                         help='torch threads (default 1: on a shared 2-core CPU, 2 OpenMP threads '
                              'are up to 50x slower under contention; 0: torch default)')
