@@ -10,7 +10,7 @@ import torch
 from model_fixtures import CITY, TRAIN_YAML, make_vigor_fixture
 
 from rewag_ros.cli.main import main as rewag
-from rewag_ros.core.errors import DataError
+from rewag_ros.core.errors import ConfigError, DataError
 from rewag_ros.core.model import ModelConfig, load_model
 from rewag_ros.core.train.dataset import VigorPairs
 from rewag_ros.core.train.loss import (
@@ -109,6 +109,34 @@ def test_train_resume_and_eval_pairs(tmp_path):
     assert m['queries'] == 6 and 0.0 <= m['r@1'] <= m['r@5'] <= 1.0
     assert m['trained_variant'] == 'rewag'
     assert (tmp_path / 'ev' / 'similarity_histogram.png').is_file()
+
+
+def test_fine_tune_starts_from_init_weights(tmp_path, capsys):
+    """--init-weights loads the file before epoch 1; a different model config is refused."""
+    make_vigor_fixture(tmp_path / 'data')
+    (tmp_path / 'cfg.yaml').write_text(TRAIN_YAML)
+    base = ['train', '--data', str(tmp_path / 'data'), '--config', str(tmp_path / 'cfg.yaml'),
+            '--no-progress']
+    assert rewag(base + ['--out', str(tmp_path / 'a')]) == 0
+    init = tmp_path / 'a' / 'model.safetensors'
+    assert rewag(base + ['--out', str(tmp_path / 'zero'), '--epochs', '0', '0',
+                         '--init-weights', str(init)]) == 0
+    assert load_model(tmp_path / 'zero' / 'model.safetensors').identity == \
+        load_model(init).identity
+    assert load_train_config(tmp_path / 'zero' / 'config.yaml').init_weights == str(init)
+    assert rewag(base + ['--out', str(tmp_path / 'ft'), '--init-weights', str(init)]) == 0
+    ft = load_model(tmp_path / 'ft' / 'model.safetensors')
+    assert ft.identity not in (load_model(init).identity,
+                               load_model(tmp_path / 'a' / 'model.safetensors').identity)
+    capsys.readouterr()
+    assert rewag(base + ['--out', str(tmp_path / 'bad'), '--variant', 'wag',
+                         '--init-weights', str(init)]) != 0
+    assert "different model config: variant: file 'rewag' vs run 'wag'" in \
+        capsys.readouterr().err
+    over = {'model': {'heads': 4}, 'init_weights': str(init)}
+    cfg = load_train_config(tmp_path / 'cfg.yaml', over)
+    with pytest.raises(ConfigError, match='heads'):
+        train_main(cfg, tmp_path / 'data', tmp_path / 'bad2', progress=False)
 
 
 def test_loader_reads_real_vigor_without_info_file(tmp_path):

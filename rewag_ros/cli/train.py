@@ -21,6 +21,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--seed', type=int, default=None, help='override seed')
     parser.add_argument('--epochs', type=int, nargs=2, default=None, metavar=('TRIPLET', 'TRI'),
                         help='override epochs_triplet and epochs_trinomial')
+    parser.add_argument('--init-weights', default=None,
+                        help='fine-tune: start from this weights file (same model config)')
     parser.add_argument('--cache-dir', default=None,
                         help='share decoded images between concurrent runs via this folder '
                              '(memory only; same result)')
@@ -42,6 +44,8 @@ def run(ns: argparse.Namespace) -> int:
         over['seed'] = ns.seed
     if ns.epochs:
         over['epochs_triplet'], over['epochs_trinomial'] = ns.epochs
+    if ns.init_weights:
+        over['init_weights'] = ns.init_weights
     cfg = load_train_config(ns.config, over)
     path = main(cfg, ns.data, ns.out, resume=ns.resume, progress=not ns.no_progress,
                 cache_dir=ns.cache_dir)

@@ -73,6 +73,7 @@ class TrainConfig:
     seed: int = 0
     threads: int = 0                  # torch intra-op threads per process (0 = default)
     device: str = 'auto'              # auto | cpu | cuda
+    init_weights: str = ''            # fine-tune: start from this weights file ('' = scratch)
 
     def __post_init__(self):
         if self.batch_size < 2:
@@ -128,6 +129,23 @@ def batch_loss(step: nn.Module, b: PairBatch, stage: str, cfg: LossConfig,
     loss = l_main + cfg.pose_weight * l_pose
     return loss, {'loss': float(loss.detach()), 'main': float(l_main.detach()),
                   'pose': float(l_pose.detach())}
+
+
+def init_from(model: RewagModel, mcfg: ModelConfig, path: str | Path) -> None:
+    """
+    Load the weights of ``path`` into ``model`` to fine-tune them (``init_weights``).
+
+    The file's model config must equal ``mcfg`` field by field (``pretrained`` aside: it only
+    says where a from-scratch backbone starts), else `ConfigError` names the fields.
+    """
+    fcfg, state, _ = read_weights(path)
+    mine, theirs = to_dict(mcfg), to_dict(fcfg)
+    diff = sorted(k for k in mine if k != 'pretrained' and mine[k] != theirs.get(k))
+    if diff:
+        raise ConfigError(f'init_weights {path} has a different model config: '
+                          + ', '.join(f'{k}: file {theirs.get(k)!r} vs run {mine[k]!r}'
+                                      for k in diff))
+    load_state(model, state, str(path))
 
 
 def _dist_info() -> tuple[int, int, int]:
@@ -219,6 +237,8 @@ def main(cfg: TrainConfig, data: str | Path | list, out: str | Path, resume: boo
     except DataError:
         val = train                      # no validation split: validate on (part of) train
     model = build_model(cfg.model, seed=cfg.seed).to(device)
+    if cfg.init_weights and not (resume and (ckpt / 'state.json').is_file()):
+        init_from(model, cfg.model, cfg.init_weights)
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     history: list[dict] = []
     start = 0
