@@ -18,7 +18,7 @@ frame:
   - 8.5417
 metres_per_pixel: 0.9375
 model:
-  identity: 5da94067780001df-0e2f3fbf6a2ccb0e
+  identity: 5da94067780001df-fcfd0c90e3f07283
   config_hash: 5da94067780001df
   variant: rewag
   backbone: tiny
@@ -48,11 +48,11 @@ build:
   cover: full
   show_progress: true
   workers: 1
-  seconds: 22.50533364399962
-  render_seconds: 22.347906880000664
-  embed_seconds: 0.1529820999930962
+  seconds: 36.41537894300018
+  render_seconds: 33.565021312999306
+  embed_seconds: 2.8396425419996376
   models_in_build: 1
-  tiles_per_second: 12.841400379640818
+  tiles_per_second: 7.936207404359636
   num_tiles: 289
   num_valid: 289
   bytes_embeddings: 73984
