@@ -121,13 +121,11 @@ def test_fine_tune_starts_from_init_weights(tmp_path, capsys):
     init = tmp_path / 'a' / 'model.safetensors'
     assert rewag(base + ['--out', str(tmp_path / 'zero'), '--epochs', '0', '0',
                          '--init-weights', str(init)]) == 0
-    assert load_model(tmp_path / 'zero' / 'model.safetensors').identity == \
-        load_model(init).identity
+    init_identity = load_model(init).identity
+    assert load_model(tmp_path / 'zero' / 'model.safetensors').identity == init_identity
     assert load_train_config(tmp_path / 'zero' / 'config.yaml').init_weights == str(init)
     assert rewag(base + ['--out', str(tmp_path / 'ft'), '--init-weights', str(init)]) == 0
-    ft = load_model(tmp_path / 'ft' / 'model.safetensors')
-    assert ft.identity not in (load_model(init).identity,
-                               load_model(tmp_path / 'a' / 'model.safetensors').identity)
+    assert load_model(tmp_path / 'ft' / 'model.safetensors').identity != init_identity
     capsys.readouterr()
     assert rewag(base + ['--out', str(tmp_path / 'bad'), '--variant', 'wag',
                          '--init-weights', str(init)]) != 0

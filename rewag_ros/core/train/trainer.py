@@ -236,13 +236,14 @@ def main(cfg: TrainConfig, data: str | Path | list, out: str | Path, resume: boo
                          cfg.max_val_pairs, progress=show, all_tiles=True, cache_dir=cache_dir)
     except DataError:
         val = train                      # no validation split: validate on (part of) train
+    resuming = resume and (ckpt / 'state.json').is_file()
     model = build_model(cfg.model, seed=cfg.seed).to(device)
-    if cfg.init_weights and not (resume and (ckpt / 'state.json').is_file()):
+    if cfg.init_weights and not resuming:
         init_from(model, cfg.model, cfg.init_weights)
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     history: list[dict] = []
     start = 0
-    if resume and (ckpt / 'state.json').is_file():
+    if resuming:
         mcfg, state, _ = read_weights(ckpt / 'model.safetensors')
         if to_dict(mcfg) != to_dict(cfg.model):
             raise ConfigError(f'--resume: {ckpt} was trained with a different model config')
