@@ -96,6 +96,9 @@ geolocalizer:
       # > 0: with init_on_drivable, start particles only on roads running within this angle of the
       #   compass heading (deg)
       init_heading_tolerance_deg: 0.0
+      # initial, re-initialised and injected particles: 'random' (i.i.d.) or 'sobol' (scrambled
+      #   Sobol, quasi-random: even coverage, same distribution)
+      init_sampler: random
       # converged when the RMS spread is below this (m); unset: the tile size (empty/NaN: unset)
       converged_spread_m: .nan
       # random seed of the filter (same seed -> same particles)

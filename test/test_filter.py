@@ -115,6 +115,33 @@ def test_support_restricts_init_and_injection_and_falls_back_counted():
     assert moved.sum() > 1000 and band(inj.xy[moved]).all()   # injected only inside the band
 
 
+def test_sobol_start_same_distribution_with_fewer_holes():
+    from scipy.spatial import cKDTree
+
+    def band(xy):
+        return (xy[:, 1] >= 900.0) & (xy[:, 1] < 1100.0)
+    query = np.random.default_rng(0).uniform([1000.0, 900.0], [2000.0, 1100.0], (4000, 2))
+    gap = {}
+    for sampler in ('random', 'sobol'):
+        pf = ParticleFilter(BOUNDS, 20000, seed=3, support=band, init_sampler=sampler)
+        assert band(pf.xy).all() and pf.init_shortfall == 0
+        pf.initialize_gaussian([1500.0, 1000.0], np.eye(2) * 300.0 ** 2)
+        assert band(pf.xy).all() and np.all(pf.log_w == pf.log_w[0])
+        # the same truncated Gaussian as the i.i.d. draw (see the support test)
+        assert pf.xy[:, 0].std() == pytest.approx(300.0, rel=0.03)
+        assert pf.xy[:, 1].std() == pytest.approx(56.3, rel=0.03)
+        assert pf.xy[:, 0].mean() == pytest.approx(1500.0, abs=5.0)
+        gap[sampler] = cKDTree(pf.xy).query(query)[0]   # distance to the nearest particle
+    # measured: mean 1.80 -> 1.52 m, 99th percentile 4.99 -> 3.67 m
+    assert gap['sobol'].mean() < 0.9 * gap['random'].mean()
+    assert np.percentile(gap['sobol'], 99) < 0.85 * np.percentile(gap['random'], 99)
+    a, b, c = (ParticleFilter(BOUNDS, 500, seed=s, init_sampler='sobol').xy for s in (5, 5, 6))
+    np.testing.assert_array_equal(a, b)
+    assert not np.array_equal(a, c)
+    with pytest.raises(ConfigError, match="valid: \\['random', 'sobol'\\]"):
+        ParticleFilter(BOUNDS, 10, init_sampler='halton')
+
+
 def test_same_seed_same_particles():
     def run(seed):
         pf = ParticleFilter(BOUNDS, 2000, seed=seed)

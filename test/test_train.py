@@ -103,6 +103,10 @@ def test_train_resume_and_eval_pairs(tmp_path):
     a = load_model(run / 'model.safetensors')
     b = load_model(tmp_path / 'part' / 'model.safetensors')
     assert a.identity == b.identity
+    other = load_train_config(tmp_path / 'cfg.yaml', {'model': {'heads': 4}})
+    with pytest.raises(ConfigError, match=r"--resume: .* different model config: heads: file "
+                                          r"\d+ vs run 4"):
+        train_main(other, tmp_path / 'data', tmp_path / 'part', resume=True, progress=False)
     assert rewag(['eval-pairs', '--weights', str(run / 'model.safetensors'), '--data',
                   str(tmp_path / 'data'), '--out', str(tmp_path / 'ev')]) == 0
     m = json.loads((tmp_path / 'ev' / 'metrics.json').read_text())

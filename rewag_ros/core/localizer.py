@@ -32,7 +32,7 @@ import numpy as np
 from rewag_ros.core.errors import ConfigError, LocalizationError, ShapeError
 from rewag_ros.core.measurement import GaussianMeasurementModel
 from rewag_ros.core.motion import MotionModel, OdometryAccumulator
-from rewag_ros.core.particle_filter import Estimate, ParticleFilter
+from rewag_ros.core.particle_filter import INIT_SAMPLERS, Estimate, ParticleFilter
 
 INIT_MODES = ('uniform', 'gaussian', 'pose')
 MEASUREMENT_TILES = (1, 4)
@@ -64,6 +64,7 @@ class LocalizerConfig:
     drivable_penalty: float = 0.0            # nats lost per update off the DB's drivable area
     init_on_drivable: bool = False           # draw initial/injected particles on roads only
     init_heading_tolerance_deg: float = 0.0  # > 0: only on roads within this of the compass
+    init_sampler: str = 'random'             # random (i.i.d.) | sobol (quasi-random, even cover)
     converged_spread_m: float | None = None  # default: the DB tile size
     seed: int = 0
     variant: str = 'auto'                    # must match the model's variant ('auto': any)
@@ -90,6 +91,9 @@ class LocalizerConfig:
         if self.init_heading_tolerance_deg > 0 and not self.init_on_drivable:
             raise ConfigError('init_heading_tolerance_deg > 0 restricts where particles start on '
                               'the roads; it needs init_on_drivable: true')
+        if self.init_sampler not in INIT_SAMPLERS:
+            raise ConfigError(f'init_sampler {self.init_sampler!r} unknown; valid: '
+                              f'{list(INIT_SAMPLERS)}')
         if self.measurement_tiles not in MEASUREMENT_TILES:
             raise ConfigError(f'measurement_tiles must be one of {list(MEASUREMENT_TILES)}, '
                               f'got {self.measurement_tiles}')
@@ -127,6 +131,7 @@ class Localizer:
             resample_threshold=cfg.resample_threshold, resampler=cfg.resampler,
             alpha_slow=cfg.alpha_slow, alpha_fast=cfg.alpha_fast, roughening_m=cfg.roughening_m,
             converged_spread_m=cfg.converged_spread_m or db.tile_size_m,
+            init_sampler=cfg.init_sampler,
             support=self.start_support if cfg.init_on_drivable else None, seed=cfg.seed)
         self._half = db.tile_size_m / 2.0
         self.n_updates = 0

@@ -31,10 +31,19 @@ particle density where the robot can actually be, at no cost per update. It chan
 If the restricted distribution is nearly empty (an initial pose off every road), the draws
 that could not be placed after ``SUPPORT_ROUNDS`` rounds come from the unrestricted
 distribution and are counted in ``init_shortfall`` (never silently dropped).
+
+Initial sampler (``init_sampler``, `INIT_SAMPLERS`): ``random`` draws the initial, re-initialised
+and injected points i.i.d. from the generator; ``sobol`` maps a scrambled Sobol sequence (seeded
+from the filter's generator, so runs stay deterministic) through the Gaussian's inverse CDF or the
+bounds. A low-discrepancy set leaves no holes or clumps, so the particle nearest any given point
+(the truth) is closer for the same N; the rejection rounds continue the same sequence, so the
+points kept on the support stay evenly spread there. The weights are unchanged (equal): it is the
+same distribution, sampled with less variance (randomised quasi-Monte Carlo).
 """
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -46,6 +55,7 @@ from rewag_ros.core.frames import wrap_angle
 from rewag_ros.core.motion import MotionModel
 
 SUPPORT_ROUNDS = 64   # rejection-sampling rounds before falling back to the unrestricted draw
+INIT_SAMPLERS = ('random', 'sobol')
 
 
 @dataclass(frozen=True)
@@ -90,6 +100,7 @@ class ParticleFilter:
                  alpha_slow: float = 0.0, alpha_fast: float = 0.0,
                  roughening_m: float = 0.0,
                  converged_spread_m: float = 60.0,
+                 init_sampler: str = 'random',
                  support: Callable[[np.ndarray], np.ndarray] | None = None,
                  seed: int | np.random.Generator = 0):
         if n_particles < 1:
@@ -102,6 +113,10 @@ class ParticleFilter:
         if roughening_m < 0:
             raise ConfigError(f'roughening_m must be >= 0, got {roughening_m}')
         check_registry(resampling.RESAMPLERS, resampler, 'resampler')
+        if init_sampler not in INIT_SAMPLERS:
+            raise ConfigError(f'init_sampler {init_sampler!r} unknown; valid: '
+                              f'{list(INIT_SAMPLERS)}')
+        self.init_sampler = init_sampler
         self.bounds = _check_bounds(bounds)
         self.n = int(n_particles)
         self.motion = motion or MotionModel()
@@ -130,6 +145,23 @@ class ParticleFilter:
         self.log_w = np.full(self.n, -np.log(self.n))
         self.w_slow = self.w_fast = 0.0
 
+    def _source(self, transform: Callable[[np.ndarray], np.ndarray],
+                rng_draw: Callable[[int], np.ndarray]) -> Callable[[int], np.ndarray]:
+        """``m`` -> ``(m, 2)`` points: ``rng_draw`` (random), or Sobol mapped by ``transform``."""
+        if self.init_sampler == 'random':
+            return rng_draw
+        from scipy.stats import qmc
+        sobol = qmc.Sobol(d=2, scramble=True, seed=self.rng)
+
+        def draw(m):
+            with warnings.catch_warnings():
+                # Balance is exact only for power-of-two prefixes; the rejection rounds need
+                # arbitrary counts, and any prefix of the sequence is still low-discrepancy.
+                warnings.simplefilter('ignore', UserWarning)
+                u = sobol.random(m)
+            return transform(np.clip(u, 1e-12, 1.0 - 1e-12))
+        return draw
+
     def _draw(self, draw: Callable[[int], np.ndarray], k: int,
               restrict: bool = True) -> np.ndarray:
         """``k`` points ``(k, 2)`` from ``draw``, restricted to the support when there is one."""
@@ -151,10 +183,11 @@ class ParticleFilter:
     def _uniform_xy(self, k: int) -> np.ndarray:
         xmin, ymin, xmax, ymax = self.bounds
 
-        def draw(m):
+        def rng_draw(m):
             return np.column_stack([self.rng.uniform(xmin, xmax, m),
                                     self.rng.uniform(ymin, ymax, m)])
-        return self._draw(draw, k)
+        lo, span = np.array([xmin, ymin]), np.array([xmax - xmin, ymax - ymin])
+        return self._draw(self._source(lambda u: lo + u * span, rng_draw), k)
 
     def initialize_uniform(self, yaw: float = 0.0) -> None:
         """Spread the particles uniformly over the bounds, equal weights."""
@@ -175,8 +208,10 @@ class ParticleFilter:
         if evals.min() < -1e-9 * max(1.0, evals.max()):
             raise GeometryError(f'covariance is not positive semi-definite: eigenvalues {evals}')
         root = evecs * np.sqrt(np.clip(evals, 0.0, None))
-        self.xy = self._draw(lambda m: mean_xy + self.rng.standard_normal((m, 2)) @ root.T,
-                             self.n, restrict)
+        from scipy.special import ndtri
+        source = self._source(lambda u: mean_xy + ndtri(u) @ root.T,
+                              lambda m: mean_xy + self.rng.standard_normal((m, 2)) @ root.T)
+        self.xy = self._draw(source, self.n, restrict)
         self.yaw = np.full(self.n, float(yaw))
         self._reset_weights()
 

@@ -125,6 +125,9 @@ LOCALIZER_DOCS: dict[str, tuple[str, tuple | None]] = {
     'init_heading_tolerance_deg': (('> 0: with init_on_drivable, start particles only on roads '
                                     'running within this angle of the compass heading (deg)'),
                                    (0.0, 90.0)),
+    'init_sampler': (("initial, re-initialised and injected particles: 'random' (i.i.d.) or "
+                      "'sobol' (scrambled Sobol, quasi-random: even coverage, same "
+                      "distribution)"), None),
     'dist_noise_frac': ('odometry translation noise as a fraction of distance', (0.0, 1.0)),
     'heading_noise_frac': ('heading noise per update as a fraction of a full turn',
                            (0.0, 1.0)),

@@ -131,6 +131,13 @@ def batch_loss(step: nn.Module, b: PairBatch, stage: str, cfg: LossConfig,
                   'pose': float(l_pose.detach())}
 
 
+def config_diff(mcfg: ModelConfig, fcfg: ModelConfig, ignore: tuple[str, ...] = ()) -> str:
+    """``'field: file X vs run Y, ...'`` for the fields where ``fcfg`` differs ('' if none)."""
+    mine, theirs = to_dict(mcfg), to_dict(fcfg)
+    return ', '.join(f'{k}: file {theirs.get(k)!r} vs run {mine[k]!r}' for k in sorted(mine)
+                     if k not in ignore and mine[k] != theirs.get(k))
+
+
 def init_from(model: RewagModel, mcfg: ModelConfig, path: str | Path) -> None:
     """
     Load the weights of ``path`` into ``model`` to fine-tune them (``init_weights``).
@@ -139,12 +146,9 @@ def init_from(model: RewagModel, mcfg: ModelConfig, path: str | Path) -> None:
     says where a from-scratch backbone starts), else `ConfigError` names the fields.
     """
     fcfg, state, _ = read_weights(path)
-    mine, theirs = to_dict(mcfg), to_dict(fcfg)
-    diff = sorted(k for k in mine if k != 'pretrained' and mine[k] != theirs.get(k))
+    diff = config_diff(mcfg, fcfg, ignore=('pretrained',))
     if diff:
-        raise ConfigError(f'init_weights {path} has a different model config: '
-                          + ', '.join(f'{k}: file {theirs.get(k)!r} vs run {mine[k]!r}'
-                                      for k in diff))
+        raise ConfigError(f'init_weights {path} has a different model config: {diff}')
     load_state(model, state, str(path))
 
 
@@ -245,8 +249,10 @@ def main(cfg: TrainConfig, data: str | Path | list, out: str | Path, resume: boo
     start = 0
     if resuming:
         mcfg, state, _ = read_weights(ckpt / 'model.safetensors')
-        if to_dict(mcfg) != to_dict(cfg.model):
-            raise ConfigError(f'--resume: {ckpt} was trained with a different model config')
+        diff = config_diff(cfg.model, mcfg)
+        if diff:
+            raise ConfigError(f'--resume: {ckpt} was trained with a different model config: '
+                              f'{diff}; resume with the same model settings or start a new run')
         load_state(model, state, str(ckpt))
         _load_optimizer(opt, ckpt / 'optim.safetensors')
         st = json.loads((ckpt / 'state.json').read_text())
