@@ -135,11 +135,14 @@ def test_drivable_prior_from_the_world_roads(scene, tmp_path, capsys):
     pose = read_drive(root / 'bag', load_images=False).gt_pose
     along = [m.contains(p[None, :2], p[2], np.radians(22.5))[0] for p in pose]
     assert np.mean(along) > 0.95, np.mean(along)
-    shipped = Path(__file__).resolve().parents[1] / 'config' / 'road_start.yaml'
-    out = tmp_path / 'road_start'
-    assert rewag(['eval', '--db', str(db), '--weights', str(weights), '--bag', str(root / 'bag'),
-                  '--particles', '2000', '--init-offset-m', '100', '--init-std-m', '80',
-                  '--seed', '3', '--no-plots', '--config', str(shipped), '--out', str(out)]) == 0
-    used = (out / 'eval_config.yaml').read_text()
-    assert 'init_on_drivable: true' in used and 'init_heading_tolerance_deg: 22.5' in used
-    assert json.loads((out / 'metrics.json').read_text())['steps'] > 0
+    for name in ('road_start', 'road_prior'):   # both shipped city settings run
+        shipped = Path(__file__).resolve().parents[1] / 'config' / f'{name}.yaml'
+        out = tmp_path / name
+        assert rewag(['eval', '--db', str(db), '--weights', str(weights), '--bag',
+                      str(root / 'bag'), '--particles', '2000', '--init-offset-m', '100',
+                      '--init-std-m', '80', '--seed', '3', '--no-plots', '--config',
+                      str(shipped), '--out', str(out)]) == 0
+        used = (out / 'eval_config.yaml').read_text()
+        assert 'init_on_drivable: true' in used and 'init_heading_tolerance_deg: 22.5' in used
+        assert 'init_sampler: sobol' in used
+        assert json.loads((out / 'metrics.json').read_text())['steps'] > 0
