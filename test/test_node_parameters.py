@@ -137,3 +137,25 @@ def test_shipped_yaml_lists_every_parameter():
     rendered = yaml.safe_load(render_params_yaml(geolocalizer_specs(loc_cls)))
     assert yaml.safe_dump(data) == yaml.safe_dump(rendered), \
         'config/geolocalizer.yaml is stale: run python -m rewag_ros.nodes.parameters'
+
+
+def test_demo_passes_a_city_config_to_the_node_as_parameters(tmp_path):
+    """`rewag demo --config` turns a localizer: YAML into declared localizer.* parameters."""
+    from rewag_ros.nodes.demo import localizer_overrides
+    from rewag_ros.nodes.parameters import geolocalizer_specs, localizer_config_class
+    got = localizer_overrides(str(REPO / 'config' / 'road_prior.yaml'))
+    assert got == {'localizer.init_on_drivable': True,
+                   'localizer.init_heading_tolerance_deg': 22.5,
+                   'localizer.init_sampler': 'sobol', 'localizer.measurement_sigma': 0.2,
+                   'localizer.drivable_penalty': 1.0}
+    declared = {s.name for s in geolocalizer_specs(localizer_config_class())}
+    assert set(got) <= declared
+    assert localizer_overrides('') == {}
+    other = tmp_path / 'other.yaml'
+    other.write_text('init_offset_m: 600.0\nlocalizer:\n  seed: 3\n')
+    with pytest.raises(ConfigError, match=r"only the localizer: section.*'init_offset_m'"):
+        localizer_overrides(str(other))
+    typo = tmp_path / 'typo.yaml'
+    typo.write_text('localizer:\n  init_samplr: sobol\n')
+    with pytest.raises(ConfigError, match='init_samplr'):
+        localizer_overrides(str(typo))

@@ -19,6 +19,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--init-std-m', type=float, default=-1.0,
                         help='Gaussian init around the true start with this std '
                              '(default < 0: uniform over the whole map)')
+    parser.add_argument('--init-offset-m', type=float, default=0.0,
+                        help='with --init-std-m: the Gaussian mean this far from the true start, '
+                             'in a direction drawn from the filter seed (as rewag eval)')
+    parser.add_argument('--config', default='',
+                        help='YAML with a localizer: section (e.g. config/road_prior.yaml) '
+                             'passed to the node as localizer.* parameters')
+    parser.add_argument('--filter-seed', type=int, default=0, help='localizer.seed')
     parser.add_argument('--drive-seed', type=int, default=9001)
     parser.add_argument('--measurement-sigma', type=float, default=0.0,
                         help='> 0: override localizer.measurement_sigma')
@@ -34,7 +41,8 @@ def run(ns: argparse.Namespace) -> int:
     cfg = from_dict(DemoConfig, {'weights': ns.weights, 'drive_length_m': ns.length_m,
                                  'particles': ns.particles, 'rate': ns.rate,
                                  'init_std_m': ns.init_std_m, 'drive_seed': ns.drive_seed,
-                                 'data_dir': ns.data_dir,
+                                 'data_dir': ns.data_dir, 'init_offset_m': ns.init_offset_m,
+                                 'localizer_config': ns.config, 'filter_seed': ns.filter_seed,
                                  'measurement_sigma': ns.measurement_sigma})
     main(cfg, ns.out)
     return 0

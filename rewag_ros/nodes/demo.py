@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from rewag_ros.core.config import dump_config
-from rewag_ros.core.errors import DatabaseError, ModelError, RewagError
+from rewag_ros.core.errors import ConfigError, DatabaseError, ModelError, RewagError
 from rewag_ros.core.paths import default_paths
 
 
@@ -45,6 +45,8 @@ class DemoConfig:
     drive_length_m: float = 1000.0
     particles: int = 30000
     init_std_m: float = -1.0          # < 0: uniform over the whole DB (global localization)
+    init_offset_m: float = 0.0        # Gaussian mean this far from the true start (as rewag eval)
+    localizer_config: str = ''        # YAML with a `localizer:` section (config/road_prior.yaml)
     rate: float = 1.0                 # bag playback speed
     filter_seed: int = 0
     measurement_sigma: float = 0.0    # > 0: override localizer.measurement_sigma
@@ -98,6 +100,27 @@ def prepare(cfg: DemoConfig, out: Path) -> tuple[Path, Path, Path]:
     return weights, db_dir, drive
 
 
+def localizer_overrides(path: str) -> dict:
+    """
+    ``{'localizer.<field>': value}`` for the fields a ``localizer:`` YAML sets (empty path: {}).
+
+    The file is read as `rewag eval --config` reads it (unknown keys are refused), so the node
+    runs the same setting as the offline evaluation.
+    """
+    if not path:
+        return {}
+    from rewag_ros.core.config import load_config, to_dict
+    from rewag_ros.core.evaluation import EvalConfig
+    from rewag_ros.core.localizer import LocalizerConfig
+    loaded = to_dict(load_config(EvalConfig, path))
+    other = [k for k, v in loaded.items() if k != 'localizer' and v != to_dict(EvalConfig())[k]]
+    if other:
+        raise ConfigError(f'{path}: the demo passes only the localizer: section to the node; '
+                          f'it also sets {other} (use the demo\'s own options for those)')
+    chosen, default = loaded['localizer'], to_dict(LocalizerConfig())
+    return {f'localizer.{k}': v for k, v in chosen.items() if v != default[k]}
+
+
 def _spawn(cmd: list[str], env: dict, log: Path) -> tuple[subprocess.Popen, object]:
     fh = open(log, 'w')  # noqa: SIM115 - closed by the caller
     return subprocess.Popen(cmd, env=env, stdout=fh, stderr=subprocess.STDOUT), fh
@@ -134,13 +157,15 @@ def run_live(cfg: DemoConfig, weights: Path, db_dir: Path, drive: Path, out: Pat
     from rewag_ros.sim.bag_reader import read_drive
 
     bag = read_drive(drive, load_images=False)
-    overrides = {'weights_path': str(weights), 'db_path': str(db_dir),
-                 'localizer.particles': cfg.particles, 'localizer.seed': cfg.filter_seed,
-                 'heading_source': 'compass', 'diagnostics_period_s': 1.0}
+    overrides = localizer_overrides(cfg.localizer_config)
+    overrides.update({'weights_path': str(weights), 'db_path': str(db_dir),
+                      'localizer.particles': cfg.particles, 'localizer.seed': cfg.filter_seed,
+                      'heading_source': 'compass', 'diagnostics_period_s': 1.0})
     if cfg.measurement_sigma > 0:
         overrides['localizer.measurement_sigma'] = float(cfg.measurement_sigma)
     if cfg.init_std_m >= 0:
-        start = bag.gt_pose[0, :2]
+        from rewag_ros.core.evaluation import init_mean
+        start = init_mean(bag.gt_pose[0, :2], cfg.init_offset_m, cfg.filter_seed)
         overrides.update({'localizer.init_mode': 'gaussian',
                           'localizer.init_mean': [float(v) for v in start],
                           'localizer.init_std_m': float(cfg.init_std_m)})
