@@ -151,7 +151,7 @@ class ParticleFilter:
         if self.init_sampler == 'random':
             return rng_draw
         from scipy.stats import qmc
-        sobol = qmc.Sobol(d=2, scramble=True, seed=self.rng)
+        sobol = qmc.Sobol(d=2, scramble=True, rng=self.rng)
 
         def draw(m):
             with warnings.catch_warnings():
