@@ -32,7 +32,7 @@ import numpy as np
 from rewag_ros.core.errors import ConfigError, LocalizationError, ShapeError
 from rewag_ros.core.measurement import GaussianMeasurementModel
 from rewag_ros.core.motion import MotionModel, OdometryAccumulator
-from rewag_ros.core.particle_filter import INIT_SAMPLERS, Estimate, ParticleFilter
+from rewag_ros.core.particle_filter import Estimate, ParticleFilter, check_init_sampler
 
 INIT_MODES = ('uniform', 'gaussian', 'pose')
 MEASUREMENT_TILES = (1, 4)
@@ -91,9 +91,7 @@ class LocalizerConfig:
         if self.init_heading_tolerance_deg > 0 and not self.init_on_drivable:
             raise ConfigError('init_heading_tolerance_deg > 0 restricts where particles start on '
                               'the roads; it needs init_on_drivable: true')
-        if self.init_sampler not in INIT_SAMPLERS:
-            raise ConfigError(f'init_sampler {self.init_sampler!r} unknown; valid: '
-                              f'{list(INIT_SAMPLERS)}')
+        check_init_sampler(self.init_sampler)   # early: the node validates parameters with it
         if self.measurement_tiles not in MEASUREMENT_TILES:
             raise ConfigError(f'measurement_tiles must be one of {list(MEASUREMENT_TILES)}, '
                               f'got {self.measurement_tiles}')

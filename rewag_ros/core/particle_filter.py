@@ -58,6 +58,13 @@ SUPPORT_ROUNDS = 64   # rejection-sampling rounds before falling back to the unr
 INIT_SAMPLERS = ('random', 'sobol')
 
 
+def check_init_sampler(name: str) -> str:
+    """Return ``name`` if it is one of `INIT_SAMPLERS`, else raise `ConfigError` listing them."""
+    if name not in INIT_SAMPLERS:
+        raise ConfigError(f'init_sampler {name!r} unknown; valid: {list(INIT_SAMPLERS)}')
+    return name
+
+
 @dataclass(frozen=True)
 class Estimate:
     """Filter summary: weighted mean ``(2,)``, covariance ``(2, 2)``, circular mean yaw, spread."""
@@ -113,10 +120,7 @@ class ParticleFilter:
         if roughening_m < 0:
             raise ConfigError(f'roughening_m must be >= 0, got {roughening_m}')
         check_registry(resampling.RESAMPLERS, resampler, 'resampler')
-        if init_sampler not in INIT_SAMPLERS:
-            raise ConfigError(f'init_sampler {init_sampler!r} unknown; valid: '
-                              f'{list(INIT_SAMPLERS)}')
-        self.init_sampler = init_sampler
+        self.init_sampler = check_init_sampler(init_sampler)
         self.bounds = _check_bounds(bounds)
         self.n = int(n_particles)
         self.motion = motion or MotionModel()

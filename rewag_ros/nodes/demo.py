@@ -111,14 +111,13 @@ def localizer_overrides(path: str) -> dict:
         return {}
     from rewag_ros.core.config import load_config, to_dict
     from rewag_ros.core.evaluation import EvalConfig
-    from rewag_ros.core.localizer import LocalizerConfig
-    loaded = to_dict(load_config(EvalConfig, path))
-    other = [k for k, v in loaded.items() if k != 'localizer' and v != to_dict(EvalConfig())[k]]
+    loaded, eval_default = to_dict(load_config(EvalConfig, path)), to_dict(EvalConfig())
+    other = [k for k, v in loaded.items() if k != 'localizer' and v != eval_default[k]]
     if other:
         raise ConfigError(f'{path}: the demo passes only the localizer: section to the node; '
                           f'it also sets {other} (use the demo\'s own options for those)')
-    chosen, default = loaded['localizer'], to_dict(LocalizerConfig())
-    return {f'localizer.{k}': v for k, v in chosen.items() if v != default[k]}
+    return {f'localizer.{k}': v for k, v in loaded['localizer'].items()
+            if v != eval_default['localizer'][k]}
 
 
 def _spawn(cmd: list[str], env: dict, log: Path) -> tuple[subprocess.Popen, object]:
