@@ -129,7 +129,8 @@ def test_drivable_prior_from_the_world_roads(scene, tmp_path, capsys):
     assert rewag(['eval', '--db', str(root / 'db'), '--weights', str(weights), '--bag',
                   str(root / 'bag'), '--no-plots', '--config', str(cfg), '--out',
                   str(tmp_path / 'refused')]) != 0
-    assert 'rewag db drivable --world WORLD --db DB' in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert 'rewag db drivable (--osm FILE.osm.pbf | --world WORLD) --db DB' in err
     # The shipped road-start config: the truth always lies on a road running along its heading
     # (so the restricted start never excludes it), and eval runs with it.
     pose = read_drive(root / 'bag', load_images=False).gt_pose

@@ -32,7 +32,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     b.add_argument('--workers', type=int, default=None,
                    help='processes rendering satellite blocks in parallel (default: config, 1)')
     d = sub.add_parser('drivable', help='add a drivable-area map (road prior) to database(s)')
-    d.add_argument('--world', type=Path, required=True, help='simulator world (its road graph)')
+    roads = d.add_mutually_exclusive_group(required=True)
+    roads.add_argument('--world', type=Path, help='simulator world (its road graph)')
+    roads.add_argument('--osm', type=Path,
+                       help='OpenStreetMap .osm.pbf extract covering the DB (its driving roads, '
+                            'placed with the DB\'s geodetic origin)')
     d.add_argument('--db', type=Path, nargs='+', required=True, help='database folder(s)')
     d.add_argument('--config', type=Path, help='YAML with DrivableConfig overrides')
     i = sub.add_parser('info', help='print a database\'s metadata summary')
@@ -43,14 +47,21 @@ def run(ns: argparse.Namespace) -> int:
     """Dispatch ``build`` / ``drivable`` / ``info``."""
     from rewag_ros.core import drivable, tile_db, tile_db_build
     from rewag_ros.core.config import load_config, replace
+    from rewag_ros.core.errors import DatabaseError
     if ns.db_command == 'drivable':
         dcfg = load_config(drivable.DrivableConfig, ns.config)
         maps: dict = {}              # DBs of one world share bounds: rasterise once per extent
         for path in ns.db:
-            bounds = tile_db.TileDatabase.open(path).bounds
-            if bounds not in maps:
-                maps[bounds] = drivable.from_world(ns.world, bounds, dcfg)
-            m, source = maps[bounds]
+            db = tile_db.TileDatabase.open(path)
+            key = (db.bounds, db.geo_origin)
+            if key not in maps and ns.world is not None:
+                maps[key] = drivable.from_world(ns.world, db.bounds, dcfg)
+            elif key not in maps:
+                if db.geo_origin is None:
+                    raise DatabaseError(f'{path}: the DB has no geodetic origin, so OSM roads '
+                                        f'cannot be placed in it; use --world')
+                maps[key] = drivable.from_osm(ns.osm, db.geo_origin, db.bounds, dcfg)
+            m, source = maps[key]
             out = m.save(path, dcfg, source)
             print(f'wrote {out}: {m.mask.shape[1]}x{m.mask.shape[0]} cells of {m.mpp} m, '
                   f'{100 * m.fraction:.1f} % drivable')

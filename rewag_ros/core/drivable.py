@@ -6,7 +6,8 @@ carriageway, widened by a margin for odometry drift and mapping error) that the 
 as a prior: particles can start on it only (``init_on_drivable``), and a particle off it can
 lose ``drivable_penalty`` nats of log-weight per update (`rewag_ros.core.localizer`). It is not
 part of ReWAG; it is the map prior robotics teams add when a road map (OpenStreetMap, or the
-simulator's road graph) is at hand.
+simulator's road graph) is at hand: `from_osm` reads any ``.osm.pbf`` extract into the tile DB's
+map frame (a real GeoTIFF deployment), `from_world` a simulator world's road graph.
 
 Layout: ``mask[iy, ix]`` covers ``x in [xmin + ix mpp, xmin + (ix + 1) mpp)`` and the same for
 ``y`` from ``ymin`` (row 0 is the *south* edge: array rows follow the map frame's +y, not an
@@ -35,8 +36,9 @@ from rewag_ros.core.errors import ConfigError, DatabaseError, RewagError, ShapeE
 DIRECTION_BINS = 8           # road-direction bins over [0, 180) degrees: 22.5 degrees each
 FILE_NAME = 'drivable.npz'
 CONFIG_NAME = 'drivable.yaml'
-__all__ = ['CONFIG_NAME', 'DIRECTION_BINS', 'FILE_NAME', 'DrivableConfig', 'DrivableMap',
-           'from_segments', 'from_world']
+OSM_LANE_WIDTH_M = 3.0       # carriageway width per lane when a way has no width tag
+__all__ = ['CONFIG_NAME', 'DIRECTION_BINS', 'FILE_NAME', 'OSM_LANE_WIDTH_M', 'DrivableConfig',
+           'DrivableMap', 'from_osm', 'from_segments', 'from_world']
 
 
 @dataclass(frozen=True)
@@ -222,3 +224,97 @@ def from_world(world_dir: str | Path, bounds: tuple[float, float, float, float] 
     m = from_segments(a, b, 0.5 * net.edge_width_m, bounds or world_bounds, cfg)
     return m, {'type': 'world', 'path': str(world_dir.resolve()),
                'road_edges': int(net.num_edges)}
+
+
+def _metres(value) -> float:
+    """An OSM ``width`` / ``lanes`` tag as a positive number, else NaN (``'7 m'`` -> 7)."""
+    try:
+        v = float(str(value).strip().split()[0].replace(',', '.'))
+    except (IndexError, ValueError):
+        return float('nan')
+    return v if np.isfinite(v) and v > 0 else float('nan')
+
+
+def osm_road_width_m(highway, width=None, lanes=None, oneway=None) -> float:
+    """
+    Carriageway width of one OSM way: its ``width`` tag, else ``lanes`` x `OSM_LANE_WIDTH_M`,
+    else the simulator's width for the highway class, halved on a one-way way (OSM draws a
+    dual carriageway as two one-way ways).
+    """
+    # lazy: the class table lives with the simulator's OSM import
+    from rewag_ros.sim.osm import HIGHWAY_CLASS
+    from rewag_ros.sim.roads import CLASS_WIDTH_M
+    w = _metres(width)
+    if np.isfinite(w):
+        return w
+    n = _metres(lanes)
+    if np.isfinite(n):
+        return n * OSM_LANE_WIDTH_M
+    base = CLASS_WIDTH_M[HIGHWAY_CLASS.get(str(highway).replace('_link', ''), 4)]
+    return float(base) * (0.5 if str(oneway) in ('yes', 'true', '1', '-1') else 1.0)
+
+
+def from_osm(pbf: str | Path, geo_origin: tuple[float, float],
+             bounds: tuple[float, float, float, float],
+             cfg: DrivableConfig = DrivableConfig()) -> tuple[DrivableMap, dict]:
+    """
+    Drivable map of the OSM ``highway`` ways a car may use (pyrosm's ``driving`` network).
+
+    ``geo_origin (lat0, lon0)`` and ``bounds`` are the tile DB's map frame (ENU metres at the
+    origin: the frame `rewag_ros.core.imagery` reprojects a GeoTIFF into), so the raster lines up
+    with the tiles. Only ways within ``bounds`` (plus a 100 m border) are read. Widths:
+    `osm_road_width_m`; the margin of ``cfg`` is added as for a simulator world.
+    """
+    import warnings
+
+    from rewag_ros.core.geodesy import LocalTangentPlane
+    try:
+        import pyrosm
+    except ImportError as exc:     # pragma: no cover - a dependency of the package
+        raise DatabaseError(f'reading OpenStreetMap needs pyrosm ({exc})') from exc
+    pbf = Path(pbf)
+    if not pbf.is_file():
+        raise DatabaseError(f'OSM file {pbf} does not exist; give an .osm.pbf extract that '
+                            f'covers the tile DB (e.g. from download.geofabrik.de)')
+    xmin, ymin, xmax, ymax = (float(v) for v in bounds)
+    ltp = LocalTangentPlane(float(geo_origin[0]), float(geo_origin[1]))
+    border = 100.0                     # ways that start just outside still cross the area
+    t = np.linspace(0.0, 1.0, 21)      # densified edges: the frame is not aligned with lat/lon
+    ex = np.concatenate([xmin + (xmax - xmin) * t, np.full(21, xmax), xmax - (xmax - xmin) * t,
+                         np.full(21, xmin)]) + np.repeat([0.0, border, 0.0, -border], 21)
+    ey = np.concatenate([np.full(21, ymin), ymin + (ymax - ymin) * t, np.full(21, ymax),
+                         ymax - (ymax - ymin) * t]) + np.repeat([-border, 0.0, border, 0.0], 21)
+    lat, lon, _ = ltp.to_geodetic(ex, ey)
+    bbox = [float(lon.min()), float(lat.min()), float(lon.max()), float(lat.max())]
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter('ignore')   # pyrosm's pandas/shapely deprecation chatter
+            roads = pyrosm.OSM(str(pbf), bounding_box=bbox).get_network(network_type='driving')
+    except Exception as exc:     # pyrosm's parser raises bare errors on a corrupt file
+        raise DatabaseError(f'{pbf}: not a readable OSM .pbf extract ({exc})') from exc
+    if roads is None or len(roads) == 0:
+        raise DatabaseError(f'{pbf}: no drivable OSM roads within the tile DB area (lon/lat box '
+                            f'{", ".join(f"{v:.5f}" for v in bbox)}); give an extract that '
+                            f'covers it')
+    cols = [roads[k] if k in roads.columns else [None] * len(roads)
+            for k in ('highway', 'width', 'lanes', 'oneway')]
+    a, b, hw = [], [], []
+    for geom, *tags in zip(roads.geometry, *cols):
+        if geom is None:
+            continue
+        half = 0.5 * osm_road_width_m(*tags)
+        for part in (geom.geoms if geom.geom_type.startswith('Multi') else [geom]):
+            ll = np.asarray(part.coords)[:, :2]
+            if part.geom_type != 'LineString' or len(ll) < 2:
+                continue
+            e, n, _ = ltp.to_enu(ll[:, 1], ll[:, 0])
+            xy = np.stack([e, n], 1)
+            a.append(xy[:-1])
+            b.append(xy[1:])
+            hw.append(np.full(len(xy) - 1, half))
+    if not a:
+        raise DatabaseError(f'{pbf}: the OSM roads in the tile DB area have no line geometry')
+    m = from_segments(np.concatenate(a), np.concatenate(b), np.concatenate(hw), bounds, cfg)
+    return m, {'type': 'osm', 'path': str(pbf.resolve()), 'ways': len(roads),
+               'segments': int(sum(len(v) for v in a)), 'bbox_lonlat': bbox,
+               'geo_origin': [float(geo_origin[0]), float(geo_origin[1])]}

@@ -114,12 +114,12 @@ class Localizer:
                                   ('init_on_drivable', cfg.init_on_drivable, 'false')):
             if wanted and db.drivable is None:
                 raise ConfigError(f'{name}={getattr(cfg, name)} needs a drivable-area map in the '
-                                  f'tile DB {db.path}; add one with `rewag db drivable --world '
-                                  f'WORLD --db DB` or set {name}: {off}')
+                                  f'tile DB {db.path}; add one with `rewag db drivable (--osm '
+                                  f'FILE.osm.pbf | --world WORLD) --db DB` or set {name}: {off}')
         if cfg.init_heading_tolerance_deg > 0 and db.drivable.directions is None:
             raise ConfigError(f'init_heading_tolerance_deg needs road directions in '
                               f'{db.path}/drivable.npz (an older file); rebuild it with '
-                              f'`rewag db drivable --world WORLD --db DB`')
+                              f'`rewag db drivable (--osm FILE.osm.pbf | --world WORLD) --db DB`')
         self.measurement = GaussianMeasurementModel(cfg.measurement_sigma,
                                                     cfg.measurement_outlier)
         self.motion = OdometryAccumulator()   # before the filter: its first draw needs it
