@@ -49,6 +49,9 @@ test-colcon: build
 lint: setup
 	$(BIN)/python -m flake8 rewag_ros test setup.py
 	$(BIN)/ruff check rewag_ros test setup.py
+	@# ament_pep257 prints every file it checks: show only the findings, and fail on them
+	$(BIN)/ament_pep257 rewag_ros test setup.py > /dev/null || \
+		{ $(BIN)/ament_pep257 rewag_ros test setup.py | grep ': D'; exit 1; }
 
 bench: setup
 	$(BIN)/rewag bench sim

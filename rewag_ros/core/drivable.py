@@ -227,7 +227,7 @@ def from_world(world_dir: str | Path, bounds: tuple[float, float, float, float] 
 
 
 def _metres(value) -> float:
-    """An OSM ``width`` / ``lanes`` tag as a positive number, else NaN (``'7 m'`` -> 7)."""
+    """Read an OSM ``width`` / ``lanes`` tag as a positive number, else NaN (``'7 m'`` -> 7)."""
     try:
         v = float(str(value).strip().split()[0].replace(',', '.'))
     except (IndexError, ValueError):
@@ -237,9 +237,10 @@ def _metres(value) -> float:
 
 def osm_road_width_m(highway, width=None, lanes=None, oneway=None) -> float:
     """
-    Carriageway width of one OSM way: its ``width`` tag, else ``lanes`` x `OSM_LANE_WIDTH_M`,
-    else the simulator's width for the highway class, halved on a one-way way (OSM draws a
-    dual carriageway as two one-way ways).
+    Return the carriageway width (m) of one OSM way.
+
+    Its ``width`` tag, else ``lanes`` x `OSM_LANE_WIDTH_M`, else the simulator's width for the
+    highway class, halved on a one-way way (OSM draws a dual carriageway as two one-way ways).
     """
     # lazy: the class table lives with the simulator's OSM import
     from rewag_ros.sim.osm import HIGHWAY_CLASS
