@@ -54,13 +54,14 @@ def run(ns: argparse.Namespace) -> int:
         for path in ns.db:
             db = tile_db.TileDatabase.open(path)
             key = (db.bounds, db.geo_origin)
-            if key not in maps and ns.world is not None:
-                maps[key] = drivable.from_world(ns.world, db.bounds, dcfg)
-            elif key not in maps:
-                if db.geo_origin is None:
+            if key not in maps:
+                if ns.world is not None:
+                    maps[key] = drivable.from_world(ns.world, db.bounds, dcfg)
+                elif db.geo_origin is None:
                     raise DatabaseError(f'{path}: the DB has no geodetic origin, so OSM roads '
                                         f'cannot be placed in it; use --world')
-                maps[key] = drivable.from_osm(ns.osm, db.geo_origin, db.bounds, dcfg)
+                else:
+                    maps[key] = drivable.from_osm(ns.osm, db.geo_origin, db.bounds, dcfg)
             m, source = maps[key]
             out = m.save(path, dcfg, source)
             print(f'wrote {out}: {m.mask.shape[1]}x{m.mask.shape[0]} cells of {m.mpp} m, '

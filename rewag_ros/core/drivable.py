@@ -269,24 +269,23 @@ def from_osm(pbf: str | Path, geo_origin: tuple[float, float],
     import warnings
 
     from rewag_ros.core.geodesy import LocalTangentPlane
+    from rewag_ros.core.imagery import local_frame_proj4
+    from rewag_ros.sim.osm import line_parts, tag_column  # lazy, as in `from_world`
     try:
         import pyrosm
-    except ImportError as exc:     # pragma: no cover - a dependency of the package
-        raise DatabaseError(f'reading OpenStreetMap needs pyrosm ({exc})') from exc
+        from rasterio.warp import transform_bounds
+    except ImportError as exc:     # pragma: no cover - dependencies of the package
+        raise DatabaseError(f'reading OpenStreetMap needs pyrosm and rasterio ({exc})') from exc
     pbf = Path(pbf)
     if not pbf.is_file():
         raise DatabaseError(f'OSM file {pbf} does not exist; give an .osm.pbf extract that '
                             f'covers the tile DB (e.g. from download.geofabrik.de)')
-    xmin, ymin, xmax, ymax = (float(v) for v in bounds)
-    ltp = LocalTangentPlane(float(geo_origin[0]), float(geo_origin[1]))
+    lat0, lon0 = float(geo_origin[0]), float(geo_origin[1])
     border = 100.0                     # ways that start just outside still cross the area
-    t = np.linspace(0.0, 1.0, 21)      # densified edges: the frame is not aligned with lat/lon
-    ex = np.concatenate([xmin + (xmax - xmin) * t, np.full(21, xmax), xmax - (xmax - xmin) * t,
-                         np.full(21, xmin)]) + np.repeat([0.0, border, 0.0, -border], 21)
-    ey = np.concatenate([np.full(21, ymin), ymin + (ymax - ymin) * t, np.full(21, ymax),
-                         ymax - (ymax - ymin) * t]) + np.repeat([-border, 0.0, border, 0.0], 21)
-    lat, lon, _ = ltp.to_geodetic(ex, ey)
-    bbox = [float(lon.min()), float(lat.min()), float(lon.max()), float(lat.max())]
+    xmin, ymin, xmax, ymax = (float(v) for v in bounds)
+    # densified edges: the map frame is not aligned with lon/lat
+    bbox = list(transform_bounds(local_frame_proj4(lat0, lon0), 'EPSG:4326', xmin - border,
+                                 ymin - border, xmax + border, ymax + border, densify_pts=21))
     try:
         with warnings.catch_warnings():
             warnings.simplefilter('ignore')   # pyrosm's pandas/shapely deprecation chatter
@@ -297,16 +296,15 @@ def from_osm(pbf: str | Path, geo_origin: tuple[float, float],
         raise DatabaseError(f'{pbf}: no drivable OSM roads within the tile DB area (lon/lat box '
                             f'{", ".join(f"{v:.5f}" for v in bbox)}); give an extract that '
                             f'covers it')
-    cols = [roads[k] if k in roads.columns else [None] * len(roads)
-            for k in ('highway', 'width', 'lanes', 'oneway')]
+    ltp = LocalTangentPlane(lat0, lon0)
     a, b, hw = [], [], []
-    for geom, *tags in zip(roads.geometry, *cols):
+    for geom, *tags in zip(roads.geometry, *(tag_column(roads, k) for k in
+                                             ('highway', 'width', 'lanes', 'oneway'))):
         if geom is None:
             continue
         half = 0.5 * osm_road_width_m(*tags)
-        for part in (geom.geoms if geom.geom_type.startswith('Multi') else [geom]):
-            ll = np.asarray(part.coords)[:, :2]
-            if part.geom_type != 'LineString' or len(ll) < 2:
+        for ll in line_parts(geom):
+            if len(ll) < 2:
                 continue
             e, n, _ = ltp.to_enu(ll[:, 1], ll[:, 0])
             xy = np.stack([e, n], 1)
@@ -318,4 +316,4 @@ def from_osm(pbf: str | Path, geo_origin: tuple[float, float],
     m = from_segments(np.concatenate(a), np.concatenate(b), np.concatenate(hw), bounds, cfg)
     return m, {'type': 'osm', 'path': str(pbf.resolve()), 'ways': len(roads),
                'segments': int(sum(len(v) for v in a)), 'bbox_lonlat': bbox,
-               'geo_origin': [float(geo_origin[0]), float(geo_origin[1])]}
+               'geo_origin': [lat0, lon0]}

@@ -60,12 +60,14 @@ def _rings(geom) -> list[tuple[np.ndarray, bool]]:
     return out
 
 
-def _lines(geom) -> list[np.ndarray]:
+def line_parts(geom) -> list[np.ndarray]:
+    """Return the lon/lat vertices ``(K, 2)`` of each LineString of a (Multi)LineString."""
     parts = list(geom.geoms) if geom.geom_type.startswith('Multi') else [geom]
     return [np.asarray(g.coords)[:, :2] for g in parts if g.geom_type == 'LineString']
 
 
-def _column(df, name):
+def tag_column(df, name):
+    """Return the OSM tag column ``name`` of a pyrosm frame, or ``None`` per row without it."""
     return df[name] if name in df.columns else [None] * len(df)
 
 
@@ -101,8 +103,8 @@ def read_osm(cfg: WorldConfig) -> tuple[OsmFeatures, RoadNetwork, tuple[float, f
     o = cfg.osm
     if buildings is not None:
         ids = np.asarray(buildings['id'], dtype=np.int64)
-        for geom, bid, h, lv in zip(buildings.geometry, ids, _column(buildings, 'height'),
-                                    _column(buildings, 'building:levels')):
+        for geom, bid, h, lv in zip(buildings.geometry, ids, tag_column(buildings, 'height'),
+                                    tag_column(buildings, 'building:levels')):
             if geom is None:
                 continue
             height = _parse_height(h)
@@ -117,14 +119,14 @@ def read_osm(cfg: WorldConfig) -> tuple[OsmFeatures, RoadNetwork, tuple[float, f
     for df in areas:
         if df is None or len(df) == 0:
             continue
-        for geom, *tags in zip(df.geometry, *(_column(df, k) for k in
+        for geom, *tags in zip(df.geometry, *(tag_column(df, k) for k in
                                               ('landuse', 'natural', 'leisure', 'amenity'))):
             if geom is None:
                 continue
             kind = next((t for t in tags if isinstance(t, str)), None)
             if kind in ('tree', 'tree_row') and geom.geom_type in ('Point', 'LineString'):
                 for line in ([np.asarray(geom.coords)[:, :2]] if geom.geom_type == 'Point'
-                             else _lines(geom)):
+                             else line_parts(geom)):
                     feats.add_tree_line(enu(line))
                 continue
             if kind not in AREA_MATERIAL or not geom.geom_type.endswith('Polygon'):
@@ -137,7 +139,7 @@ def read_osm(cfg: WorldConfig) -> tuple[OsmFeatures, RoadNetwork, tuple[float, f
     for geom, hw in zip(roads.geometry, roads['highway']):
         base = str(hw).replace('_link', '')
         c = HIGHWAY_CLASS.get(base, 4)
-        for line in _lines(geom):
+        for line in line_parts(geom):
             xy = enu(line)
             ids = []
             for p in xy:
