@@ -4,6 +4,8 @@ import os
 import sys
 from pathlib import Path
 
+import pytest
+
 # Set before anything imports rclpy: DDS discovery must never leave this machine.
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 os.environ.setdefault('MPLBACKEND', 'Agg')
@@ -22,3 +24,12 @@ def pytest_configure(config):
     config.addinivalue_line('markers', 'flake8: ament flake8')
     config.addinivalue_line('markers', 'pep257: ament pep257')
     config.addinivalue_line('markers', 'flaky: rerun a timing-sensitive multi-process test')
+
+
+@pytest.fixture(autouse=True)
+def _free_dds_domains():
+    """Give back the ROS domain ids a test leased (`ros_helpers.private_domain`)."""
+    yield
+    helpers = sys.modules.get('ros_helpers')
+    if helpers is not None:
+        helpers.release_domains()

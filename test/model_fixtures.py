@@ -7,7 +7,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from rewag_ros.core.vigor import (
+from rewag_ros.io.vigor import (
     DatasetInfo,
     PairLabel,
     offset_m_to_delta_px,

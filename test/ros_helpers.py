@@ -1,8 +1,8 @@
 """
 Helpers for the multi-process ROS tests: per-test DDS domains, a listener node, tiny bags.
 
-Every test gets its own ``ROS_DOMAIN_ID`` (derived from the test name) and its own rclpy
-`Context`, so tests never see each other's traffic; node and bag player run as separate
+Every test gets its own ``ROS_DOMAIN_ID`` (a `DomainLease`: no two runs share one) and its own
+rclpy `Context`, so tests never see each other's traffic; node and bag player run as separate
 processes over loopback DDS (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``).
 """
 
@@ -14,20 +14,32 @@ import signal
 import subprocess
 import sys
 import time
-import zlib
 from pathlib import Path
 
 import numpy as np
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
 
+from rewag_ros.nodes.dds_domain import DomainLease
+
 REPO = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
 
 
-def domain_for(name: str) -> int:
-    """Derive a ROS domain id in 1..100 from a test name (stable across runs)."""
-    return 1 + zlib.crc32(name.encode()) % 100
+_LEASES: list[DomainLease] = []
+
+
+def private_domain() -> int:
+    """Lease a ROS domain id no other run on this machine holds; freed after the test."""
+    lease = DomainLease()
+    _LEASES.append(lease)
+    return lease.domain
+
+
+def release_domains() -> None:
+    """Free the domains the current test took."""
+    while _LEASES:
+        _LEASES.pop().release()
 
 
 def ros_env(domain: int) -> dict[str, str]:
@@ -258,8 +270,9 @@ def make_tiny_assets(out: Path, size_m: float = 600.0) -> tuple[Path, Path]:
 
     Built once per test process (the first ``out`` is reused by later callers).
     """
-    from rewag_ros.core.model import build_model, save_model
-    from rewag_ros.core.tile_db import DbBuildConfig, TileDatabase
+    from rewag_ros.maps.tile_db_builder import DbBuildConfig
+    from rewag_ros.maps.tile_db_builder import build as build_db
+    from rewag_ros.model import build_model, save_model
 
     key = float(size_m)
     if key in _TINY_ASSETS and all(p.exists() for p in _TINY_ASSETS[key]):
@@ -268,8 +281,8 @@ def make_tiny_assets(out: Path, size_m: float = 600.0) -> tuple[Path, Path]:
     if not (weights.is_file() and (db / 'db.yaml').is_file()):
         model = build_model({'backbone': 'tiny'}, seed=0)
         save_model(model, weights)
-        TileDatabase.build(TinySource(size_m), model, db, DbBuildConfig(show_progress=False),
-                           weights_path=weights)
+        build_db(TinySource(size_m), model, db, DbBuildConfig(show_progress=False),
+                 weights_path=weights)
     _TINY_ASSETS[key] = (weights, db)
     return weights, db
 

@@ -7,12 +7,12 @@ import time
 import numpy as np
 import pytest
 from nav_msgs.msg import Odometry
-from ros_helpers import Listener, Proc, console, domain_for, write_tiny_bag
+from ros_helpers import Listener, Proc, console, private_domain, write_tiny_bag
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Image
 from std_msgs.msg import Float64
 
-from rewag_ros.core.errors import BagError, ConfigError
+from rewag_ros.base.errors import BagError, ConfigError
 from rewag_ros.nodes.bag_player import PlayerConfig, message_class, parse_remaps
 from rewag_ros.nodes.conversions import image_from_msg, odometry_from_msg, stamp_to_sec
 
@@ -20,7 +20,7 @@ from rewag_ros.nodes.conversions import image_from_msg, odometry_from_msg, stamp
 @pytest.mark.parametrize('storage', ['mcap', 'sqlite3'])
 def test_bag_player_plays_into_live_subscriber(tmp_path, request, storage):
     """All installed topics arrive in order with their content; remap, /clock and rate work."""
-    domain = domain_for(request.node.name)
+    domain = private_domain()
     bag = write_tiny_bag(tmp_path / 'bag', storage=storage, n=20, hz=10.0)
     lis = Listener(domain)
     try:
@@ -66,7 +66,7 @@ def test_bag_player_plays_into_live_subscriber(tmp_path, request, storage):
 
 def test_bag_player_start_offset_and_loop(tmp_path, request):
     """--start-offset skips the start; --loop replays (bag time jumps back to the offset)."""
-    domain = domain_for(request.node.name)
+    domain = private_domain()
     bag = write_tiny_bag(tmp_path / 'bag', n=10, hz=10.0)
     lis = Listener(domain)
     try:
@@ -93,7 +93,7 @@ def test_bag_player_errors_are_clear(tmp_path, request):
     with pytest.raises(BagError, match='not installed'):
         message_class('not_installed_pkg/msg/Thing')
     assert message_class('sensor_msgs/msg/Image') is Image
-    domain = domain_for(request.node.name)
+    domain = private_domain()
     t0 = time.monotonic()
     p = Proc(console('bag_player') + [str(tmp_path / 'missing')], domain, tmp_path / 'p.log')
     assert p.wait(timeout=30) == 1

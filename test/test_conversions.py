@@ -10,7 +10,7 @@ from geometry_msgs.msg import PoseWithCovarianceStamped
 from rclpy.serialization import deserialize_message, serialize_message
 from sensor_msgs.msg import CameraInfo, Image
 
-from rewag_ros.core.frames import yaw_to_bearing_deg
+from rewag_ros.base.frames import yaw_to_bearing_deg
 from rewag_ros.nodes import conversions as cv
 from rewag_ros.nodes.conversions import InputError
 

@@ -5,7 +5,7 @@ from typing import Literal
 
 import pytest
 
-from rewag_ros.core.config import (
+from rewag_ros.base.config import (
     config_hash,
     dump_config,
     from_dict,
@@ -13,7 +13,7 @@ from rewag_ros.core.config import (
     replace,
     to_dict,
 )
-from rewag_ros.core.errors import ConfigError, RegistryError, RewagError, check_registry
+from rewag_ros.base.errors import ConfigError, RegistryError, RewagError, check_registry
 
 
 @dataclass(frozen=True)

@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from rewag_ros.core.errors import GeometryError, ShapeError
-from rewag_ros.core.frames import (
+from rewag_ros.base.errors import GeometryError, ShapeError
+from rewag_ros.base.frames import (
     bearing_deg_to_yaw,
     quaternion_to_yaw,
     rotation_2d,
@@ -12,8 +12,8 @@ from rewag_ros.core.frames import (
     yaw_to_bearing_deg,
     yaw_to_quaternion,
 )
-from rewag_ros.core.geodesy import LocalTangentPlane, utm_crs_for
-from rewag_ros.core.tile_grid import TileGrid
+from rewag_ros.base.geodesy import LocalTangentPlane, utm_crs_for
+from rewag_ros.maps.tile_grid import TileGrid
 
 
 @pytest.mark.parametrize('bearing, yaw', [(0.0, np.pi / 2), (90.0, 0.0), (180.0, -np.pi / 2),

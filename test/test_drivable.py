@@ -4,10 +4,10 @@ import numpy as np
 import pytest
 from test_filter_localizer import stripe_model_and_db
 
-from rewag_ros.core.drivable import DrivableConfig, DrivableMap, from_segments
-from rewag_ros.core.errors import ConfigError, DatabaseError, ShapeError
-from rewag_ros.core.localizer import Localizer, LocalizerConfig
-from rewag_ros.core.tile_db import TileDatabase
+from rewag_ros.base.errors import ConfigError, DatabaseError, ShapeError
+from rewag_ros.localization.localizer import Localizer, LocalizerConfig
+from rewag_ros.maps.drivable import DrivableConfig, DrivableMap, from_segments
+from rewag_ros.maps.tile_db import TileDatabase
 
 
 def _road(margin=1.0, mpp=0.5):

@@ -5,12 +5,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from rewag_ros.base.config import from_dict
+from rewag_ros.base.errors import DatabaseError
+from rewag_ros.base.geodesy import LocalTangentPlane
 from rewag_ros.cli.main import main as rewag
-from rewag_ros.core.config import from_dict
-from rewag_ros.core.drivable import from_osm, osm_road_width_m
-from rewag_ros.core.errors import DatabaseError
-from rewag_ros.core.geodesy import LocalTangentPlane
-from rewag_ros.core.tile_db import TileDatabase
+from rewag_ros.maps.drivable import from_osm, osm_road_width_m
+from rewag_ros.maps.tile_db import TileDatabase
 from rewag_ros.sim.config import WorldConfig
 from rewag_ros.sim.world import World
 

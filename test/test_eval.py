@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from rewag_ros.cli.main import main as rewag
-from rewag_ros.core.model import ModelConfig, build_model, save_model
-from rewag_ros.sim.bag_reader import read_drive
+from rewag_ros.io.bag_reader import read_drive
+from rewag_ros.model import ModelConfig, build_model, save_model
 from rewag_ros.sim.drive import DriveConfig
 from rewag_ros.sim.drive import main as drive_main
 from rewag_ros.sim.world import World
@@ -87,7 +87,7 @@ def test_eval_refuses_db_of_other_weights(scene, capsys):
 
 def test_shipped_weights_localize_a_held_out_drive(tmp_path):
     """The shipped default model + the filter localise a drive in a world never trained on."""
-    from rewag_ros.core.paths import default_paths
+    from rewag_ros.base.paths import default_paths
     weights = default_paths()['model']
     World.procedural(seed=7777, size_km=0.6).save(tmp_path / 'world')
     drive_main(DriveConfig(seed=77, length_m=400.0, contact_sheet=False), tmp_path / 'world',
@@ -108,7 +108,7 @@ def test_drivable_prior_from_the_world_roads(scene, tmp_path, capsys):
     """`rewag db drivable` rasterises the world's roads; the drive stays on them; eval uses it."""
     import shutil
 
-    from rewag_ros.core.tile_db import TileDatabase
+    from rewag_ros.maps.tile_db import TileDatabase
     root, weights = scene
     db = tmp_path / 'db'
     shutil.copytree(root / 'db', db)

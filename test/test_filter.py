@@ -3,10 +3,10 @@
 import numpy as np
 import pytest
 
-from rewag_ros.core.errors import ConfigError, GeometryError, ShapeError
-from rewag_ros.core.measurement import GaussianMeasurementModel
-from rewag_ros.core.motion import MotionModel
-from rewag_ros.core.particle_filter import ParticleFilter
+from rewag_ros.base.errors import ConfigError, GeometryError, ShapeError
+from rewag_ros.localization.measurement import GaussianMeasurementModel
+from rewag_ros.localization.motion import MotionModel
+from rewag_ros.localization.particle_filter import ParticleFilter
 
 BOUNDS = (0.0, 0.0, 3000.0, 3000.0)
 

@@ -3,7 +3,7 @@
 import json
 
 from rewag_ros.cli.main import main as rewag
-from rewag_ros.core.model import ModelConfig, build_model, save_model
+from rewag_ros.model import ModelConfig, build_model, save_model
 
 
 def test_bench_filter_smoke(tmp_path):

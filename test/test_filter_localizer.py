@@ -4,10 +4,11 @@ import numpy as np
 import pytest
 import torch
 
-from rewag_ros.core.errors import ConfigError, LocalizationError
-from rewag_ros.core.localizer import Localizer, LocalizerConfig
-from rewag_ros.core.model import ModelConfig, build_model
-from rewag_ros.core.tile_db import DbBuildConfig, TileDatabase
+from rewag_ros.base.errors import ConfigError, LocalizationError
+from rewag_ros.localization.localizer import Localizer, LocalizerConfig
+from rewag_ros.maps.tile_db_builder import DbBuildConfig
+from rewag_ros.maps.tile_db_builder import build as build_db
+from rewag_ros.model import ModelConfig, build_model
 
 
 class StripeSource:
@@ -28,7 +29,7 @@ class StripeSource:
 def stripe_model_and_db(folder):
     """Build a tiny random model and its `StripeSource` tile DB in ``folder``."""
     model = build_model(ModelConfig(backbone='tiny'), seed=0)
-    db = TileDatabase.build(StripeSource(), model, folder, DbBuildConfig(show_progress=False))
+    db = build_db(StripeSource(), model, folder, DbBuildConfig(show_progress=False))
     return model, db
 
 

@@ -6,13 +6,13 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
+from rewag_ros.base.errors import ConfigError
 from rewag_ros.cli.main import main as rewag
-from rewag_ros.core.errors import ConfigError
-from rewag_ros.core.evaluation import EvalConfig
-from rewag_ros.core.ideal_posterior import IdealPosterior, IdealPosteriorConfig
-from rewag_ros.core.measurement import GaussianMeasurementModel
-from rewag_ros.core.particle_filter import ParticleFilter
-from rewag_ros.sim.bag_reader import read_drive
+from rewag_ros.evaluation.bag_eval import EvalConfig
+from rewag_ros.evaluation.ideal_posterior import IdealPosterior, IdealPosteriorConfig
+from rewag_ros.io.bag_reader import read_drive
+from rewag_ros.localization.measurement import GaussianMeasurementModel
+from rewag_ros.localization.particle_filter import ParticleFilter
 from rewag_ros.sim.drive import DriveConfig
 from rewag_ros.sim.drive import main as drive_main
 from rewag_ros.sim.world import World
@@ -91,7 +91,7 @@ def test_config_errors():
 
 def test_eval_ideal_posterior_with_the_shipped_model(tmp_path):
     """Real network on a held-out drive: the filter is unchanged, the ideal finds the truth."""
-    from rewag_ros.core.paths import default_paths
+    from rewag_ros.base.paths import default_paths
     weights = default_paths()['model']
     World.procedural(seed=7778, size_km=0.6).save(tmp_path / 'world')
     drive_main(DriveConfig(seed=78, length_m=200.0, contact_sheet=False), tmp_path / 'world',

@@ -9,9 +9,9 @@ from rasterio.enums import ColorInterp
 from rasterio.transform import from_origin
 from rasterio.warp import Resampling, calculate_default_transform, reproject
 
-from rewag_ros.core.errors import ImageryError
-from rewag_ros.core.geodesy import LocalTangentPlane
-from rewag_ros.core.imagery import GeoRaster, local_frame_proj4
+from rewag_ros.base.errors import ImageryError
+from rewag_ros.base.geodesy import LocalTangentPlane
+from rewag_ros.io.imagery import GeoRaster, local_frame_proj4
 
 SPACENET = Path(__file__).resolve().parents[2] / 'shared' / 'data' / \
     'spacenet_atlanta_pan_0p5m.tif'

@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from rewag_ros.core.errors import ShapeError
-from rewag_ros.core.metrics import (
+from rewag_ros.base.errors import ShapeError
+from rewag_ros.evaluation.metrics import (
     convergence_step,
     position_errors,
     run_metrics,

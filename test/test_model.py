@@ -6,15 +6,15 @@ import numpy as np
 import pytest
 import torch
 
-from rewag_ros.core.errors import ConfigError, RegistryError, ShapeError
-from rewag_ros.core.model import (
+from rewag_ros.base.errors import ConfigError, RegistryError, ShapeError
+from rewag_ros.io.vigor import pano_column_of_bearing
+from rewag_ros.model import (
     ModelConfig,
     build_model,
     canonical_intrinsics,
     panorama_crop,
 )
-from rewag_ros.core.model.backbone import build_backbone
-from rewag_ros.core.vigor import pano_column_of_bearing
+from rewag_ros.model.backbone import build_backbone
 
 
 @pytest.fixture(scope='module')

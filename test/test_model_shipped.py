@@ -5,9 +5,9 @@ import math
 import numpy as np
 import torch
 
-from rewag_ros.core.frames import bearing_deg_to_yaw
-from rewag_ros.core.model import load_model
-from rewag_ros.core.paths import share_dir
+from rewag_ros.base.frames import bearing_deg_to_yaw
+from rewag_ros.base.paths import share_dir
+from rewag_ros.model import load_model
 from rewag_ros.sim.world import World
 
 MODELS = share_dir() / 'models'

@@ -2,9 +2,9 @@
 
 import numpy as np
 
-from rewag_ros.core.frames import bearing_deg_to_yaw
-from rewag_ros.core.model import ModelConfig, panorama_crop
-from rewag_ros.core.model.preprocess import ground_crop_uint8
+from rewag_ros.base.frames import bearing_deg_to_yaw
+from rewag_ros.model import ModelConfig, panorama_crop
+from rewag_ros.model.preprocess import ground_crop_uint8
 from rewag_ros.sim.world import World
 
 

@@ -10,14 +10,14 @@ import pytest
 import torch
 from safetensors.torch import save_file
 
-from rewag_ros.core.errors import ModelError
-from rewag_ros.core.model import build_model, load_model, load_state, save_model
-from rewag_ros.core.model.backbone import (
+from rewag_ros.base.errors import ModelError
+from rewag_ros.model import build_model, load_model, load_state, save_model
+from rewag_ros.model.backbone import (
     EfficientNetLite0,
     VGG16Backbone,
     load_matching,
 )
-from rewag_ros.core.model.pretrained import (
+from rewag_ros.model.pretrained import (
     efficientnet_lite0_file,
     read_legacy_torch_state_dict,
 )

@@ -3,9 +3,13 @@
 import numpy as np
 import pytest
 
-from rewag_ros.core.errors import ConfigError, ShapeError
-from rewag_ros.core.frames import rotation_2d
-from rewag_ros.core.motion import MotionModel, OdometryAccumulator, odometry_increment
+from rewag_ros.base.errors import ConfigError, ShapeError
+from rewag_ros.base.frames import rotation_2d
+from rewag_ros.localization.motion import (
+    MotionModel,
+    OdometryAccumulator,
+    odometry_increment,
+)
 
 
 def test_odometry_increment_body_frame():

@@ -15,8 +15,8 @@ from rclpy.qos import qos_profile_sensor_data
 from ros_helpers import (
     Listener,
     diag_values,
-    domain_for,
     make_tiny_assets,
+    private_domain,
     start_geolocalizer,
 )
 from sensor_msgs.msg import Image
@@ -41,7 +41,7 @@ def _cloud(listener) -> np.ndarray:
 def test_initialpose_reinitialize_and_nomotion_update(tmp_path, request, assets):
     """An initialpose re-seeds; reinitialize spreads; request_nomotion_update runs one update."""
     weights, db = assets
-    domain = domain_for(request.node.name)
+    domain = private_domain()
     lis = Listener(domain)
     node = start_geolocalizer(domain, tmp_path, {
         'weights_path': str(weights), 'db_path': str(db), 'localizer.particles': 2000,
@@ -121,7 +121,7 @@ def test_initialpose_reinitialize_and_nomotion_update(tmp_path, request, assets)
 def test_bad_parameters_fail_configure_clearly(tmp_path, request, assets):
     """Bad values fail configure naming each; fixed at runtime, the node configures."""
     weights, db = assets
-    domain = domain_for(request.node.name)
+    domain = private_domain()
     lis = Listener(domain)
     node = start_geolocalizer(domain, tmp_path, {
         'weights_path': str(weights), 'db_path': str(db), 'localizer.particles': 0,
@@ -154,7 +154,7 @@ def test_init_on_drivable_parameter_and_off_road_initialpose_warning(tmp_path, r
     """With init_on_drivable the cloud starts on the roads; an off-road pose is kept, logged."""
     import shutil
 
-    from rewag_ros.core.drivable import DrivableConfig, from_segments
+    from rewag_ros.maps.drivable import DrivableConfig, from_segments
 
     weights, db = assets
     db_copy = tmp_path / 'db_roads'
@@ -162,7 +162,7 @@ def test_init_on_drivable_parameter_and_off_road_initialpose_warning(tmp_path, r
     # one 20 m wide east-west road at y = 300 across the 600 m square
     from_segments(np.array([[0.0, 300.0]]), np.array([[600.0, 300.0]]), np.array([10.0]),
                   (0.0, 0.0, 600.0, 600.0), DrivableConfig(mpp=1.0, margin_m=0.0)).save(db_copy)
-    domain = domain_for(request.node.name)
+    domain = private_domain()
     lis = Listener(domain)
     node = start_geolocalizer(domain, tmp_path, {
         'weights_path': str(weights), 'db_path': str(db_copy), 'localizer.particles': 2000,

@@ -11,8 +11,8 @@ from geometry_msgs.msg import PoseWithCovarianceStamped
 from ros_helpers import (
     Listener,
     diag_values,
-    domain_for,
     make_tiny_assets,
+    private_domain,
     sensor_publishers,
     start_geolocalizer,
     wait_until_received,
@@ -36,7 +36,7 @@ def assets(tmp_path_factory):
 def test_burst_uses_newest_frame_with_bounded_latency(tmp_path, request, assets):
     """90 frames at 30 Hz, 150k particles (> 2 frame periods per update): never queued."""
     weights, db = assets
-    domain = domain_for(request.node.name)
+    domain = private_domain()
     lis = Listener(domain)
     node = start_geolocalizer(domain, tmp_path, {
         'weights_path': str(weights), 'db_path': str(db), 'localizer.particles': 150000,

@@ -14,7 +14,7 @@ from ros_helpers import (
     Proc,
     console,
     diag_values,
-    domain_for,
+    private_domain,
     start_geolocalizer,
 )
 from sensor_msgs.msg import NavSatFix
@@ -28,8 +28,9 @@ FINAL_ERROR_M = 40.0   # stated bound: Gaussian init (std 15 m, 10 m off), 200 m
 @pytest.fixture(scope='module')
 def drive_assets(tmp_path_factory):
     """Build a 0.3 km procedural world, its tile DB (random-init tiny model), a 200 m drive."""
-    from rewag_ros.core.model import build_model, save_model
-    from rewag_ros.core.tile_db import DbBuildConfig, TileDatabase
+    from rewag_ros.maps.tile_db_builder import DbBuildConfig
+    from rewag_ros.maps.tile_db_builder import build as build_db
+    from rewag_ros.model import build_model, save_model
     from rewag_ros.sim.drive import DriveConfig
     from rewag_ros.sim.drive import main as drive_main
     from rewag_ros.sim.world import World
@@ -39,8 +40,8 @@ def drive_assets(tmp_path_factory):
     world.save(root / 'world')
     model = build_model({'backbone': 'tiny'}, seed=0)
     weights = save_model(model, root / 'tiny.safetensors')
-    TileDatabase.build(world, model, root / 'db', DbBuildConfig(show_progress=False),
-                       weights_path=weights)
+    build_db(world, model, root / 'db', DbBuildConfig(show_progress=False),
+             weights_path=weights)
     bag = drive_main(DriveConfig(seed=5, length_m=200.0, contact_sheet=False), root / 'world',
                      root / 'drive')
     return weights, root / 'db', Path(bag)
@@ -50,12 +51,12 @@ def drive_assets(tmp_path_factory):
 @pytest.mark.flaky(reruns=2)
 def test_bag_player_into_geolocalizer(tmp_path, request, drive_assets):
     """Poses, particles, fixes and diagnostics arrive; the final pose is near the truth."""
-    from rewag_ros.sim.bag_reader import read_drive
+    from rewag_ros.io.bag_reader import read_drive
 
     weights, db, bag_dir = drive_assets
     bag = read_drive(bag_dir, load_images=False)
     start = bag.gt_pose[0, :2] + np.array([10.0, 0.0])
-    domain = domain_for(request.node.name)
+    domain = private_domain()
     lis = Listener(domain)
     node = start_geolocalizer(domain, tmp_path, {
         'weights_path': str(weights), 'db_path': str(db), 'localizer.particles': 3000,

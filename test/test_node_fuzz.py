@@ -12,8 +12,8 @@ from nav_msgs.msg import Odometry
 from ros_helpers import (
     Listener,
     diag_values,
-    domain_for,
     make_tiny_assets,
+    private_domain,
     start_geolocalizer,
     wait_until_received,
 )
@@ -21,8 +21,8 @@ from sensor_msgs.msg import Image
 from std_msgs.msg import Float64
 
 from rewag_ros.nodes import conversions as cv
-from rewag_ros.nodes.fuzz_benchmark import MALFORMATIONS, publish_fuzz
 from rewag_ros.nodes.geolocalizer import POSE_QOS
+from rewag_ros.tools.fuzz_benchmark import MALFORMATIONS, publish_fuzz
 
 N_FUZZ = 1100
 
@@ -45,7 +45,7 @@ def _change(lis, transition_id):
 def test_fuzz_then_valid_drive(tmp_path, request, assets):
     """Every malformation is rejected and counted by reason; afterwards the node still tracks."""
     weights, db = assets
-    domain = domain_for(request.node.name)
+    domain = private_domain()
     lis = Listener(domain)
     node = start_geolocalizer(domain, tmp_path, {
         'weights_path': str(weights), 'db_path': str(db), 'localizer.particles': 2000,

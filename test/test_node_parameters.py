@@ -11,9 +11,9 @@ import rclpy
 import yaml
 from rcl_interfaces.msg import ParameterType
 from rclpy.parameter import Parameter
-from ros_helpers import REPO, domain_for
+from ros_helpers import REPO, private_domain
 
-from rewag_ros.core.errors import ConfigError
+from rewag_ros.base.errors import ConfigError
 from rewag_ros.nodes.parameters import (
     GeolocalizerConfig,
     NodeParameters,
@@ -42,7 +42,7 @@ class _Cfg:
 def ctx(request):
     """Give the test a private rclpy context on its own domain."""
     c = rclpy.Context()
-    rclpy.init(context=c, domain_id=domain_for(request.node.name))
+    rclpy.init(context=c, domain_id=private_domain())
     yield c
     rclpy.try_shutdown(context=c)
 
@@ -141,8 +141,8 @@ def test_shipped_yaml_lists_every_parameter():
 
 def test_demo_passes_a_city_config_to_the_node_as_parameters(tmp_path):
     """`rewag demo --config` turns a localizer: YAML into declared localizer.* parameters."""
-    from rewag_ros.nodes.demo import localizer_overrides
     from rewag_ros.nodes.parameters import geolocalizer_specs, localizer_config_class
+    from rewag_ros.tools.demo import localizer_overrides
     got = localizer_overrides(str(REPO / 'config' / 'road_prior.yaml'))
     assert got == {'localizer.init_on_drivable': True,
                    'localizer.init_heading_tolerance_deg': 22.5,

@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from rewag_ros.core import resampling
-from rewag_ros.core.errors import RegistryError, ShapeError
+from rewag_ros.base.errors import RegistryError, ShapeError
+from rewag_ros.localization import resampling
 
 WEIGHTS = np.array([0.05, 0.4, 0.15, 0.3, 0.1, 0.0])
 with np.errstate(divide='ignore'):

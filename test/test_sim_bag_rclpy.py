@@ -9,7 +9,7 @@ from sensor_msgs.msg import CameraInfo, Image, Imu, NavSatFix
 from sim_drive_helpers import IMAGE_W, K_TEST, write_test_drive
 from std_msgs.msg import Float64
 
-from rewag_ros.sim.bag_writer import TOPICS
+from rewag_ros.io.bag_writer import TOPICS
 
 ROS_TYPES = {'/camera/image_raw': Image, '/camera/camera_info': CameraInfo, '/odom': Odometry,
              '/imu/data': Imu, '/compass/bearing_deg': Float64,

@@ -15,17 +15,17 @@ from sim_drive_helpers import (
     write_test_drive,
 )
 
-from rewag_ros.core.config import from_dict
-from rewag_ros.core.errors import BagError
-from rewag_ros.core.frames import (
+from rewag_ros.base.config import from_dict
+from rewag_ros.base.errors import BagError
+from rewag_ros.base.frames import (
     bearing_deg_to_yaw,
     quaternion_to_yaw,
     rotation_2d,
     wrap_angle,
 )
-from rewag_ros.core.geodesy import LocalTangentPlane
-from rewag_ros.sim.bag_reader import iter_frames, read_drive
-from rewag_ros.sim.bag_writer import TOPICS, typestore
+from rewag_ros.base.geodesy import LocalTangentPlane
+from rewag_ros.io.bag_reader import iter_frames, read_drive
+from rewag_ros.io.bag_writer import TOPICS, typestore
 from rewag_ros.sim.drive import DriveConfig
 
 EXPECTED_TOPICS = {

@@ -5,10 +5,10 @@ import hashlib
 import numpy as np
 import pytest
 
+from rewag_ros.base.config import to_dict
 from rewag_ros.cli.main import main as cli_main
-from rewag_ros.core.config import to_dict
+from rewag_ros.io.bag_reader import read_drive
 from rewag_ros.sim import materials as M
-from rewag_ros.sim.bag_reader import read_drive
 from rewag_ros.sim.drive import CONTACT_SHEET_NAME, DriveConfig, main
 from rewag_ros.sim.world import World
 

@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 from sim_drive_helpers import IMAGE_W, K_TEST, write_test_drive
 
-from rewag_ros.core.errors import BagError
-from rewag_ros.sim.bag_reader import read_drive
+from rewag_ros.base.errors import BagError
+from rewag_ros.io.bag_reader import read_drive
 from rewag_ros.sim.contact_sheet import (
     ContactSheetConfig,
     camera_wedge,

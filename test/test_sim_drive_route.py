@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 from sim_drive_helpers import grid_network
 
-from rewag_ros.core.config import from_dict
-from rewag_ros.core.errors import ConfigError, ShapeError, SimError
-from rewag_ros.core.frames import wrap_angle
+from rewag_ros.base.config import from_dict
+from rewag_ros.base.errors import ConfigError, ShapeError, SimError
+from rewag_ros.base.frames import wrap_angle
 from rewag_ros.sim.drive import DriveConfig
 from rewag_ros.sim.route import RouteConfig, offset_polyline, plan_route
 

@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from rewag_ros.core.config import from_dict
-from rewag_ros.core.errors import SimError
+from rewag_ros.base.config import from_dict
+from rewag_ros.base.errors import SimError
 from rewag_ros.sim import materials as M
 from rewag_ros.sim.config import WorldConfig
 from rewag_ros.sim.world import World
@@ -88,7 +88,7 @@ def test_geotiff_is_georeferenced(tmp_path):
 
 
 def test_geotiff_reads_back_aligned_through_core_imagery(tmp_path):
-    from rewag_ros.core.imagery import GeoRaster
+    from rewag_ros.io.imagery import GeoRaster
     from rewag_ros.sim.geotiff import write_world_geotiff
     world = World.procedural(seed=2, size_km=0.3)
     path = write_world_geotiff(world, tmp_path / 'sat.tif', mpp=0.5, block_px=256)

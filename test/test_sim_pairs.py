@@ -6,8 +6,8 @@ import cv2
 import numpy as np
 import pytest
 
-from rewag_ros.core.config import from_dict
-from rewag_ros.core.vigor import (
+from rewag_ros.base.config import from_dict
+from rewag_ros.io.vigor import (
     DatasetInfo,
     delta_px_to_offset_m,
     parse_pano_name,

@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from rewag_ros.core.config import from_dict
-from rewag_ros.core.frames import bearing_deg_to_yaw
-from rewag_ros.core.vigor import pano_column_of_bearing
+from rewag_ros.base.config import from_dict
+from rewag_ros.base.frames import bearing_deg_to_yaw
+from rewag_ros.io.vigor import pano_column_of_bearing
 from rewag_ros.sim import materials as M
 from rewag_ros.sim.config import CameraConfig, WorldConfig, panorama_camera
 from rewag_ros.sim.raster import Layers

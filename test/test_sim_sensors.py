@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 from sim_drive_helpers import grid_network
 
-from rewag_ros.core.errors import ShapeError
-from rewag_ros.core.frames import bearing_deg_to_yaw, rotation_2d, wrap_angle
+from rewag_ros.base.errors import ShapeError
+from rewag_ros.base.frames import bearing_deg_to_yaw, rotation_2d, wrap_angle
 from rewag_ros.sim.route import RouteConfig, plan_route
 from rewag_ros.sim.sensors import SensorConfig, simulate_heading, simulate_odometry
 

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from rewag_ros.core.errors import GeometryError, SimError
+from rewag_ros.base.errors import GeometryError, SimError
 from rewag_ros.sim import materials as M
 from rewag_ros.sim.world import World
 

@@ -6,11 +6,13 @@ import numpy as np
 import pytest
 import torch
 
-from rewag_ros.core.errors import DatabaseError, ShapeError
-from rewag_ros.core.imagery import GeoRaster
-from rewag_ros.core.model import ModelConfig, build_model
-from rewag_ros.core.tile_db import DbBuildConfig, TileDatabase
-from rewag_ros.core.tile_grid import TileGrid
+from rewag_ros.base.errors import DatabaseError, ShapeError
+from rewag_ros.io.imagery import GeoRaster
+from rewag_ros.maps.tile_db import TileDatabase
+from rewag_ros.maps.tile_db_builder import DbBuildConfig
+from rewag_ros.maps.tile_db_builder import build as build_db
+from rewag_ros.maps.tile_grid import TileGrid
+from rewag_ros.model import ModelConfig, build_model
 
 SPACENET = Path('/work/shared/data/spacenet_atlanta_pan_0p5m.tif')
 QUIET = DbBuildConfig(show_progress=False, batch_size=8)
@@ -41,7 +43,7 @@ def model():
 @pytest.fixture(scope='module')
 def db_dir(tmp_path_factory, model):
     out = tmp_path_factory.mktemp('db')
-    TileDatabase.build(PatternSource(), model, out, QUIET, weights_path='random-tiny')
+    build_db(PatternSource(), model, out, QUIET, weights_path='random-tiny')
     return out
 
 
@@ -92,16 +94,16 @@ def test_refuses_other_model_and_geometry(db_dir, model):
     with pytest.raises(DatabaseError, match='50'):
         TileDatabase.open(db_dir, tile_size_m=50.0)
     with pytest.raises(DatabaseError, match="model's tile size"):
-        TileDatabase.build(PatternSource(), model, db_dir.parent / 'x',
-                           DbBuildConfig(tile_size_m=50.0, show_progress=False))
+        build_db(PatternSource(), model, db_dir.parent / 'x',
+                 DbBuildConfig(tile_size_m=50.0, show_progress=False))
 
 
 def test_block_rendering_equals_tile_by_tile(tmp_path, db_dir, model):
     # Blocks of 3 x 3 tiles (not dividing the 5 x 4 grid) vs one render per tile.
-    per_tile = TileDatabase.build(PatternSource(), model, tmp_path / 'single',
-                                  DbBuildConfig(show_progress=False, block_tiles=1))
-    blocks = TileDatabase.build(PatternSource(), model, tmp_path / 'blocks',
-                                DbBuildConfig(show_progress=False, block_tiles=3, batch_size=7))
+    per_tile = build_db(PatternSource(), model, tmp_path / 'single',
+                        DbBuildConfig(show_progress=False, block_tiles=1))
+    blocks = build_db(PatternSource(), model, tmp_path / 'blocks',
+                      DbBuildConfig(show_progress=False, block_tiles=3, batch_size=7))
     np.testing.assert_allclose(per_tile.embeddings.astype(np.float32),
                                blocks.embeddings.astype(np.float32), atol=2e-3)
     np.testing.assert_array_equal(per_tile.overview()[0], blocks.overview()[0])
@@ -121,7 +123,7 @@ def test_missing_or_corrupt(tmp_path, db_dir):
 
 def test_build_from_real_geotiff(tmp_path, model):
     with GeoRaster(SPACENET) as src:
-        db = TileDatabase.build(src, model, tmp_path / 'atl', QUIET)
+        db = build_db(src, model, tmp_path / 'atl', QUIET)
     assert (db.grid.nx, db.grid.ny) == (8, 8)  # 438.8 m covered by 8 centred 60 m tiles
     assert db.meta['frame']['kind'] == 'enu_ortho'
     assert db.meta['source']['src_crs'] == 'EPSG:32616'
@@ -129,8 +131,8 @@ def test_build_from_real_geotiff(tmp_path, model):
     assert lat0 == pytest.approx(33.638, abs=0.01) and lon0 == pytest.approx(-84.479, abs=0.01)
     # Edge tiles overhang the imagery by ~20 m: still >= 50 % imagery, so valid.
     assert db.valid.all()
-    inside = TileDatabase.build(GeoRaster(SPACENET), model, tmp_path / 'in',
-                                DbBuildConfig(show_progress=False, cover='inside'))
+    inside = build_db(GeoRaster(SPACENET), model, tmp_path / 'in',
+                      DbBuildConfig(show_progress=False, cover='inside'))
     assert (inside.grid.nx, inside.grid.ny) == (7, 7)
     e = db.embeddings.astype(np.float32)
     np.testing.assert_allclose(np.linalg.norm(e, axis=1), 1.0, atol=5e-3)
@@ -149,7 +151,7 @@ def test_nodata_tiles_are_invalid_and_unlocatable(tmp_path, model):
                        transform=from_origin(500000.0, 5200000.0, 1.0, 1.0)) as ds:
         ds.write(data)
     with GeoRaster(path) as src:
-        db = TileDatabase.build(src, model, tmp_path / 'half_db', QUIET)
+        db = build_db(src, model, tmp_path / 'half_db', QUIET)
     assert (db.grid.nx, db.grid.ny) == (4, 4)
     cols = db.valid.reshape(4, 4)
     assert not cols[:, :2].any() and cols[:, 2:].all()
@@ -158,7 +160,7 @@ def test_nodata_tiles_are_invalid_and_unlocatable(tmp_path, model):
 
 
 def test_build_many_renders_once_for_several_models(tmp_path, db_dir, model):
-    from rewag_ros.core.tile_db_build import build_many
+    from rewag_ros.maps.tile_db_builder import build_many
     other = build_model(ModelConfig(backbone='tiny'), seed=1)
     targets = [(model, tmp_path / 'a', None), (other, tmp_path / 'b', None)]
     a, b = build_many(PatternSource(), targets, QUIET)
@@ -172,10 +174,10 @@ def test_build_many_renders_once_for_several_models(tmp_path, db_dir, model):
 @pytest.mark.parametrize('block', [3, 1])
 def test_parallel_rendering_is_byte_identical(tmp_path, db_dir, model, block):
     """Two worker processes render the blocks; the database equals a one-process build."""
-    one = TileDatabase.build(PatternSource(), model, tmp_path / 'one',
-                             DbBuildConfig(show_progress=False, block_tiles=block))
-    two = TileDatabase.build(PatternSource(), model, tmp_path / 'two',
-                             DbBuildConfig(show_progress=False, block_tiles=block, workers=2))
+    one = build_db(PatternSource(), model, tmp_path / 'one',
+                   DbBuildConfig(show_progress=False, block_tiles=block))
+    two = build_db(PatternSource(), model, tmp_path / 'two',
+                   DbBuildConfig(show_progress=False, block_tiles=block, workers=2))
     np.testing.assert_array_equal(one.embeddings, two.embeddings)
     np.testing.assert_array_equal(one.valid, two.valid)
     np.testing.assert_array_equal(one.overview()[0], two.overview()[0])
@@ -184,9 +186,9 @@ def test_parallel_rendering_is_byte_identical(tmp_path, db_dir, model, block):
 def test_parallel_rendering_of_a_geotiff(tmp_path, model):
     cfg = DbBuildConfig(show_progress=False, bounds=(-100.0, -100.0, 100.0, 100.0))
     with GeoRaster(SPACENET) as src:
-        one = TileDatabase.build(src, model, tmp_path / 'one', cfg)
+        one = build_db(src, model, tmp_path / 'one', cfg)
     with GeoRaster(SPACENET) as src:
-        two = TileDatabase.build(src, model, tmp_path / 'two',
-                                 DbBuildConfig(**{**cfg.__dict__, 'workers': 2}))
+        two = build_db(src, model, tmp_path / 'two',
+                       DbBuildConfig(**{**cfg.__dict__, 'workers': 2}))
     np.testing.assert_array_equal(one.embeddings, two.embeddings)
     np.testing.assert_array_equal(one.valid, two.valid)

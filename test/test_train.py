@@ -9,18 +9,18 @@ import pytest
 import torch
 from model_fixtures import CITY, TRAIN_YAML, make_vigor_fixture
 
+from rewag_ros.base.errors import ConfigError, DataError
 from rewag_ros.cli.main import main as rewag
-from rewag_ros.core.errors import ConfigError, DataError
-from rewag_ros.core.model import ModelConfig, load_model
-from rewag_ros.core.train.dataset import VigorPairs
-from rewag_ros.core.train.loss import (
+from rewag_ros.model import ModelConfig, load_model
+from rewag_ros.train.dataset import VigorPairs
+from rewag_ros.train.loss import (
     LossConfig,
     pose_ranking,
     soft_margin_triplet,
     trinomial,
 )
-from rewag_ros.core.train.trainer import load_train_config
-from rewag_ros.core.train.trainer import main as train_main
+from rewag_ros.train.trainer import load_train_config
+from rewag_ros.train.trainer import main as train_main
 
 
 def sp(x):
@@ -145,7 +145,7 @@ def test_loader_reads_real_vigor_without_info_file(tmp_path):
     """Real VIGOR (no rewag_dataset.yaml): 640 px tiles at the city's m/px, same code path."""
     import cv2
 
-    from rewag_ros.core.vigor import (
+    from rewag_ros.io.vigor import (
         VIGOR_MPP_640,
         PairLabel,
         offset_m_to_delta_px,
@@ -211,7 +211,7 @@ def test_array_cache_concurrent_processes_decode_once(tmp_path):
     """Processes racing for one cache file wait on the lock; the array is filled once."""
     import multiprocessing
 
-    from rewag_ros.core.train.array_cache import cached_array
+    from rewag_ros.train.array_cache import cached_array
     log = tmp_path / 'fills.txt'
 
     ctx = multiprocessing.get_context('fork')
@@ -229,7 +229,7 @@ def test_array_cache_concurrent_processes_decode_once(tmp_path):
 def _fill_in_child(cache, log):
     import time
 
-    from rewag_ros.core.train.array_cache import cached_array
+    from rewag_ros.train.array_cache import cached_array
 
     def fill(out):
         with open(log, 'a') as f:

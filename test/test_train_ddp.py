@@ -9,7 +9,7 @@ import time
 
 from model_fixtures import TRAIN_YAML, make_vigor_fixture
 
-from rewag_ros.core.model import load_model
+from rewag_ros.model import load_model
 
 
 def _free_port() -> int:

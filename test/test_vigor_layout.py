@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from rewag_ros.core.errors import DataError
-from rewag_ros.core.vigor import (
+from rewag_ros.base.errors import DataError
+from rewag_ros.io.vigor import (
     VIGOR_MPP_640,
     DatasetInfo,
     PairLabel,

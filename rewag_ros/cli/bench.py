@@ -5,17 +5,17 @@ from __future__ import annotations
 import argparse
 import importlib
 
-from rewag_ros.core.errors import check_registry
+from rewag_ros.base.errors import check_registry
 
 HELP = ('benchmarks: sim (render rates), model (backbone/head/satellite), filter (update time), '
         'node (malformed-message fuzz against a live geolocalizer)')
 
 # name -> module defining add_arguments(parser) and run(ns) -> int
 BENCHES: dict[str, str] = {
-    'sim': 'rewag_ros.sim.benchmark',
-    'model': 'rewag_ros.core.model.benchmark',
-    'filter': 'rewag_ros.core.filter_benchmark',
-    'node': 'rewag_ros.nodes.fuzz_benchmark',
+    'sim': 'rewag_ros.tools.sim_benchmark',
+    'model': 'rewag_ros.tools.model_benchmark',
+    'filter': 'rewag_ros.tools.filter_benchmark',
+    'node': 'rewag_ros.tools.fuzz_benchmark',
 }
 
 

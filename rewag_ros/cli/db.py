@@ -45,9 +45,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(ns: argparse.Namespace) -> int:
     """Dispatch ``build`` / ``drivable`` / ``info``."""
-    from rewag_ros.core import drivable, tile_db, tile_db_build
-    from rewag_ros.core.config import load_config, replace
-    from rewag_ros.core.errors import DatabaseError
+    from rewag_ros.base.config import load_config, replace
+    from rewag_ros.base.errors import DatabaseError
+    from rewag_ros.maps import drivable, tile_db, tile_db_builder
     if ns.db_command == 'drivable':
         dcfg = load_config(drivable.DrivableConfig, ns.config)
         maps: dict = {}              # DBs of one world share bounds: rasterise once per extent
@@ -56,7 +56,8 @@ def run(ns: argparse.Namespace) -> int:
             key = (db.bounds, db.geo_origin)
             if key not in maps:
                 if ns.world is not None:
-                    maps[key] = drivable.from_world(ns.world, db.bounds, dcfg)
+                    from rewag_ros.sim.map_sources import world_drivable
+                    maps[key] = world_drivable(ns.world, db.bounds, dcfg)
                 elif db.geo_origin is None:
                     raise DatabaseError(f'{path}: the DB has no geodetic origin, so OSM roads '
                                         f'cannot be placed in it; use --world')
@@ -83,16 +84,31 @@ def run(ns: argparse.Namespace) -> int:
     if ns.threads:
         import torch
         torch.set_num_threads(ns.threads)
-    cfg = load_config(tile_db.DbBuildConfig, ns.config)
+    cfg = load_config(tile_db_builder.DbBuildConfig, ns.config)
     cfg = replace(cfg, tile_size_m=ns.tile_size_m, batch_size=ns.batch_size,
                   bounds=None if ns.bounds is None else list(ns.bounds))
     if ns.workers is not None:
         cfg = replace(cfg, workers=ns.workers)
-    tile_db_build.main(cfg, list(ns.weights), list(ns.out), imagery=ns.imagery, world=ns.world,
-                       origin=None if ns.origin is None else tuple(ns.origin))
+    _build(cfg, ns)
     for path in ns.out:
         db = tile_db.TileDatabase.open(path)
         b = db.meta['build']
         print(f'wrote {path}: {db.grid.nx}x{db.grid.ny} tiles, {b["tiles_per_second"]:.1f} '
               f'tiles/s, {b["bytes_embeddings"] / 2 ** 20:.2f} MB')
     return 0
+
+
+def _build(cfg, ns: argparse.Namespace) -> None:
+    """Open the one imagery source given (GeoTIFF or simulator world) and build from it."""
+    from rewag_ros.base.errors import DatabaseError
+    from rewag_ros.maps import tile_db_builder
+    if (ns.imagery is None) == (ns.world is None):
+        raise DatabaseError('give exactly one source: a GeoTIFF (--imagery) or a world (--world)')
+    if ns.world is not None:
+        from rewag_ros.sim.map_sources import WorldSource
+        tile_db_builder.main(cfg, list(ns.weights), list(ns.out), WorldSource(ns.world))
+        return
+    from rewag_ros.io.imagery import GeoRaster
+    origin = None if ns.origin is None else tuple(ns.origin)
+    with GeoRaster(ns.imagery, origin=origin) as src:
+        tile_db_builder.main(cfg, list(ns.weights), list(ns.out), src)

@@ -35,8 +35,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(ns: argparse.Namespace) -> int:
     """Run the demo; 0 on success."""
-    from rewag_ros.core.config import from_dict
-    from rewag_ros.nodes.demo import DemoConfig, main
+    from rewag_ros.base.config import from_dict
+    from rewag_ros.tools.demo import DemoConfig, main
 
     cfg = from_dict(DemoConfig, {'weights': ns.weights, 'drive_length_m': ns.length_m,
                                  'particles': ns.particles, 'rate': ns.rate,

@@ -43,7 +43,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _per_variant(items: list[str], variants: list[str], what: str) -> dict[str, str]:
-    from rewag_ros.core.errors import ConfigError
+    from rewag_ros.base.errors import ConfigError
     named = dict(i.split('=', 1) for i in items if '=' in i and i.split('=', 1)[0] in
                  VARIANT_CHOICES)
     plain = [i for i in items if not ('=' in i and i.split('=', 1)[0] in VARIANT_CHOICES)]
@@ -61,7 +61,7 @@ def _per_variant(items: list[str], variants: list[str], what: str) -> dict[str, 
 
 
 def _broadcast(values: list[float], n: int, what: str) -> list[float]:
-    from rewag_ros.core.errors import ConfigError
+    from rewag_ros.base.errors import ConfigError
     if len(values) == 1:
         return values * n
     if len(values) != n:
@@ -71,10 +71,10 @@ def _broadcast(values: list[float], n: int, what: str) -> list[float]:
 
 def run(ns: argparse.Namespace) -> int:
     """Load models and DBs per variant, evaluate every bag, print the table."""
-    from rewag_ros.core import tile_db
-    from rewag_ros.core.config import load_config, replace
-    from rewag_ros.core.evaluation import EvalConfig, evaluate_all
-    from rewag_ros.core.model import load_model
+    from rewag_ros.base.config import load_config, replace
+    from rewag_ros.evaluation.bag_eval import EvalConfig, evaluate_all
+    from rewag_ros.maps import tile_db
+    from rewag_ros.model import load_model
     if ns.threads:
         import torch
         torch.set_num_threads(ns.threads)
@@ -105,15 +105,17 @@ def run(ns: argparse.Namespace) -> int:
         db_path = Path(dbs[v])
         if not (db_path / tile_db.META_NAME).is_file() and ns.world is not None:
             print(f'building tile DB {db_path} from {ns.world} ...')
-            from rewag_ros.core.tile_db_build import main as build_db
-            build_db(tile_db.DbBuildConfig(tile_size_m=stored.cfg.tile_size_m), weights[v],
-                     db_path, world=ns.world, model=stored)
+            from rewag_ros.maps.tile_db_builder import DbBuildConfig
+            from rewag_ros.maps.tile_db_builder import main as build_db
+            from rewag_ros.sim.map_sources import WorldSource
+            build_db(DbBuildConfig(tile_size_m=stored.cfg.tile_size_m), weights[v],
+                     db_path, WorldSource(ns.world), model=stored)
         db = tile_db.TileDatabase.open(db_path, model=model, model_identity=identity)
         runs.append((model.cfg.variant, model, db, weights[v]))
     offsets = _broadcast(ns.init_offset_m, len(ns.bag), '--init-offset-m')
     stds = _broadcast(ns.init_std_m, len(ns.bag), '--init-std-m')
     results = evaluate_all(cfg, runs, list(ns.bag), ns.out, list(zip(offsets, stds)))
-    from rewag_ros.core.evaluation import table_markdown
+    from rewag_ros.evaluation.bag_eval import table_markdown
     print(table_markdown(results))
     print(f'wrote {ns.out}')
     return 0

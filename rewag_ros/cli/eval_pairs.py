@@ -24,7 +24,7 @@ def run(ns: argparse.Namespace) -> int:
     """Run ``rewag eval-pairs``."""
     import json
 
-    from rewag_ros.core.train.evaluation import main
+    from rewag_ros.train.evaluation import main
     path = main(ns.weights, ns.data, ns.out, variant=ns.variant, split=ns.split, seed=ns.seed,
                 max_queries=ns.max_queries)
     m = json.loads(path.read_text())

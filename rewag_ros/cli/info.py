@@ -14,7 +14,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(ns: argparse.Namespace) -> int:
     del ns
     from rewag_ros import __version__
-    from rewag_ros.core.paths import default_paths, share_dir
+    from rewag_ros.base.paths import default_paths, share_dir
     print(f'rewag_ros {__version__}')
     print(f'share dir: {share_dir()}')
     for name, path in default_paths().items():

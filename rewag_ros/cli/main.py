@@ -13,7 +13,7 @@ import importlib
 import os
 import sys
 
-from rewag_ros.core.errors import RewagError
+from rewag_ros.base.errors import RewagError
 
 # name -> module path; the order is the order shown by --help.
 COMMANDS: dict[str, str] = {

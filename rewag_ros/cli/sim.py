@@ -19,8 +19,8 @@ def _config(cls, path: str | None, overrides: dict):
     """Config ``cls`` from an optional YAML file with command-line ``overrides`` on top."""
     import yaml
 
-    from rewag_ros.core.config import from_dict
-    from rewag_ros.core.errors import ConfigError
+    from rewag_ros.base.config import from_dict
+    from rewag_ros.base.errors import ConfigError
     data: dict = {}
     if path:
         p = Path(path)

@@ -31,7 +31,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(ns: argparse.Namespace) -> int:
     """Run ``rewag train``."""
-    from rewag_ros.core.train.trainer import load_train_config, main
+    from rewag_ros.train.trainer import load_train_config, main
     over: dict = {}
     model: dict = {}
     if ns.variant:

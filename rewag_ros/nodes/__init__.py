@@ -1,1 +1,1 @@
-"""rclpy nodes: thin adapters converting messages to arrays and scheduling ``core`` work."""
+"""rclpy nodes: thin adapters converting messages to arrays and scheduling the filter's work."""

@@ -31,8 +31,8 @@ from rclpy.serialization import deserialize_message
 from rosbags.rosbag2 import Reader
 from rosgraph_msgs.msg import Clock
 
-from rewag_ros.core.config import from_dict
-from rewag_ros.core.errors import BagError, ConfigError, RewagError
+from rewag_ros.base.config import from_dict
+from rewag_ros.base.errors import BagError, ConfigError, RewagError
 from rewag_ros.nodes.conversions import sec_to_stamp
 
 HELP = 'play a rosbag2 (mcap/sqlite3) into live topics, publishing /clock (ros2 bag play stand-in)'

@@ -20,8 +20,8 @@ from geometry_msgs.msg import Pose, PoseArray, PoseWithCovarianceStamped
 from nav_msgs.msg import Odometry
 from sensor_msgs.msg import CameraInfo, Image, Imu, NavSatFix, NavSatStatus
 
-from rewag_ros.core.errors import RewagError, ShapeError
-from rewag_ros.core.frames import bearing_deg_to_yaw, quaternion_to_yaw, wrap_angle
+from rewag_ros.base.errors import RewagError, ShapeError
+from rewag_ros.base.frames import bearing_deg_to_yaw, quaternion_to_yaw, wrap_angle
 
 # encoding -> number of channels
 ENCODINGS: dict[str, int] = {'rgb8': 3, 'bgr8': 3, 'rgba8': 4, 'bgra8': 4, 'mono8': 1}

@@ -1,7 +1,7 @@
 """
 ``geolocalizer``: lifecycle node running the ReWAG particle filter on live camera + odometry.
 
-A thin adapter over `rewag_ros.core.localizer.Localizer` (the same update code path as
+A thin adapter over `rewag_ros.localization.localizer.Localizer` (the same update code path as
 ``rewag eval``): subscription callbacks validate and convert messages (`conversions`) and hand
 them to one worker thread (`scheduler.Mailbox`), which applies odometry/heading, runs a filter
 update on the NEWEST frame once the robot moved ``localizer.update_min_d`` / turned
@@ -38,7 +38,7 @@ from sensor_msgs.msg import CameraInfo, Image, Imu, NavSatFix
 from std_msgs.msg import Float64
 from std_srvs.srv import Empty
 
-from rewag_ros.core.errors import ConfigError, RewagError
+from rewag_ros.base.errors import ConfigError, RewagError
 from rewag_ros.nodes import conversions as cv
 from rewag_ros.nodes.diagnostics import Health, Throttle
 from rewag_ros.nodes.localizer_factory import build_localizer
@@ -104,7 +104,7 @@ class Geolocalizer(LifecycleNode):
         """Validate parameters, load weights + tile DB, create the ROS interfaces."""
         try:
             if self._loc_cls is None:
-                raise ConfigError('rewag_ros.core.localizer is not importable: '
+                raise ConfigError('rewag_ros.localization.localizer is not importable: '
                                   f'{self._loc_import_error}')
             errors, cfg, loc_cfg = [], None, None
             try:

@@ -1,17 +1,17 @@
 """
-Build the core `Localizer` the node runs: weights + tile DB (mmap) + `LocalizerConfig`.
+Build the `Localizer` the node runs: weights + tile DB (mmap) + `LocalizerConfig`.
 
-The only place where the node touches ``rewag_ros.core`` construction; everything it calls is
-ROS-free. Empty paths mean the shipped defaults (`rewag_ros.core.paths.default_paths`).
+The only place where the node constructs the ROS-free layers (model, maps, localization).
+Empty paths mean the shipped defaults (`rewag_ros.base.paths.default_paths`).
 """
 
 from __future__ import annotations
 
 from pathlib import Path
 
-from rewag_ros.core.errors import ConfigError, DatabaseError, ModelError
-from rewag_ros.core.geodesy import LocalTangentPlane
-from rewag_ros.core.paths import default_paths
+from rewag_ros.base.errors import ConfigError, DatabaseError, ModelError
+from rewag_ros.base.geodesy import LocalTangentPlane
+from rewag_ros.base.paths import default_paths
 
 
 def resolve_paths(weights_path: str, db_path: str) -> tuple[Path, Path]:
@@ -31,9 +31,9 @@ def build_localizer(node_cfg, loc_cfg):
     """(GeolocalizerConfig, LocalizerConfig) -> (Localizer, LocalTangentPlane | None)."""
     import torch
 
-    from rewag_ros.core.localizer import Localizer
-    from rewag_ros.core.model import load_model
-    from rewag_ros.core.tile_db import TileDatabase
+    from rewag_ros.localization.localizer import Localizer
+    from rewag_ros.maps.tile_db import TileDatabase
+    from rewag_ros.model import load_model
 
     weights, db_dir = resolve_paths(node_cfg.weights_path, node_cfg.db_path)
     # Extra OpenMP threads contend with the node's own threads and other processes; on this

@@ -2,8 +2,9 @@
 ROS parameters of the geolocalizer, declared FROM the config dataclasses (one source of truth).
 
 `GeolocalizerConfig` holds the node-only settings (topics, frames, heading source, publishing);
-the filter settings are the fields of `rewag_ros.core.localizer.LocalizerConfig`, declared under
-the ``localizer.`` prefix (YAML: a nested ``localizer:`` mapping). Each field becomes one
+the filter settings are the fields of `rewag_ros.localization.localizer.LocalizerConfig`,
+declared under the ``localizer.`` prefix (YAML: a nested ``localizer:`` mapping). Each field
+becomes one
 parameter whose type follows the annotation (bool/int/float/str/Literal/tuple) and whose
 descriptor carries a description and, where known, a range (from the dataclass field's
 ``metadata={'description': ..., 'range': (lo, hi)}`` or the tables below).
@@ -38,8 +39,8 @@ from rclpy.exceptions import (
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-from rewag_ros.core.config import from_dict
-from rewag_ros.core.errors import ConfigError
+from rewag_ros.base.config import from_dict
+from rewag_ros.base.errors import ConfigError
 
 LOCALIZER_PREFIX = 'localizer'
 
@@ -305,7 +306,7 @@ class NodeParameters:
 
 def localizer_config_class():
     """Return the core `LocalizerConfig` class (imported lazily)."""
-    from rewag_ros.core.localizer import LocalizerConfig
+    from rewag_ros.localization.localizer import LocalizerConfig
     return LocalizerConfig
 
 
@@ -386,5 +387,5 @@ def write_default_yaml(path) -> None:
 
 
 if __name__ == '__main__':
-    from rewag_ros.core.paths import share_dir
+    from rewag_ros.base.paths import share_dir
     write_default_yaml(share_dir() / 'config' / 'geolocalizer.yaml')

@@ -23,7 +23,7 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
-from rewag_ros.core.tile_grid import TileGrid
+from rewag_ros.maps.tile_grid import TileGrid
 from rewag_ros.sim.config import CameraConfig
 from rewag_ros.sim.world import World
 

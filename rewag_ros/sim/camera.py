@@ -9,7 +9,7 @@ intersection (sharp road markings), vertical faces get facade shading and window
 
 Pinhole: column ``u`` looks ``atan((u + 0.5 - W/2) / f)`` to the right of the optical axis,
 ``f = W/2 / tan(hfov/2)``, rows are level at ``H/2`` (principal point at the image centre).
-Equirectangular: north at the centre column, bearing growing to the right (`rewag_ros.core.vigor`),
+Equirectangular: north at the centre column, bearing growing to the right (`rewag_ros.io.vigor`),
 row ``v`` at elevation ``(H/2 - v - 0.5) * pi / H``.
 """
 
@@ -19,7 +19,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from rewag_ros.core.vigor import pano_bearing_of_column
+from rewag_ros.io.vigor import pano_bearing_of_column
 from rewag_ros.sim import materials as M
 from rewag_ros.sim.config import CameraConfig
 from rewag_ros.sim.raster import ChunkPool, Lookup

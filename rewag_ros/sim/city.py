@@ -12,9 +12,10 @@ import itertools
 
 import numpy as np
 
+from rewag_ros.io.osm import ROAD_CLASS_WIDTH_M
 from rewag_ros.sim.config import WorldConfig
 from rewag_ros.sim.hashing import hash_uniform, stream
-from rewag_ros.sim.roads import CLASS_WIDTH_M, RoadNetwork, largest_component
+from rewag_ros.sim.roads import RoadNetwork, largest_component
 
 BUILDINGS, PERIMETER, PARK, PARKING, OPEN, PLAZA = range(6)
 LANDUSE_NAMES = ('buildings', 'perimeter', 'park', 'parking', 'open', 'plaza')
@@ -238,7 +239,7 @@ class CityPlan:
                 in_lake |= np.hypot(*(a + f * (b - a) - ctr).T) < rad
         bridge_ok = (cls <= 2) | (hash_uniform(self.seed, 4, np.arange(len(cls))) < 0.3)
         keep = ~in_lake & ((wet > 0) | bridge_ok)
-        net = RoadNetwork(nodes, edges[keep], cls[keep], CLASS_WIDTH_M[cls[keep]])
+        net = RoadNetwork(nodes, edges[keep], cls[keep], ROAD_CLASS_WIDTH_M[cls[keep]])
         self.net = largest_component(net)
 
     # --- blocks ------------------------------------------------------------------------------

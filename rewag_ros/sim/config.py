@@ -1,7 +1,7 @@
 """
 Configuration dataclasses of the simulator world, its renderers and the pair writer.
 
-All are frozen dataclasses handled by `rewag_ros.core.config` (YAML overrides, unknown keys
+All are frozen dataclasses handled by `rewag_ros.base.config` (YAML overrides, unknown keys
 rejected). Distances are metres, angles degrees, colours RGB in [0, 255] unless said otherwise.
 """
 
@@ -10,7 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Literal
 
-from rewag_ros.core.errors import ConfigError
+from rewag_ros.base.errors import ConfigError
 
 
 @dataclass(frozen=True)

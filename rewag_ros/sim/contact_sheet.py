@@ -20,9 +20,9 @@ from pathlib import Path
 
 import numpy as np
 
-from rewag_ros.core.errors import BagError, ShapeError
-from rewag_ros.core.frames import rotation_2d
-from rewag_ros.sim.bag_reader import DriveBag, read_drive
+from rewag_ros.base.errors import BagError, ShapeError
+from rewag_ros.base.frames import rotation_2d
+from rewag_ros.io.bag_reader import DriveBag, read_drive
 
 SatelliteFn = Callable[[float, float, float, float, int], np.ndarray]
 

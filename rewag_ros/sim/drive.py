@@ -24,11 +24,11 @@ import numpy as np
 import yaml
 from tqdm import tqdm
 
-from rewag_ros.core.config import from_dict, to_dict
-from rewag_ros.core.errors import ConfigError, SimError
-from rewag_ros.core.geodesy import LocalTangentPlane
-from rewag_ros.sim.bag_reader import SIDECAR_NAME
-from rewag_ros.sim.bag_writer import BAG_VERSION, TOPICS, DriveBagWriter
+from rewag_ros.base.config import from_dict, to_dict
+from rewag_ros.base.errors import ConfigError, SimError
+from rewag_ros.base.geodesy import LocalTangentPlane
+from rewag_ros.io.bag_reader import SIDECAR_NAME
+from rewag_ros.io.bag_writer import BAG_VERSION, TOPICS, DriveBagWriter
 from rewag_ros.sim.route import Route, RouteConfig, plan_route
 from rewag_ros.sim.sensors import SensorConfig, simulate_heading, simulate_odometry
 

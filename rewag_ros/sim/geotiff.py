@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from rewag_ros.core.errors import SimError
+from rewag_ros.base.errors import SimError
 from rewag_ros.sim.config import SatelliteConfig
 from rewag_ros.sim.world import World
 

@@ -46,7 +46,7 @@ _SEASON_TINTS = {
 
 def season_tint(season: str) -> np.ndarray:
     """Per-material RGB multipliers ``(NUM_MATERIALS, 3)`` for a season."""
-    from rewag_ros.core.errors import check_registry
+    from rewag_ros.base.errors import check_registry
     tints = check_registry(_SEASON_TINTS, season, 'season')
     out = np.ones((NUM_MATERIALS, 3), dtype=np.float32)
     for mat, rgb in tints.items():

@@ -16,19 +16,16 @@ from pathlib import Path
 
 import numpy as np
 
-from rewag_ros.core.errors import SimError
-from rewag_ros.core.geodesy import LocalTangentPlane
+from rewag_ros.base.config import replace
+from rewag_ros.base.errors import SimError
+from rewag_ros.base.geodesy import LocalTangentPlane
+from rewag_ros.io.osm import HIGHWAY_CLASS, ROAD_CLASS_WIDTH_M, line_parts, tag_column
 from rewag_ros.sim import materials as M
 from rewag_ros.sim.config import WorldConfig
 from rewag_ros.sim.hashing import hash_uniform
 from rewag_ros.sim.osm_raster import OsmFeatures, OsmRasterizer
-from rewag_ros.sim.roads import CLASS_WIDTH_M, RoadNetwork, largest_component
+from rewag_ros.sim.roads import RoadNetwork, largest_component
 
-HIGHWAY_CLASS = {
-    'motorway': 0, 'trunk': 0, 'primary': 1, 'secondary': 2, 'tertiary': 2,
-    'residential': 3, 'unclassified': 3, 'living_street': 3, 'road': 3,
-    'service': 4, 'track': 4, 'busway': 4,
-}
 AREA_MATERIAL = {
     'grass': M.GRASS, 'park': M.GRASS, 'meadow': M.GRASS, 'garden': M.GRASS,
     'recreation_ground': M.GRASS, 'village_green': M.GRASS, 'cemetery': M.GRASS,
@@ -58,17 +55,6 @@ def _rings(geom) -> list[tuple[np.ndarray, bool]]:
         out.append((np.asarray(p.exterior.coords)[:, :2], False))
         out += [(np.asarray(r.coords)[:, :2], True) for r in p.interiors]
     return out
-
-
-def line_parts(geom) -> list[np.ndarray]:
-    """Return the lon/lat vertices ``(K, 2)`` of each LineString of a (Multi)LineString."""
-    parts = list(geom.geoms) if geom.geom_type.startswith('Multi') else [geom]
-    return [np.asarray(g.coords)[:, :2] for g in parts if g.geom_type == 'LineString']
-
-
-def tag_column(df, name):
-    """Return the OSM tag column ``name`` of a pyrosm frame, or ``None`` per row without it."""
-    return df[name] if name in df.columns else [None] * len(df)
 
 
 def read_osm(cfg: WorldConfig) -> tuple[OsmFeatures, RoadNetwork, tuple[float, float]]:
@@ -153,13 +139,12 @@ def read_osm(cfg: WorldConfig) -> tuple[OsmFeatures, RoadNetwork, tuple[float, f
                     edges.append((a, b))
                     cls.append(c)
     cls = np.array(cls, np.int64)
-    net = RoadNetwork(np.array(nodes), np.array(edges, np.int64), cls, CLASS_WIDTH_M[cls])
+    net = RoadNetwork(np.array(nodes), np.array(edges, np.int64), cls, ROAD_CLASS_WIDTH_M[cls])
     return feats.build(), net, origin
 
 
-def _finish(cfg: WorldConfig, feats: OsmFeatures, net: RoadNetwork, origin):
-    from rewag_ros.core.config import replace
-    from rewag_ros.sim.world import World
+def _finish(cfg: WorldConfig, feats: OsmFeatures, net: RoadNetwork, origin) -> tuple:
+    """`World` constructor arguments ``(cfg, source, roads, bounds, max_height_m)``."""
     xy = np.concatenate([net.nodes, feats.ring_xy]) if len(feats.ring_xy) else net.nodes
     lo, hi = xy.min(0), xy.max(0)
     area_km2 = float(np.prod(hi - lo)) / 1e6
@@ -169,17 +154,17 @@ def _finish(cfg: WorldConfig, feats: OsmFeatures, net: RoadNetwork, origin):
     cfg = replace(cfg, geo_origin=[float(origin[0]), float(origin[1])])
     bounds = (float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1]))
     src = OsmRasterizer(feats, net, cfg.seed)
-    return World(cfg, src, largest_component(net), bounds,
-                 float(max(feats.height.max(initial=0.0), 10.0)) + 5.0)
+    return (cfg, src, largest_component(net), bounds,
+            float(max(feats.height.max(initial=0.0), 10.0)) + 5.0)
 
 
-def osm_world(cfg: WorldConfig):
-    """Build a `World` from the OpenStreetMap extract ``cfg.osm_file``."""
+def osm_world(cfg: WorldConfig) -> tuple:
+    """`World` arguments for the OpenStreetMap extract ``cfg.osm_file``."""
     feats, net, origin = read_osm(cfg)
     return _finish(cfg, feats, net, origin)
 
 
-def load_osm_world(cfg: WorldConfig, features_path: Path, meta: dict):
-    """Re-open a saved OSM world from its ``features.npz`` + ``roads_all`` (no pbf needed)."""
+def load_osm_world(cfg: WorldConfig, features_path: Path, meta: dict) -> tuple:
+    """`World` arguments of a saved OSM world: its ``features.npz`` (no pbf needed)."""
     feats, net = OsmFeatures.load(features_path)
     return _finish(cfg, feats, net, tuple(meta['geo_origin']))

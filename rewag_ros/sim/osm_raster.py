@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from rewag_ros.core.errors import SimError
+from rewag_ros.base.errors import SimError
 from rewag_ros.sim import materials as M
 from rewag_ros.sim.drawing import Canvas, draw_roads, draw_trees, junction_clearance
 from rewag_ros.sim.hashing import hash_u64, hash_uniform

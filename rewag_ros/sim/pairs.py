@@ -16,9 +16,9 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
-from rewag_ros.core.config import replace, to_dict
-from rewag_ros.core.errors import SimError
-from rewag_ros.core.vigor import (
+from rewag_ros.base.config import replace, to_dict
+from rewag_ros.base.errors import SimError
+from rewag_ros.io.vigor import (
     DatasetInfo,
     PairLabel,
     offset_m_to_delta_px,

@@ -19,7 +19,7 @@ from typing import Protocol
 
 import numpy as np
 
-from rewag_ros.core.errors import ShapeError, SimError
+from rewag_ros.base.errors import ShapeError, SimError
 
 
 @dataclass

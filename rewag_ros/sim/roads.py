@@ -14,10 +14,9 @@ from pathlib import Path
 
 import numpy as np
 
-from rewag_ros.core.errors import ShapeError, SimError
+from rewag_ros.base.errors import ShapeError, SimError
 
 CLASS_NAMES = ('motorway', 'primary', 'secondary', 'residential', 'service')
-CLASS_WIDTH_M = np.array([20.0, 14.0, 10.0, 7.0, 4.5], dtype=np.float32)
 CLASS_LANES = np.array([4, 4, 2, 2, 1], dtype=np.int64)
 SIDEWALK_M = np.array([0.0, 3.5, 3.0, 2.5, 0.0], dtype=np.float32)
 

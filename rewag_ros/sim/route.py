@@ -19,8 +19,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rewag_ros.core.errors import ConfigError, ShapeError, SimError
-from rewag_ros.core.frames import wrap_angle
+from rewag_ros.base.errors import ConfigError, ShapeError, SimError
+from rewag_ros.base.frames import wrap_angle
 
 
 @dataclass(frozen=True)

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from rewag_ros.core.errors import GeometryError, ImageryError
+from rewag_ros.base.errors import GeometryError, ImageryError
 from rewag_ros.sim import materials as M
 from rewag_ros.sim.config import Conditions, SatelliteConfig
 from rewag_ros.sim.hashing import hash_u64

@@ -34,10 +34,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rewag_ros.core.errors import ConfigError, ShapeError, SimError
-from rewag_ros.core.frames import rotation_2d, wrap_angle, yaw_to_bearing_deg
-
-PLANAR_VARIANCE = 1e-6  # variance reported for z/roll/pitch (planar motion, known to ~1 mm/mrad)
+from rewag_ros.base.errors import ConfigError, ShapeError, SimError
+from rewag_ros.base.frames import rotation_2d, wrap_angle, yaw_to_bearing_deg
 
 
 @dataclass(frozen=True)
@@ -179,14 +177,3 @@ def simulate_heading(yaw_true, cfg: SensorConfig, rng: np.random.Generator) -> H
     bearing = yaw_to_bearing_deg(yaw)
     return Heading(yaw=yaw, bearing_deg=bearing,
                    variance_rad2=float(cfg.heading_sigma_rad ** 2 + bias_sigma ** 2))
-
-
-def pose_cov_6x6(cov3: np.ndarray) -> np.ndarray:
-    """Expand (x, y, yaw) covariance ``(..., 3, 3)`` to ROS 6x6 (x, y, z, roll, pitch, yaw)."""
-    cov3 = np.asarray(cov3, dtype=float)
-    out = np.zeros(cov3.shape[:-2] + (6, 6))
-    idx = np.array([0, 1, 5])
-    out[..., idx[:, None], idx[None, :]] = cov3
-    for k in (2, 3, 4):
-        out[..., k, k] = PLANAR_VARIANCE
-    return out

@@ -14,9 +14,9 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from rewag_ros.core.config import from_dict, to_dict
-from rewag_ros.core.errors import ConfigError, GeometryError, ShapeError, SimError
-from rewag_ros.core.geodesy import LocalTangentPlane
+from rewag_ros.base.config import from_dict, to_dict
+from rewag_ros.base.errors import ConfigError, GeometryError, ShapeError, SimError
+from rewag_ros.base.geodesy import LocalTangentPlane
 from rewag_ros.sim.camera import camera_matrix, render_view
 from rewag_ros.sim.config import (
     CameraConfig,
@@ -54,7 +54,7 @@ class World:
         """Build a world from its config (procedural from seed + size, or OSM from a file)."""
         if cfg.kind == 'osm':
             from rewag_ros.sim.osm import osm_world
-            return osm_world(cfg)
+            return cls(*osm_world(cfg))
         from rewag_ros.sim.city import CityPlan
         from rewag_ros.sim.city_raster import CityRasterizer
         plan = CityPlan(cfg)
@@ -99,7 +99,7 @@ class World:
             raise SimError(f'{path}: bad world config: {exc}') from exc
         if cfg.kind == 'osm':
             from rewag_ros.sim.osm import load_osm_world
-            return load_osm_world(cfg, directory / FEATURES_FILE, meta)
+            return cls(*load_osm_world(cfg, directory / FEATURES_FILE, meta))
         world = cls.create(cfg)
         stored = RoadNetwork.load(directory / ROADS_FILE)
         net = world.road_network()

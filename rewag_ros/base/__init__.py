@@ -1,0 +1,1 @@
+"""Foundations used by every layer: errors, frames, geodesy, config dataclasses, package paths."""

@@ -1,0 +1,1 @@
+"""Scoring runs: per-run metrics, the bag evaluation, its plots, the ideal posterior."""

@@ -1,0 +1,95 @@
+"""
+Localization metrics of a filter run against ground truth (the paper's error/spread/steps).
+
+Per update ``k`` the filter reports an estimate ``(K, 2)`` and an RMS particle spread ``(K,)``;
+ground truth gives the true positions ``(K, 2)``. Conventions:
+
+* ``error_m[k]`` = Euclidean distance between estimate and truth after update ``k``;
+* ``convergence_step`` = the first update (1-based count of updates, as in the paper's
+  "converged after N updates") whose spread is below the threshold (the tile size), or ``None``;
+* ``final_error_m`` / ``final_std_m`` = error / spread after the last update;
+* ``mean_error_m`` = mean error over all updates; ``mean_error_after_convergence_m`` over the
+  updates from the convergence step on (``None`` if never converged);
+* ``localized`` = the final error is below the threshold too: a run that "converges" onto a
+  wrong place (spread small, error large) is not localized; ``localized_step`` = the first update
+  whose spread *and* error are both below the threshold (``None`` if never).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from rewag_ros.base.errors import ShapeError
+
+
+def position_errors(estimates, truth) -> np.ndarray:
+    """Estimates ``(K, 2)`` and truth ``(K, 2)`` -> Euclidean errors ``(K,)`` in metres."""
+    est = np.asarray(estimates, dtype=float)
+    tru = np.asarray(truth, dtype=float)
+    if est.ndim != 2 or est.shape[1] != 2 or est.shape != tru.shape:
+        raise ShapeError(f'estimates and truth must both be (K, 2), got {est.shape}, {tru.shape}')
+    return np.hypot(*(est - tru).T)
+
+
+def convergence_step(spread_m, threshold_m: float) -> int | None:
+    """First 1-based update index with ``spread < threshold_m``, or ``None`` if never."""
+    spread = np.asarray(spread_m, dtype=float)
+    if spread.ndim != 1:
+        raise ShapeError(f'spread must be (K,), got {spread.shape}')
+    hits = np.flatnonzero(spread < threshold_m)
+    return int(hits[0]) + 1 if hits.size else None
+
+
+@dataclass(frozen=True)
+class RunMetrics:
+    """Summary of one localization run (see module docstring for the definitions)."""
+
+    steps: int
+    final_error_m: float
+    mean_error_m: float
+    final_std_m: float
+    convergence_step: int | None
+    mean_error_after_convergence_m: float | None
+    localized: bool
+    localized_step: int | None
+    error_m: list[float]
+    std_m: list[float]
+
+    def to_dict(self) -> dict:
+        """JSON-safe dict (per-step arrays as lists)."""
+        return {'steps': self.steps, 'final_error_m': self.final_error_m,
+                'mean_error_m': self.mean_error_m, 'final_std_m': self.final_std_m,
+                'convergence_step': self.convergence_step,
+                'mean_error_after_convergence_m': self.mean_error_after_convergence_m,
+                'localized': self.localized, 'localized_step': self.localized_step,
+                'error_m': self.error_m, 'std_m': self.std_m}
+
+
+def run_metrics(estimates, truth, spread_m, threshold_m: float) -> RunMetrics:
+    """Estimates ``(K, 2)``, truth ``(K, 2)``, spreads ``(K,)`` -> `RunMetrics` (K >= 1)."""
+    err = position_errors(estimates, truth)
+    spread = np.asarray(spread_m, dtype=float)
+    if spread.shape != err.shape:
+        raise ShapeError(f'spread must be ({err.shape[0]},), got {spread.shape}')
+    if err.shape[0] == 0:
+        raise ShapeError('a run needs at least one update to be scored')
+    conv = convergence_step(spread, threshold_m)
+    after = None if conv is None else float(np.mean(err[conv - 1:]))
+    hits = np.flatnonzero((spread < threshold_m) & (err < threshold_m))
+    return RunMetrics(steps=int(err.shape[0]), final_error_m=float(err[-1]),
+                      mean_error_m=float(np.mean(err)), final_std_m=float(spread[-1]),
+                      convergence_step=conv, mean_error_after_convergence_m=after,
+                      localized=bool(err[-1] < threshold_m),
+                      localized_step=int(hits[0]) + 1 if hits.size else None,
+                      error_m=[float(v) for v in err], std_m=[float(v) for v in spread])
+
+
+def summarize_timings(seconds) -> dict:
+    """Update durations ``(K,)`` in seconds -> median / mean / p90 / max in milliseconds."""
+    t = np.asarray(seconds, dtype=float) * 1e3
+    if t.size == 0:
+        return {'median_ms': None, 'mean_ms': None, 'p90_ms': None, 'max_ms': None}
+    return {'median_ms': float(np.median(t)), 'mean_ms': float(np.mean(t)),
+            'p90_ms': float(np.percentile(t, 90)), 'max_ms': float(np.max(t))}

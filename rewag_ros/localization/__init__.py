@@ -1,0 +1,1 @@
+"""The particle filter and its parts: motion, measurement, resampling, the localizer."""

@@ -1,0 +1,403 @@
+"""
+`Localizer`: the one update code path shared by the ROS node and ``rewag eval``.
+
+It glues the particle filter, the pose-aware network and the tile database:
+
+1. `add_odometry` / `set_heading` accumulate the motion since the last update in the map frame
+   (`rewag_ros.localization.motion.OdometryAccumulator`);
+2. `update(image, K, t)` applies that motion to the particles (noise: 2 % of the distance,
+   1 % of a turn of heading, per `MotionModel`), runs ``model.ground_base`` **once** on the
+   frame, computes each particle's tile id and pose ``(dx/(s/2), dy/(s/2), cos psi, sin psi)``
+   in that tile (vectorised numpy), gets its cosine similarity with
+   ``model.ground_similarity`` against the memory-mapped tile embeddings (exact; only the
+   distinct tiles in use are read), turns it into log-likelihoods with the Gaussian measurement
+   model and updates/resamples the filter. Particles outside the database get zero weight.
+   With ``measurement_tiles=4`` each particle is also compared with the three neighbouring
+   tiles whose satellite footprint (120 m around a 60 m tile) holds it, with its pose relative
+   to each (the network's semi-positives, offsets up to one tile), and the four similarities
+   are averaged: four looks at the satellite evidence instead of one, and no seam where a
+   particle crosses a tile edge (the set of four tiles is the same on both sides), for about
+   four times the similarity cost.
+
+All timings of the last update are in `Localizer.last_timing` (seconds).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from rewag_ros.base.errors import ConfigError, LocalizationError, ShapeError
+from rewag_ros.localization.measurement import GaussianMeasurementModel
+from rewag_ros.localization.motion import MotionModel, OdometryAccumulator
+from rewag_ros.localization.particle_filter import (
+    Estimate,
+    ParticleFilter,
+    check_init_sampler,
+)
+
+INIT_MODES = ('uniform', 'gaussian', 'pose')
+MEASUREMENT_TILES = (1, 4)
+__all__ = ['INIT_MODES', 'LocalizationError', 'Localizer', 'LocalizerConfig']
+
+
+@dataclass(frozen=True)
+class LocalizerConfig:
+    """Everything that configures a `Localizer` (the node's parameters map onto these)."""
+
+    particles: int = 30000
+    init_mode: str = 'uniform'               # uniform over the DB | gaussian | pose
+    init_mean: tuple[float, float] | None = None  # map-frame metres (gaussian / pose)
+    init_std_m: float = 900.0                # isotropic std of the gaussian init
+    dist_noise_frac: float = 0.02            # translation noise: fraction of distance
+    heading_noise_frac: float = 0.01         # heading noise: fraction of a full turn (2 pi)
+    measurement_sigma: float = 0.3           # sigma of the Gaussian on (1 - cosine)
+    measurement_outlier: float = 0.0         # outlier mixture weight z of the measurement model
+    measurement_tiles: int = 1               # 1: the particle's tile; 4: + the 3 neighbours
+    update_min_d: float = 5.0                # metres moved before the next update
+    update_min_a: float = 0.35               # radians turned before the next update
+    # 0.1, not the textbook 0.5: rarer resampling keeps more hypotheses alive while consecutive,
+    # correlated frames favour one place (doc/city.md: it fixed the one city wrong lock)
+    resample_threshold: float = 0.1          # resample when ESS < this * N
+    resampler: str = 'systematic'
+    alpha_slow: float = 0.0                  # AMCL-style injection (0 = off)
+    alpha_fast: float = 0.0
+    roughening_m: float = 0.0                # jitter std after resampling (0 = off)
+    drivable_penalty: float = 0.0            # nats lost per update off the DB's drivable area
+    init_on_drivable: bool = False           # draw initial/injected particles on roads only
+    init_heading_tolerance_deg: float = 0.0  # > 0: only on roads within this of the compass
+    init_sampler: str = 'random'             # random (i.i.d.) | sobol (quasi-random, even cover)
+    converged_spread_m: float | None = None  # default: the DB tile size
+    seed: int = 0
+    variant: str = 'auto'                    # must match the model's variant ('auto': any)
+
+    def __post_init__(self):
+        if self.init_mode not in INIT_MODES:
+            raise ConfigError(f'init_mode {self.init_mode!r} unknown; valid: {list(INIT_MODES)}')
+        if self.init_mode in ('gaussian', 'pose') and self.init_mean is None:
+            raise ConfigError(f'init_mode {self.init_mode!r} needs init_mean (x, y)')
+        if self.particles < 1 or self.particles > 10_000_000:
+            raise ConfigError(f'particles must be in [1, 1e7], got {self.particles}')
+        for name in ('init_std_m', 'update_min_d', 'update_min_a', 'roughening_m',
+                     'drivable_penalty'):
+            if getattr(self, name) < 0:
+                raise ConfigError(f'{name} must be >= 0, got {getattr(self, name)}')
+        if not self.measurement_sigma > 0:
+            raise ConfigError(f'measurement_sigma must be > 0, got {self.measurement_sigma}')
+        if not 0.0 <= self.measurement_outlier < 1.0:
+            raise ConfigError(f'measurement_outlier must be in [0, 1), got '
+                              f'{self.measurement_outlier}')
+        if not 0.0 <= self.init_heading_tolerance_deg <= 90.0:
+            raise ConfigError(f'init_heading_tolerance_deg must be in [0, 90], got '
+                              f'{self.init_heading_tolerance_deg}')
+        if self.init_heading_tolerance_deg > 0 and not self.init_on_drivable:
+            raise ConfigError('init_heading_tolerance_deg > 0 restricts where particles start on '
+                              'the roads; it needs init_on_drivable: true')
+        check_init_sampler(self.init_sampler)   # early: the node validates parameters with it
+        if self.measurement_tiles not in MEASUREMENT_TILES:
+            raise ConfigError(f'measurement_tiles must be one of {list(MEASUREMENT_TILES)}, '
+                              f'got {self.measurement_tiles}')
+
+
+class Localizer:
+    """Global localization from camera frames + odometry + compass (see module docstring)."""
+
+    def __init__(self, cfg: LocalizerConfig, model, db):
+        self.cfg = cfg
+        self.model = model
+        self.db = db
+        if cfg.variant not in ('auto', model.cfg.variant):
+            raise ConfigError(f'variant {cfg.variant!r} requested but the weights are a '
+                              f'{model.cfg.variant!r} model; load the {cfg.variant} weights')
+        if abs(db.tile_size_m - float(model.cfg.tile_size_m)) > 1e-9:
+            raise ConfigError(f'tile DB has {db.tile_size_m} m tiles, the model expects '
+                              f'{model.cfg.tile_size_m} m')
+        for name, wanted, off in (('drivable_penalty', cfg.drivable_penalty > 0, '0'),
+                                  ('init_on_drivable', cfg.init_on_drivable, 'false')):
+            if wanted and db.drivable is None:
+                raise ConfigError(f'{name}={getattr(cfg, name)} needs a drivable-area map in the '
+                                  f'tile DB {db.path}; add one with `rewag db drivable (--osm '
+                                  f'FILE.osm.pbf | --world WORLD) --db DB` or set {name}: {off}')
+        if cfg.init_heading_tolerance_deg > 0 and db.drivable.directions is None:
+            raise ConfigError(f'init_heading_tolerance_deg needs road directions in '
+                              f'{db.path}/drivable.npz (an older file); rebuild it with '
+                              f'`rewag db drivable (--osm FILE.osm.pbf | --world WORLD) --db DB`')
+        self.measurement = GaussianMeasurementModel(cfg.measurement_sigma,
+                                                    cfg.measurement_outlier)
+        self.motion = OdometryAccumulator()   # before the filter: its first draw needs it
+        self.filter = ParticleFilter(
+            db.bounds, cfg.particles,
+            motion=MotionModel(cfg.dist_noise_frac, cfg.heading_noise_frac),
+            resample_threshold=cfg.resample_threshold, resampler=cfg.resampler,
+            alpha_slow=cfg.alpha_slow, alpha_fast=cfg.alpha_fast, roughening_m=cfg.roughening_m,
+            converged_spread_m=cfg.converged_spread_m or db.tile_size_m,
+            init_sampler=cfg.init_sampler,
+            support=self.start_support if cfg.init_on_drivable else None, seed=cfg.seed)
+        self._half = db.tile_size_m / 2.0
+        self.n_updates = 0
+        self.last_update_t: float | None = None
+        self.last_timing: dict[str, float] = {}
+        self.last_similarity: np.ndarray | None = None
+        self._mark: np.ndarray | None = None
+        self._lut: np.ndarray | None = None
+        self.initialize()
+
+    # ---- initialisation ---------------------------------------------------------------------
+    def initialize(self) -> None:
+        """(Re-)initialise the particles as configured by ``init_mode``."""
+        c = self.cfg
+        if c.init_mode == 'uniform':
+            self.initialize_uniform()
+        elif c.init_mode == 'gaussian':
+            self.initialize_gaussian(c.init_mean, np.eye(2) * c.init_std_m ** 2)
+        else:
+            self.filter.initialize_pose(np.asarray(c.init_mean, float), self._yaw0(), 0.0)
+
+    def start_support(self, xy: np.ndarray) -> np.ndarray:
+        """Where particles may start: ``(K, 2)`` -> bool ``(K,)`` on the DB's drivable map."""
+        tol = np.radians(self.cfg.init_heading_tolerance_deg)
+        heading = self.motion.heading() if tol > 0 else None   # None (no compass yet): any road
+        return self.db.drivable.contains(xy, heading, tol)
+
+    def _yaw0(self) -> float:
+        h = self.motion.heading()
+        return 0.0 if h is None else h
+
+    def initialize_gaussian(self, mean_xy, cov) -> None:
+        """Particles from ``N(mean_xy (2,), cov (2, 2))`` in the map frame."""
+        self.filter.initialize_gaussian(mean_xy, cov, self._yaw0())
+
+    def initialize_pose(self, xy, yaw: float | None = None, std_m: float = 0.0) -> None:
+        """All particles at ``xy (2,)`` (isotropic ``std_m`` scatter); heading default compass."""
+        self.filter.initialize_pose(np.asarray(xy, float), self._yaw0() if yaw is None else yaw,
+                                    std_m)
+
+    def initialize_uniform(self) -> None:
+        """Particles uniformly over the tile database bounds."""
+        self.filter.initialize_uniform(self._yaw0())
+
+    def reinitialize_global(self) -> None:
+        """Global re-localisation: uniform over the database (AMCL's global localization)."""
+        self.initialize_uniform()
+
+    # ---- inputs -----------------------------------------------------------------------------
+    def add_odometry(self, t: float, x: float, y: float, yaw: float) -> bool:
+        """Odom-frame pose at time ``t``; False if time went backwards (baseline reset)."""
+        return self.motion.add(float(t), float(x), float(y), float(yaw))
+
+    def set_heading(self, t: float, yaw_map: float) -> None:
+        """Absolute heading (ENU yaw in the map frame, rad) e.g. from a compass or an IMU."""
+        self.motion.set_heading(float(t), float(yaw_map))
+
+    def reset_motion_baseline(self) -> None:
+        """Forget the previous odometry pose (after a bag loop / odometry reset)."""
+        self.motion.reset_baseline()
+
+    def motion_since_update(self) -> tuple[float, float]:
+        """(distance travelled in m, absolute turn in rad) since the last update."""
+        return self.motion.distance_m, self.motion.angle_rad
+
+    def should_update(self) -> bool:
+        """Whether enough motion happened for an update (always true before the first one)."""
+        if not self.motion.has_heading:
+            return False
+        if self.n_updates == 0:
+            return True
+        d, a = self.motion_since_update()
+        return d >= self.cfg.update_min_d or a >= self.cfg.update_min_a
+
+    # ---- update -----------------------------------------------------------------------------
+    def _predict(self) -> None:
+        heading = self.motion.heading()
+        if heading is None:
+            raise LocalizationError('no heading received yet (compass / IMU): cannot rotate '
+                                    'odometry into the map frame')
+        self.filter.predict(self.motion.d_map, self.motion.distance_m, heading)
+        self.motion.clear()
+
+    def poses_and_tiles(self) -> tuple[np.ndarray, np.ndarray]:
+        """Per particle: network pose ``(N, 4)`` float32 and tile id ``(N,)`` (-1 outside)."""
+        poses, ids, _ = self._own_tile()
+        return poses, ids
+
+    def _own_tile(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Poses ``(N, 4)``, tile ids ``(N,)`` and offsets ``(N, 2)`` in each particle's tile."""
+        ids, off = self.db.locate(self.filter.xy)
+        return self._poses(off), ids, off
+
+    def _poses(self, off: np.ndarray) -> np.ndarray:
+        """Offsets ``(N, 2)`` from tile centres (m) + particle headings -> poses ``(N, 4)``."""
+        poses = np.empty((off.shape[0], 4), np.float32)
+        poses[:, :2] = off / self._half
+        yaw = self.filter.yaw.astype(np.float32)  # float32 trig: SIMD, far faster than float64
+        poses[:, 2] = np.cos(yaw)
+        poses[:, 3] = np.sin(yaw)
+        return poses
+
+    def _views(self) -> tuple[np.ndarray, np.ndarray]:
+        """Poses ``(V*N, 4)`` and tile ids ``(V*N,)`` of the ``measurement_tiles`` views."""
+        poses, ids, off = self._own_tile()
+        if self.cfg.measurement_tiles == 1:
+            return poses, ids
+        # The neighbours on the particle's side of its tile centre: their 120 m footprints
+        # hold it too (the network's semi-positives, pose offsets up to one tile).
+        step = np.where(off >= 0, 2.0 * self._half, -2.0 * self._half)   # (N, 2)
+        all_poses, all_ids = [poses], [ids]
+        for mask in ((1.0, 0.0), (0.0, 1.0), (1.0, 1.0)):
+            shift = step * np.asarray(mask)
+            nb, _ = self.db.locate(self.filter.xy + shift)
+            all_poses.append(self._poses(off - shift))
+            all_ids.append(np.where(ids >= 0, nb, -1))   # a particle outside stays outside
+        return np.concatenate(all_poses), np.concatenate(all_ids)
+
+    def log_likelihood(self, base) -> np.ndarray:
+        """Per-particle log-likelihood ``(N,)`` of a frame given its ``ground_base`` features."""
+        import torch
+
+        t0 = time.perf_counter()
+        n = self.filter.n
+        poses, ids = self._views()
+        inside = ids >= 0
+        sub = np.flatnonzero(inside)
+        uniq, inv = self._dedup(ids[sub])
+        # (U, D): only the distinct tiles are read (exact dedup); converting these U rows to
+        # float32 once is cheaper than converting P gathered float16 rows inside the model.
+        tiles = np.asarray(self.db.embeddings[uniq], dtype=np.float32)
+        t1 = time.perf_counter()
+        sim = np.full(ids.size, np.nan)
+        if sub.size:
+            s = self.model.ground_similarity(base, torch.from_numpy(poses[sub]),
+                                             torch.from_numpy(tiles),
+                                             torch.from_numpy(inv.astype(np.int64)))
+            sim[sub] = s.numpy()
+        if ids.size > n:                 # mean over the views that have a tile
+            views = sim.reshape(-1, n)
+            count = np.isfinite(views).sum(0)
+            sim = np.where(count > 0, np.nansum(views, 0) / np.maximum(count, 1), np.nan)
+        t2 = time.perf_counter()
+        self.last_similarity = sim
+        ll = self.measurement_log_likelihood(sim, inside[:n], self.filter.xy)
+        self.last_timing.update(bookkeeping_s=t1 - t0, similarity_s=t2 - t1,
+                                unique_tiles=float(uniq.size))
+        return ll
+
+    def measurement_log_likelihood(self, sim: np.ndarray, valid: np.ndarray,
+                                   xy: np.ndarray) -> np.ndarray:
+        """Similarities ``(K,)`` at points ``(K, 2)`` -> log-likelihoods ``(K,)`` (+ penalty)."""
+        return self.measurement.log_likelihood(sim, valid) + self.map_log_likelihood(xy)
+
+    def map_log_likelihood(self, xy: np.ndarray) -> np.ndarray:
+        """Return the road map term ``(K,)`` at points ``(K, 2)``: minus the penalty off roads."""
+        ll = np.zeros(len(xy))
+        if self.cfg.drivable_penalty > 0:
+            ll[~self.db.drivable.contains(xy)] = -self.cfg.drivable_penalty
+        return ll
+
+    def similarity_at(self, base, xy: np.ndarray, heading_yaw: float) -> np.ndarray:
+        """
+        Similarity ``(K,)`` of a frame's ``base`` at points ``(K, 2)``, all with one heading.
+
+        For diagnostics (likelihood maps, the ideal posterior); NaN outside the database.
+        """
+        import torch
+
+        ids, off = self.db.locate(np.asarray(xy, dtype=float))
+        ok = np.flatnonzero(ids >= 0)
+        sim = np.full(len(ids), np.nan)
+        if ok.size:
+            poses = np.empty((ok.size, 4), np.float32)
+            poses[:, :2] = off[ok] / self._half
+            poses[:, 2], poses[:, 3] = np.cos(heading_yaw), np.sin(heading_yaw)
+            uniq, inv = self._dedup(ids[ok])
+            sim[ok] = self.model.ground_similarity(
+                base, torch.from_numpy(poses),
+                torch.from_numpy(np.asarray(self.db.embeddings[uniq], np.float32)),
+                torch.from_numpy(inv)).numpy()
+        return sim
+
+    def _dedup(self, ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """
+        Distinct tile ids ``(U,)`` (sorted) and each id's index into them ``(n,)``.
+
+        Same result as ``np.unique(ids, return_inverse=True)`` in O(n + T) with two
+        preallocated lookup tables instead of a sort.
+        """
+        if self._mark is None:
+            self._mark = np.zeros(self.db.num_tiles, np.bool_)
+            self._lut = np.zeros(self.db.num_tiles, np.int64)
+        self._mark[ids] = True
+        uniq = np.flatnonzero(self._mark)
+        self._mark[uniq] = False
+        self._lut[uniq] = np.arange(uniq.size)
+        return uniq, self._lut[ids]
+
+    def ground_base(self, image_rgb: np.ndarray, K: np.ndarray | None):
+        """Run the ground backbone once on an ``(H, W, 3)`` uint8 RGB frame -> base features."""
+        import torch
+
+        image_rgb = np.asarray(image_rgb)
+        if image_rgb.ndim != 3 or image_rgb.shape[2] != 3 or image_rgb.dtype != np.uint8:
+            raise ShapeError(f'image must be (H, W, 3) uint8 RGB, got {image_rgb.shape} '
+                             f'{image_rgb.dtype}')
+        if K is not None:
+            K = np.asarray(K, dtype=float)
+            if K.shape != (3, 3) or not np.all(np.isfinite(K)):
+                raise ShapeError(f'K must be a finite (3, 3) matrix, got {K.shape}')
+        with torch.no_grad():
+            return self.model.ground_base(self.model.prepare_ground(image_rgb, K)[None])
+
+    def update_with_base(self, base, t: float | None = None) -> Estimate:
+        """Predict with the pending motion, then weight the particles by one frame's ``base``."""
+        t0 = time.perf_counter()
+        self._predict()
+        t1 = time.perf_counter()
+        ll = self.log_likelihood(base)
+        t2 = time.perf_counter()
+        resampled = self.filter.update(ll)
+        t3 = time.perf_counter()
+        self.n_updates += 1
+        self.last_update_t = t
+        self.last_timing.update(predict_s=t1 - t0, measure_s=t2 - t1, filter_s=t3 - t2,
+                                update_s=t3 - t0, resampled=float(resampled))
+        return self.estimate()
+
+    def update(self, image_rgb: np.ndarray, K: np.ndarray | None, t: float) -> Estimate:
+        """One measurement update with the newest frame (time ``t`` s); returns the estimate."""
+        if not self.motion.has_heading:
+            raise LocalizationError('no heading received yet (compass / IMU): cannot update')
+        self.last_timing = {}
+        t0 = time.perf_counter()
+        base = self.ground_base(image_rgb, K)
+        t1 = time.perf_counter()
+        est = self.update_with_base(base, t)
+        self.last_timing.update(base_s=t1 - t0, total_s=time.perf_counter() - t0)
+        return est
+
+    # ---- outputs ----------------------------------------------------------------------------
+    def estimate(self) -> Estimate:
+        """Return the filter estimate moved by the odometry not yet applied to the particles."""
+        est = self.filter.estimate()
+        d = self.motion.d_map
+        if np.any(d):
+            h = self.motion.heading()
+            est = Estimate(mean=est.mean + d, cov=est.cov, yaw=est.yaw if h is None else h,
+                           spread_m=est.spread_m, converged=est.converged, ess=est.ess,
+                           n_particles=est.n_particles)
+        return est
+
+    @property
+    def particles(self) -> np.ndarray:
+        """Particle positions ``(N, 2)`` in the map frame (metres)."""
+        return self.filter.xy
+
+    @property
+    def log_weights(self) -> np.ndarray:
+        """Normalised particle log-weights ``(N,)``."""
+        return self.filter.log_w
+
+    @property
+    def headings(self) -> np.ndarray:
+        """Particle headings ``(N,)`` (ENU yaw, rad)."""
+        return self.filter.yaw

@@ -1,0 +1,102 @@
+"""
+Particle resampling schemes and weight bookkeeping on log-weights (pure functions).
+
+Every sampler takes normalised or unnormalised **log**-weights ``(N,)`` and a
+`numpy.random.Generator` and returns ``(M,)`` int64 ancestor indices. All are unbiased: the
+expected number of copies of particle ``i`` is ``M * w_i``. Systematic resampling (one uniform
+offset, ``M`` evenly spaced pointers) has the lowest variance and is what the filter uses;
+stratified (one uniform per stratum) and multinomial (i.i.d. draws) are provided for comparison.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+
+from rewag_ros.base.errors import ShapeError, check_registry
+
+
+def _check_log_weights(log_w) -> np.ndarray:
+    log_w = np.asarray(log_w, dtype=np.float64)
+    if log_w.ndim != 1 or log_w.shape[0] == 0:
+        raise ShapeError(f'log-weights must have shape (N,) with N > 0, got {log_w.shape}')
+    if np.isnan(log_w).any():
+        raise ShapeError('log-weights contain NaN')
+    return log_w
+
+
+def normalize_log_weights(log_w) -> np.ndarray:
+    """
+    Shift log-weights ``(N,)`` so that ``sum(exp(log_w)) == 1`` (``-inf`` stays ``-inf``).
+
+    If every weight is ``-inf`` (no particle is plausible) the result is uniform.
+    """
+    log_w = _check_log_weights(log_w)
+    top = np.max(log_w)
+    if not np.isfinite(top):
+        return np.full_like(log_w, -np.log(log_w.shape[0]))
+    lse = top + np.log(np.sum(np.exp(log_w - top)))
+    return log_w - lse
+
+
+def weights_from_log(log_w) -> np.ndarray:
+    """Normalised linear weights ``(N,)`` (sum 1) from log-weights ``(N,)``."""
+    return np.exp(normalize_log_weights(log_w))
+
+
+def log_mean_exp(log_l) -> float:
+    """``log(mean(exp(log_l)))`` computed stably (``-inf`` if all entries are ``-inf``)."""
+    log_l = _check_log_weights(log_l)
+    top = np.max(log_l)
+    if not np.isfinite(top):
+        return float('-inf')
+    return float(top + np.log(np.mean(np.exp(log_l - top))))
+
+
+def effective_sample_size(log_w) -> float:
+    """Kish's effective sample size ``1 / sum(w_i^2)`` of log-weights ``(N,)``; in ``[1, N]``."""
+    w = weights_from_log(log_w)
+    return float(1.0 / np.sum(w * w))
+
+
+def _pointers_to_indices(w: np.ndarray, pointers: np.ndarray) -> np.ndarray:
+    cdf = np.cumsum(w)
+    cdf[-1] = 1.0  # guard against round-off so every pointer < 1 finds an index
+    idx = np.searchsorted(cdf, pointers, side='right')
+    return np.minimum(idx, w.shape[0] - 1).astype(np.int64)
+
+
+def systematic(log_w, rng: np.random.Generator, m: int | None = None) -> np.ndarray:
+    """Systematic resampling: pointers ``(u + k) / M``, ``u ~ U[0, 1)``; ``(M,)`` indices."""
+    w = weights_from_log(log_w)
+    m = w.shape[0] if m is None else int(m)
+    pointers = (rng.random() + np.arange(m)) / m
+    return _pointers_to_indices(w, pointers)
+
+
+def stratified(log_w, rng: np.random.Generator, m: int | None = None) -> np.ndarray:
+    """Stratified resampling: pointers ``(u_k + k) / M``, ``u_k ~ U[0, 1)`` i.i.d.; ``(M,)``."""
+    w = weights_from_log(log_w)
+    m = w.shape[0] if m is None else int(m)
+    pointers = (rng.random(m) + np.arange(m)) / m
+    return _pointers_to_indices(w, pointers)
+
+
+def multinomial(log_w, rng: np.random.Generator, m: int | None = None) -> np.ndarray:
+    """Multinomial resampling: ``M`` i.i.d. draws from the weights; ``(M,)`` indices."""
+    w = weights_from_log(log_w)
+    m = w.shape[0] if m is None else int(m)
+    return _pointers_to_indices(w, np.sort(rng.random(m)))
+
+
+RESAMPLERS: dict[str, Callable[..., np.ndarray]] = {
+    'systematic': systematic,
+    'stratified': stratified,
+    'multinomial': multinomial,
+}
+
+
+def resample(name: str, log_w, rng: np.random.Generator, m: int | None = None) -> np.ndarray:
+    """Look up resampler ``name`` in `RESAMPLERS` and return its ``(M,)`` ancestor indices."""
+    return check_registry(RESAMPLERS, name, 'resampler')(log_w, rng, m)

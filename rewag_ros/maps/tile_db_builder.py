@@ -1,0 +1,256 @@
+"""
+Building tile databases: render satellite footprints once, embed them with one or more models.
+
+`build_many` is what `build` and ``rewag db build`` run. Giving several models
+(e.g. the ``rewag`` / ``heading_only`` / ``wag`` ablations, which have separate satellite
+branches) renders every footprint once and embeds it with each model into its own database.
+
+Footprints (the model's ``sat_footprint_m`` square around each tile centre) are cut out of
+blocks of ``block_tiles x block_tiles`` tiles rendered at once when the tile and the margin are a
+whole number of pixels (60 m tiles, 120 m footprint, 128 px: 64 px + 32 px): overlapping
+footprints are not re-rendered (4x fewer pixels), and the imagery is seamless like a real
+satellite mosaic. Otherwise tiles render one by one.
+
+Rendering dominates the build time (the tiny model embeds > 1000 tiles/s), so with
+``workers > 1`` the blocks are rendered by forked worker processes (each re-opens a GeoTIFF) and
+consumed in the same order: the database is byte-identical to a one-process build.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from rewag_ros.base.config import dump_config, to_dict
+from rewag_ros.base.errors import ConfigError, DatabaseError
+from rewag_ros.maps.tile_db import (
+    EMB_NAME,
+    META_NAME,
+    OVERVIEW_NAME,
+    VALID_NAME,
+    TileDatabase,
+    frame_description,
+    grid_for,
+    model_geometry,
+    source_description,
+    write_metadata,
+)
+from rewag_ros.maps.tile_grid import TileGrid
+
+
+@dataclass(frozen=True)
+class DbBuildConfig:
+    """How a database is cut and embedded."""
+
+    tile_size_m: float = 60.0
+    batch_size: int = 32
+    bounds: tuple[float, float, float, float] | None = None  # sub-area; default = source's
+    min_valid_fraction: float = 0.5
+    overview_max_px: int = 2048
+    block_tiles: int = 8          # render blocks of N x N tiles at once (1: tile by tile)
+    cover: str = 'full'           # full: whole tiles covering the bounds, centred; inside: within
+    show_progress: bool = True
+    workers: int = 1              # processes rendering blocks in parallel (output identical)
+
+    def __post_init__(self):
+        if self.cover not in ('full', 'inside'):
+            raise ConfigError(f"cover must be 'full' or 'inside', got {self.cover!r}")
+        if self.batch_size < 1 or self.block_tiles < 1 or self.workers < 1:
+            raise ConfigError('batch_size, block_tiles and workers must be >= 1')
+
+
+def build(source: Any, model, out: str | Path, cfg: DbBuildConfig | None = None,
+          weights_path: str | Path | None = None) -> TileDatabase:
+    """Cut ``source`` into tiles, embed them with ``model`` in batches, write ``out``."""
+    return build_many(source, [(model, out, weights_path)], cfg)[0]
+
+
+def build_many(source: Any, targets: list[tuple[Any, str | Path, str | Path | None]],
+               cfg: DbBuildConfig | None = None) -> list[TileDatabase]:
+    """Embed ``source`` with every ``(model, out_dir, weights_path)``; return the opened DBs."""
+    import torch
+    from tqdm import tqdm
+
+    cfg = cfg or DbBuildConfig()
+    if not targets:
+        raise DatabaseError('no model to build a database with')
+    geoms = [model_geometry(m) for m, _, _ in targets]
+    geom = geoms[0]
+    if any({k: g[k] for k in g if k != 'embedding_dim'} !=
+           {k: geom[k] for k in geom if k != 'embedding_dim'} for g in geoms):
+        raise DatabaseError(f'models with different tile geometry cannot share a build: {geoms}')
+    if abs(cfg.tile_size_m - geom['tile_size_m']) > 1e-9:
+        raise DatabaseError(f'the model was trained for {geom["tile_size_m"]} m tiles, '
+                            f'not {cfg.tile_size_m} m: pose offsets are normalised by the '
+                            'tile size, so the database must use the model\'s tile size')
+    bounds = cfg.bounds or tuple(float(v) for v in source.bounds)
+    grid = grid_for(bounds, cfg.tile_size_m, cfg.cover)
+    t_count = grid.num_tiles
+    outs, embs = [], []
+    for (model, out, _), g in zip(targets, geoms):
+        out = Path(out)
+        out.mkdir(parents=True, exist_ok=True)
+        for name in (META_NAME, EMB_NAME, VALID_NAME):
+            (out / name).unlink(missing_ok=True)
+        outs.append(out)
+        embs.append(np.lib.format.open_memmap(out / EMB_NAME, mode='w+', dtype=np.float16,
+                                              shape=(t_count, g['embedding_dim'])))
+    valid = np.zeros(t_count, dtype=bool)
+    k = int(np.clip(cfg.overview_max_px // max(grid.nx, grid.ny), 1, 64))
+    overview = np.zeros((grid.ny * k, grid.nx * k, 3), np.uint8)
+    foot, px, s = geom['sat_footprint_m'], geom['sat_px'], cfg.tile_size_m
+    lo = round((foot - s) / 2 / foot * px) if foot > s else 0
+    core = slice(lo, px - lo) if px - lo > lo else slice(None)
+    identities = [m.identity for m, _, _ in targets]
+    t0 = time.perf_counter()
+    render_s = embed_s = 0.0
+    bar = tqdm(total=t_count, desc='embedding tiles', unit='tile',
+               disable=not cfg.show_progress)
+    footprints = iter_footprints(source, grid, foot, px, cfg.block_tiles, cfg.workers)
+    while True:
+        tr = time.perf_counter()
+        chunk = [f for _, f in zip(range(cfg.batch_size), footprints)]
+        if not chunk:
+            break
+        batch = np.array([tid for tid, _, _ in chunk])
+        for tid, img, mask in chunk:
+            frac = 1.0 if mask is None else float(np.mean(mask[core, core]))
+            valid[tid] = frac >= cfg.min_valid_fraction
+            ix, iy = tid % grid.nx, tid // grid.nx
+            row = (grid.ny - 1 - iy) * k
+            overview[row:row + k, ix * k:(ix + 1) * k] = cv2.resize(
+                img[core, core], (k, k), interpolation=cv2.INTER_AREA)
+        te = time.perf_counter()
+        render_s += te - tr
+        for (model, _, _), emb in zip(targets, embs):
+            inputs = torch.stack([model.prepare_satellite(img) for _, img, _ in chunk])
+            with torch.no_grad():
+                emb[batch] = model.embed_satellite(inputs).cpu().numpy().astype(np.float16)
+        embed_s += time.perf_counter() - te
+        bar.update(len(batch))
+    bar.close()
+    elapsed = time.perf_counter() - t0
+    dbs = []
+    for (model, _, weights), out, emb, identity in zip(targets, outs, embs, identities):
+        emb.flush()
+        cv2.imwrite(str(out / OVERVIEW_NAME), overview[:, :, ::-1])
+        build = {**to_dict(cfg), 'seconds': elapsed, 'render_seconds': render_s,
+                 'embed_seconds': embed_s, 'models_in_build': len(targets),
+                 'tiles_per_second': t_count / max(elapsed, 1e-9)}
+        write_metadata(out, grid, model, identity, frame_description(source),
+                       source_description(source), build, valid, weights,
+                       overview_px_per_tile=k)
+        dump_config(cfg, out / 'build_config.yaml')
+    del embs
+    for (model, _, _), out, identity in zip(targets, outs, identities):
+        dbs.append(TileDatabase.open(out, model=model, model_identity=identity))
+    return dbs
+
+
+def _render(source, box, px: int) -> tuple[np.ndarray, np.ndarray | None]:
+    out = source.render_satellite(*box, px, **_mask_kw(source))
+    img, mask = out if isinstance(out, tuple) else (out, None)
+    img = np.asarray(img)
+    if img.shape != (px, px, 3) or img.dtype != np.uint8:
+        raise DatabaseError(f'source rendered {img.shape} {img.dtype}, expected '
+                            f'({px}, {px}, 3) uint8')
+    return img, mask
+
+
+def iter_footprints(source, grid: TileGrid, foot: float, px: int, block: int,
+                    workers: int = 1):
+    """
+    Yield ``(tile id, footprint (px, px, 3) uint8, mask or None)`` for every tile, row-major.
+
+    See the module docstring for the block rendering and ``workers``.
+    """
+    s = grid.tile_size_m
+    ppm = px / foot
+    tile_px, margin_px = s * ppm, (foot - s) / 2 * ppm
+    aligned = (abs(tile_px - round(tile_px)) < 1e-6 and abs(margin_px - round(margin_px)) < 1e-6
+               and margin_px >= 0)
+    if block <= 1 or not aligned:
+        boxes = []
+        for tid in range(grid.num_tiles):
+            cx, cy = grid.center_of_flat([tid])[0]
+            boxes.append(((cx - foot / 2, cy - foot / 2, cx + foot / 2, cy + foot / 2), px))
+        for tid, (img, mask) in enumerate(_rendered(source, boxes, workers)):
+            yield tid, img, mask
+        return
+    tile_px, margin_px = round(tile_px), round(margin_px)
+    big = block * tile_px + 2 * margin_px
+    m = (foot - s) / 2
+    starts = [(bx, by) for by in range(0, grid.ny, block) for bx in range(0, grid.nx, block)]
+    side = block * s + 2 * m
+    corners = [(grid.x0 + bx * s - m, grid.y0 + by * s - m) for bx, by in starts]
+    boxes = [((x0, y0, x0 + side, y0 + side), big) for x0, y0 in corners]
+    for (bx, by), (img, mask) in zip(starts, _rendered(source, boxes, workers)):
+        for iy in range(by, min(by + block, grid.ny)):
+            r0 = (by + block - 1 - iy) * tile_px
+            for ix in range(bx, min(bx + block, grid.nx)):
+                c0 = (ix - bx) * tile_px
+                cut = (slice(r0, r0 + px), slice(c0, c0 + px))
+                yield (iy * grid.nx + ix, np.ascontiguousarray(img[cut]),
+                       None if mask is None else mask[cut])
+
+
+_WORKER_SOURCE: Any = None
+
+
+def _worker_init(source) -> None:
+    global _WORKER_SOURCE
+    if hasattr(source, 'reopen'):        # a GDAL handle must not be shared across a fork
+        source.reopen()
+    _WORKER_SOURCE = source
+
+
+def _worker_render(job) -> tuple[np.ndarray, np.ndarray | None]:
+    box, px = job
+    return _render(_WORKER_SOURCE, box, px)
+
+
+def _rendered(source, jobs: list, workers: int):
+    """``_render`` every ``(box, px)`` job in order, in ``workers`` forked processes if > 1."""
+    if workers <= 1 or len(jobs) < 2:
+        for box, px in jobs:
+            yield _render(source, box, px)
+        return
+    ctx = multiprocessing.get_context('fork')   # the source is inherited, not serialised
+    with ctx.Pool(min(workers, len(jobs)), initializer=_worker_init,
+                  initargs=(source,)) as pool:
+        yield from pool.imap(_worker_render, jobs, chunksize=1)
+
+
+def _mask_kw(source) -> dict:
+    """Ask a `GeoRaster` for its validity mask (simulator worlds always have imagery)."""
+    from rewag_ros.io.imagery import GeoRaster
+    return {'with_mask': True} if isinstance(source, GeoRaster) else {}
+
+
+def main(cfg: DbBuildConfig, weights: str | Path | list | None, out: str | Path | list,
+         source: Any, model=None) -> Path:
+    """
+    Build tile DB(s) from an opened ``source`` (a `GeoRaster`, a simulator world); return ``out``.
+
+    ``weights`` / ``out`` may be equally long lists: the footprints are rendered once and
+    embedded by each model into its own database (returns the first ``out``).
+    """
+    weights_l = list(weights) if isinstance(weights, (list, tuple)) else [weights]
+    outs = list(out) if isinstance(out, (list, tuple)) else [out]
+    if len(weights_l) != len(outs):
+        raise DatabaseError(f'{len(weights_l)} weights but {len(outs)} output directories')
+    if model is not None:
+        models = [model]
+    else:
+        from rewag_ros.model import load_model
+        if any(w is None for w in weights_l):
+            raise DatabaseError('no weights given (--weights)')
+        models = [load_model(w) for w in weights_l]
+    build_many(source, list(zip(models, outs, weights_l)), cfg)
+    return Path(outs[0])

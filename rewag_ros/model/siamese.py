@@ -1,0 +1,188 @@
+"""
+`RewagModel`: the pose-aware Siamese network (ground branch + satellite branch).
+
+Ground: backbone (run once per frame, `ground_base`) -> 1x1 conv to C channels -> pose-aware
+SAFA (`ground_head`, per particle). Satellite: its own backbone -> 1x1 conv -> SAFA without
+pose (`embed_satellite`). Both give L2-normalised D = K*C embeddings; similarity = cosine.
+The variant only masks the pose entries (`POSE_MASKS`): same code path for all three.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import warnings
+
+import numpy as np
+import torch
+from torch import nn
+
+from rewag_ros.base.config import config_hash
+from rewag_ros.base.errors import ShapeError
+from rewag_ros.model import preprocess
+from rewag_ros.model.backbone import build_backbone
+from rewag_ros.model.config import POSE_MASKS, ModelConfig
+from rewag_ros.model.safa import PoseSAFA
+
+
+def _check_images(x: torch.Tensor, hw: tuple[int, int], what: str) -> torch.Tensor:
+    if not isinstance(x, torch.Tensor):
+        raise ShapeError(f'{what}: expected a torch tensor, got {type(x).__name__}')
+    if x.ndim != 4 or x.shape[1] != 3 or tuple(x.shape[2:]) != tuple(hw):
+        raise ShapeError(f'{what}: expected (B, 3, {hw[0]}, {hw[1]}), got {tuple(x.shape)}')
+    if not x.is_floating_point():
+        raise ShapeError(f'{what}: expected a float tensor, got {x.dtype}')
+    return x.float()
+
+
+def _as_poses(poses, what: str) -> torch.Tensor:
+    poses = torch.as_tensor(poses)
+    if poses.ndim != 2 or poses.shape[1] != 4:
+        raise ShapeError(f'{what}: poses must be (P, 4) = (dx/(s/2), dy/(s/2), cos, sin), '
+                         f'got {tuple(poses.shape)}')
+    if not poses.is_floating_point():
+        raise ShapeError(f'{what}: poses must be float, got {poses.dtype}')
+    return poses.float()
+
+
+class RewagModel(nn.Module):
+    """Pose-aware Siamese network; see the module docstring and ``doc/model.md``."""
+
+    def __init__(self, cfg: ModelConfig):
+        super().__init__()
+        self.cfg = cfg
+        self.ground_backbone = build_backbone(cfg.backbone, cfg.pretrained, cfg.mean, cfg.std)
+        self.sat_backbone = build_backbone(cfg.backbone, cfg.pretrained, cfg.mean, cfg.std)
+        c_out = self.ground_backbone.out_channels
+        self.ground_reduce = nn.Conv2d(c_out, cfg.channels, 1)
+        self.sat_reduce = nn.Conv2d(c_out, cfg.channels, 1)
+        gh, gw = cfg.ground_feat_hw
+        sh, sw = cfg.sat_feat_hw
+        self.ground_safa = PoseSAFA(gh * gw, cfg.heads, pose_dim=4)
+        self.sat_safa = PoseSAFA(sh * sw, cfg.heads, pose_dim=0)
+        self.register_buffer('pose_mask', torch.tensor(POSE_MASKS[cfg.variant]),
+                             persistent=False)
+
+    # ----------------------------------------------------------------- preprocessing
+    def prepare_ground(self, image: np.ndarray, K: np.ndarray | None = None) -> torch.Tensor:
+        """Pinhole ``(H, W, 3)`` uint8 RGB + ``K (3, 3) | None`` -> ``(3, h, w)`` float."""
+        return preprocess.prepare_ground(image, K, self.cfg)
+
+    def prepare_satellite(self, tile: np.ndarray) -> torch.Tensor:
+        """North-up ``(H, H, 3)`` uint8 tile covering ``sat_footprint_m`` -> ``(3, s, s)``."""
+        return preprocess.prepare_satellite(tile, self.cfg)
+
+    # ----------------------------------------------------------------- branches
+    def ground_base(self, images: torch.Tensor) -> torch.Tensor:
+        """``images (B, 3, ground_h, ground_w)`` -> base features ``(B, C, h/16, w/16)``."""
+        x = _check_images(images, (self.cfg.ground_h, self.cfg.ground_w), 'ground_base')
+        return self.ground_reduce(self.ground_backbone(x))
+
+    def _check_base(self, base: torch.Tensor, what: str) -> torch.Tensor:
+        want = (self.cfg.channels, *self.cfg.ground_feat_hw)
+        if not isinstance(base, torch.Tensor) or base.ndim != 4 or tuple(base.shape[1:]) != want:
+            got = tuple(base.shape) if isinstance(base, torch.Tensor) else type(base).__name__
+            raise ShapeError(f'{what}: base must be (B, {want[0]}, {want[1]}, {want[2]}) from '
+                             f'ground_base, got {got}')
+        return base
+
+    def masked_poses(self, poses: torch.Tensor) -> torch.Tensor:
+        """Zero the pose entries the variant does not use: ``(P, 4) -> (P, 4)``."""
+        return poses * self.pose_mask
+
+    def ground_head_reference(self, base: torch.Tensor, poses: torch.Tensor) -> torch.Tensor:
+        """
+        Materialising SAFA path (training and tests): ``(B,C,h,w), (P,4) -> (P, D)``.
+
+        B == P pairs frame i with pose i; B == 1 uses the one frame for every pose.
+        """
+        base = self._check_base(base, 'ground_head')
+        poses = _as_poses(poses, 'ground_head')
+        if base.shape[0] not in (1, poses.shape[0]):
+            raise ShapeError(f'ground_head: base has {base.shape[0]} frames but there are '
+                             f'{poses.shape[0]} poses (need 1 frame or one per pose)')
+        return self.ground_safa(base, self.masked_poses(poses))
+
+    def ground_head(self, base: torch.Tensor, poses: torch.Tensor) -> torch.Tensor:
+        """
+        Pose-aware ground embeddings ``(P, D)`` for ``base (B, C, h, w)``, ``poses (P, 4)``.
+
+        With one frame (B == 1) and no autograd this uses the exact fast path in chunks of
+        ``cfg.head_chunk`` poses (memory-bounded for P = 30,000); otherwise the reference path.
+        """
+        base = self._check_base(base, 'ground_head')
+        poses = _as_poses(poses, 'ground_head')
+        if base.shape[0] != 1 or torch.is_grad_enabled():
+            return self.ground_head_reference(base, poses)
+        pre = self.ground_safa.precompute(base)
+        out = []
+        for s in range(0, poses.shape[0], self.cfg.head_chunk):
+            e = self.ground_safa.fast_unnormalised(pre, self.masked_poses(
+                poses[s:s + self.cfg.head_chunk]))                     # (p, D)
+            out.append(e / e.norm(dim=1, keepdim=True).clamp_min(1e-12))
+        return torch.cat(out) if out else poses.new_zeros(0, self.cfg.embedding_dim)
+
+    def embed_ground(self, images: torch.Tensor, poses: torch.Tensor) -> torch.Tensor:
+        """Full ground network for paired ``images (P, 3, h, w)`` and ``poses (P, 4)``."""
+        return self.ground_head_reference(self.ground_base(images), poses)
+
+    def embed_satellite(self, tiles: torch.Tensor) -> torch.Tensor:
+        """``tiles (B, 3, sat_px, sat_px)`` -> L2-normalised ``(B, D)``."""
+        x = _check_images(tiles, (self.cfg.sat_px, self.cfg.sat_px), 'embed_satellite')
+        return self.sat_safa(self.sat_reduce(self.sat_backbone(x)))
+
+    # ----------------------------------------------------------------- filter fast path
+    @torch.no_grad()
+    def ground_similarity(self, base: torch.Tensor, poses: torch.Tensor, tile_emb,
+                          tile_idx=None) -> torch.Tensor:
+        """
+        Cosine similarity ``(P,)`` of one frame under P poses against their tiles.
+
+        ``base (1, C, h, w)`` from `ground_base`; ``poses (P, 4)``; ``tile_emb`` either
+        ``(P, D)`` (one row per pose) or ``(T, D)`` with ``tile_idx (P,)`` int indices into it
+        (float16 accepted, e.g. straight from the tile DB's memmap). Exact: the per-frame SAFA
+        terms are computed once and only the pose-dependent part runs per pose, in
+        cache-sized chunks of ``cfg.head_chunk``; only the rows of tiles in use are read.
+        """
+        base = self._check_base(base, 'ground_similarity')
+        if base.shape[0] != 1:
+            raise ShapeError(f'ground_similarity: base must hold one frame, got {base.shape[0]}')
+        poses = _as_poses(poses, 'ground_similarity')
+        p, k, c = poses.shape[0], self.cfg.heads, self.cfg.channels
+        with warnings.catch_warnings():      # read-only memmaps are only read here
+            warnings.filterwarnings('ignore', message='The given NumPy array is not writable')
+            tile_emb = torch.as_tensor(tile_emb)
+        if tile_emb.ndim != 2 or tile_emb.shape[1] != k * c:
+            raise ShapeError(f'ground_similarity: tile_emb must be (T, {k * c}), '
+                             f'got {tuple(tile_emb.shape)}')
+        if tile_idx is None:
+            if tile_emb.shape[0] != p:
+                raise ShapeError(f'ground_similarity: tile_emb has {tile_emb.shape[0]} rows, '
+                                 f'expected one per pose ({p}) or pass tile_idx')
+            tile_idx = torch.arange(p)
+        tile_idx = torch.as_tensor(tile_idx)
+        if tile_idx.shape != (p,) or tile_idx.is_floating_point():
+            raise ShapeError(f'ground_similarity: tile_idx must be ({p},) integer, '
+                             f'got {tuple(tile_idx.shape)} {tile_idx.dtype}')
+        tile_idx = tile_idx.long()
+        if p and (int(tile_idx.min()) < 0 or int(tile_idx.max()) >= tile_emb.shape[0]):
+            raise ShapeError('ground_similarity: tile_idx out of range of tile_emb')
+        pre = self.ground_safa.precompute(base)
+        out = torch.empty(p)
+        for s in range(0, p, self.cfg.head_chunk):
+            sl = slice(s, s + self.cfg.head_chunk)
+            e = self.ground_safa.fast_unnormalised(pre, self.masked_poses(poses[sl]))
+            t = tile_emb.index_select(0, tile_idx[sl]).float()          # (p, D)
+            dot = torch.bmm(e.unsqueeze(1), t.unsqueeze(2)).view(-1)
+            out[sl] = dot / (torch.linalg.vector_norm(e, dim=1)
+                             * torch.linalg.vector_norm(t, dim=1)).clamp_min(1e-12)
+        return out
+
+    # ----------------------------------------------------------------- identity
+    @property
+    def identity(self) -> str:
+        """``'<config hash>-<weights hash>'``: changes whenever config or weights change."""
+        h = hashlib.sha256()
+        for name, t in sorted(self.state_dict().items()):
+            h.update(name.encode())
+            h.update(t.detach().cpu().contiguous().numpy().tobytes())
+        return f'{config_hash(self.cfg)}-{h.hexdigest()[:16]}'

@@ -1,0 +1,319 @@
+"""
+The bundled demo (``rewag demo`` / ``make demo``): a live geolocalizer run over loopback DDS.
+
+Steps (fixed seeds, everything cached so a second run skips straight to step 4):
+
+1. a procedural World (``data/demo/world``, seed `DemoConfig.world_seed`),
+2. its tile DB embedded by the shipped weights (``data/demo/db``; rebuilt if it was made by
+   other weights),
+3. a held-out drive bag (seed `DemoConfig.drive_seed`, never used for training) in
+   ``<out>/drive``,
+4. ``geolocalizer`` and ``bag_player`` started as two separate processes on a private
+   ``ROS_DOMAIN_ID`` (loopback discovery only); this process listens to ``~/pose`` and prints
+   the error against the bag's ground truth after every filter update,
+5. final error and convergence step (first update whose RMS spread is below one tile, the same
+   definition as ``rewag eval``) -> ``<out>/metrics.json``, the plot ``<out>/demo.png``
+   (trajectory over the satellite overview + error/spread curves) and ``demo_config.yaml``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from rewag_ros.base.config import dump_config
+from rewag_ros.base.errors import ConfigError, DatabaseError, ModelError, RewagError
+from rewag_ros.base.paths import default_paths
+
+
+@dataclass(frozen=True)
+class DemoConfig:
+    """What the demo builds and runs."""
+
+    world_seed: int = 99              # held out: the shipped model trained on seeds 11-13
+    world_size_km: float = 1.0
+    drive_seed: int = 9001            # held out: training drives use other seeds
+    drive_length_m: float = 1000.0
+    particles: int = 30000
+    init_std_m: float = -1.0          # < 0: uniform over the whole DB (global localization)
+    init_offset_m: float = 0.0        # Gaussian mean this far from the true start (as rewag eval)
+    localizer_config: str = ''        # YAML with a `localizer:` section (config/road_prior.yaml)
+    rate: float = 1.0                 # bag playback speed
+    filter_seed: int = 0
+    measurement_sigma: float = 0.0    # > 0: override localizer.measurement_sigma
+    weights: str = ''                 # empty: models/rewag_default.safetensors
+    data_dir: str = ''                # empty: data/demo (world/ and db/ inside)
+    startup_timeout_s: float = 120.0
+
+
+def _log(msg: str) -> None:
+    print(f'[demo] {msg}', flush=True)
+
+
+def prepare(cfg: DemoConfig, out: Path) -> tuple[Path, Path, Path]:
+    """Do steps 1-3: return (weights, db dir, drive bag dir), created if missing or stale."""
+    from rewag_ros.maps.tile_db import TileDatabase
+    from rewag_ros.maps.tile_db_builder import build as build_db
+    from rewag_ros.model import load_model
+    from rewag_ros.sim.drive import DriveConfig
+    from rewag_ros.sim.drive import main as drive_main
+    from rewag_ros.sim.world import World
+
+    paths = default_paths()
+    weights = Path(cfg.weights) if cfg.weights else paths['model']
+    if not weights.is_file():
+        raise ModelError(f'no weights at {weights}: train them with `rewag train` (or pass '
+                         '--weights FILE.safetensors)')
+    world_dir, db_dir = paths['demo_world'], paths['demo_db']
+    if cfg.data_dir:
+        world_dir, db_dir = Path(cfg.data_dir) / 'world', Path(cfg.data_dir) / 'db'
+    if not (world_dir / 'world.yaml').is_file():
+        _log(f'creating the world (seed {cfg.world_seed}, {cfg.world_size_km} km) in {world_dir}')
+        World.procedural(seed=cfg.world_seed, size_km=cfg.world_size_km).save(world_dir)
+    world = World.load(world_dir)
+    model = load_model(weights)
+    try:
+        TileDatabase.open(db_dir, model=model)
+        _log(f'tile DB {db_dir} matches {weights.name}')
+    except DatabaseError as exc:
+        _log(f'building the tile DB in {db_dir} ({exc})')
+        build_db(world, model, db_dir, weights_path=weights)
+    drive = out / 'drive'
+    sidecar = drive / 'rewag_drive.yaml'
+    want = f'seed: {cfg.drive_seed}'
+    if not (sidecar.is_file() and want in sidecar.read_text()
+            and f'length_m: {cfg.drive_length_m}' in sidecar.read_text()):
+        if drive.exists():
+            import shutil
+            shutil.rmtree(drive)
+        _log(f'simulating the held-out drive (seed {cfg.drive_seed}, {cfg.drive_length_m} m)')
+        drive_main(DriveConfig(seed=cfg.drive_seed, length_m=cfg.drive_length_m), world_dir,
+                   drive)
+    return weights, db_dir, drive
+
+
+def localizer_overrides(path: str) -> dict:
+    """
+    ``{'localizer.<field>': value}`` for the fields a ``localizer:`` YAML sets (empty path: {}).
+
+    The file is read as `rewag eval --config` reads it (unknown keys are refused), so the node
+    runs the same setting as the offline evaluation.
+    """
+    if not path:
+        return {}
+    from rewag_ros.base.config import load_config, to_dict
+    from rewag_ros.evaluation.bag_eval import EvalConfig
+    loaded, eval_default = to_dict(load_config(EvalConfig, path)), to_dict(EvalConfig())
+    other = [k for k, v in loaded.items() if k != 'localizer' and v != eval_default[k]]
+    if other:
+        raise ConfigError(f'{path}: the demo passes only the localizer: section to the node; '
+                          f'it also sets {other} (use the demo\'s own options for those)')
+    return {f'localizer.{k}': v for k, v in loaded['localizer'].items()
+            if v != eval_default['localizer'][k]}
+
+
+def _spawn(cmd: list[str], env: dict, log: Path) -> tuple[subprocess.Popen, object]:
+    fh = open(log, 'w')  # noqa: SIM115 - closed by the caller
+    return subprocess.Popen(cmd, env=env, stdout=fh, stderr=subprocess.STDOUT), fh
+
+
+def _stop(proc: subprocess.Popen) -> int:
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(timeout=20)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+    return proc.returncode
+
+
+def run_live(cfg: DemoConfig, weights: Path, db_dir: Path, drive: Path, out: Path) -> dict:
+    """Step 4: node + player as separate processes; returns the per-update records."""
+    import rclpy
+    import yaml
+    from diagnostic_msgs.msg import DiagnosticArray
+    from geometry_msgs.msg import PoseWithCovarianceStamped
+    from rclpy.executors import SingleThreadedExecutor
+
+    from rewag_ros.io.bag_reader import read_drive
+    from rewag_ros.nodes import spinning
+    from rewag_ros.nodes.conversions import pose_covariance_from_msg, stamp_to_sec
+    from rewag_ros.nodes.diagnostics import values_of
+    from rewag_ros.nodes.geolocalizer import POSE_QOS
+    from rewag_ros.nodes.parameters import (
+        geolocalizer_specs,
+        localizer_config_class,
+        params_yaml_dict,
+    )
+
+    bag = read_drive(drive, load_images=False)
+    overrides = localizer_overrides(cfg.localizer_config)
+    overrides.update({'weights_path': str(weights), 'db_path': str(db_dir),
+                      'localizer.particles': cfg.particles, 'localizer.seed': cfg.filter_seed,
+                      'heading_source': 'compass', 'diagnostics_period_s': 1.0})
+    if cfg.measurement_sigma > 0:
+        overrides['localizer.measurement_sigma'] = float(cfg.measurement_sigma)
+    if cfg.init_std_m >= 0:
+        from rewag_ros.evaluation.bag_eval import init_mean
+        start = init_mean(bag.gt_pose[0, :2], cfg.init_offset_m, cfg.filter_seed)
+        overrides.update({'localizer.init_mode': 'gaussian',
+                          'localizer.init_mean': [float(v) for v in start],
+                          'localizer.init_std_m': float(cfg.init_std_m)})
+    params = out / 'geolocalizer_params.yaml'
+    params.write_text(yaml.safe_dump(params_yaml_dict(
+        geolocalizer_specs(localizer_config_class()), overrides), sort_keys=False))
+    from rewag_ros.nodes.dds_domain import DomainLease
+    domain = DomainLease().domain   # held until this process exits
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
+               PYTHONUNBUFFERED='1')
+    geo_cmd = [sys.executable, '-m', 'rewag_ros.nodes.geolocalizer', '--ros-args',
+               '--params-file', str(params)]
+    play_cmd = [sys.executable, '-m', 'rewag_ros.nodes.bag_player', str(drive), '--rate',
+                str(cfg.rate), '--wait-for', '/camera/image_raw', '--wait-for', '/odom']
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=domain)
+    node = rclpy.create_node('demo_monitor', context=ctx)
+    ex = SingleThreadedExecutor(context=ctx)
+    ex.add_node(node)
+    rec: dict[str, list] = {'t': [], 'est': [], 'truth': [], 'spread': [], 'wall': []}
+    diag: list = []
+
+    def on_pose(msg):
+        t = stamp_to_sec(msg.header.stamp)
+        mean, cov = pose_covariance_from_msg(msg)
+        truth = bag.gt_at([t])[0, :2]
+        spread = float(np.sqrt(max(cov[0, 0] + cov[1, 1], 0.0)))
+        err = float(np.hypot(*(mean[:2] - truth)))
+        rec['t'].append(t)
+        rec['est'].append(mean[:2])
+        rec['truth'].append(truth)
+        rec['spread'].append(spread)
+        rec['wall'].append(time.monotonic())
+        print(f'update {len(rec["t"]):4d}  t={t - bag.t0:7.1f} s  estimate=({mean[0]:8.1f}, '
+              f'{mean[1]:8.1f})  truth=({truth[0]:8.1f}, {truth[1]:8.1f})  '
+              f'error={err:7.1f} m  spread={spread:7.1f} m', flush=True)
+
+    node.create_subscription(PoseWithCovarianceStamped, '/geolocalizer/pose', on_pose, POSE_QOS)
+    node.create_subscription(DiagnosticArray, '/diagnostics', lambda m: diag.append(m), 10)
+
+    def spin_until(pred, timeout):
+        return spinning.spin_until(ex, pred, timeout)
+
+    geo, geo_fh = _spawn(geo_cmd, env, out / 'geolocalizer.log')
+    player = player_fh = None
+    try:
+        _log('started: ' + ' '.join(geo_cmd[1:]) + f'  (ROS_DOMAIN_ID={domain})')
+        if not spin_until(lambda: geo.poll() is not None or (
+                diag and values_of(diag[-1]).get('state') in ('active', 'error')),
+                cfg.startup_timeout_s) or values_of(diag[-1]).get('state') != 'active':
+            raise RewagError(f'geolocalizer did not become active; see {out}/geolocalizer.log')
+        player, player_fh = _spawn(play_cmd, env, out / 'bag_player.log')
+        _log('started: ' + ' '.join(play_cmd[1:]))
+        spin_until(lambda: player.poll() is not None, 3600.0)
+        # the last frame's update may still be running
+        spin_until(lambda: rec['wall'] and time.monotonic() - rec['wall'][-1] > 3.0, 30.0)
+        final_diag = values_of(diag[-1]) if diag else {}
+    finally:
+        for p in (player, geo):
+            if p is not None:
+                _stop(p)
+        for fh in (player_fh, geo_fh):
+            if fh is not None:
+                fh.close()
+        node.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+    out_rec = {k: np.asarray(v) for k, v in rec.items()}
+    out_rec['gt_path'] = bag.gt_pose[:, :2]
+    out_rec['diagnostics'] = final_diag
+    out_rec['t0'] = bag.t0
+    return out_rec
+
+
+def plot(rec: dict, db_dir: Path, metrics, png: Path) -> Path:
+    """Step 5 plot: trajectory over the DB overview + error and spread per update."""
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+
+    from rewag_ros.maps.tile_db import TileDatabase
+
+    db = TileDatabase.open(db_dir)
+    img, (xmin, ymin, xmax, ymax) = db.overview()
+    fig, (ax, bx) = plt.subplots(1, 2, figsize=(13, 6), gridspec_kw={'width_ratios': [1, 1.2]})
+    if img is not None:
+        ax.imshow(img, extent=(xmin, xmax, ymin, ymax), origin='upper')
+    gt, est = rec['gt_path'], rec['est']
+    ax.plot(gt[:, 0], gt[:, 1], '-', color='yellow', lw=2, label='ground truth')
+    if len(est):
+        ax.plot(est[:, 0], est[:, 1], '.-', color='red', ms=4, lw=1, label='geolocalizer ~/pose')
+        ax.plot(*est[-1], 'o', mfc='none', mec='red', ms=12)
+    ax.plot(*gt[0], 'o', color='lime', label='start')
+    ax.set_xlim(xmin, xmax)
+    ax.set_ylim(ymin, ymax)
+    ax.set_xlabel('east (m)')
+    ax.set_ylabel('north (m)')
+    ax.legend(loc='lower left', fontsize=8)
+    ax.set_title('trajectory (map frame)')
+    steps = np.arange(1, len(metrics.error_m) + 1)
+    bx.semilogy(steps, np.maximum(metrics.error_m, 0.1), '-', color='red', label='error (m)')
+    bx.semilogy(steps, np.maximum(metrics.std_m, 0.1), '--', color='gray',
+                label='RMS spread (m)')
+    bx.axhline(db.tile_size_m, color='k', lw=0.8, ls=':', label='one tile')
+    if metrics.convergence_step:
+        bx.axvline(metrics.convergence_step, color='green', lw=1,
+                   label=f'converged (update {metrics.convergence_step})')
+    bx.set_xlabel('filter update')
+    bx.set_ylabel('metres')
+    bx.grid(True, which='both', alpha=0.3)
+    bx.legend(fontsize=8)
+    bx.set_title(f'final error {metrics.final_error_m:.1f} m after {metrics.steps} updates')
+    fig.tight_layout()
+    fig.savefig(png, dpi=90)
+    plt.close(fig)
+    return png
+
+
+def main(cfg: DemoConfig, out: Path) -> Path:
+    """Run the whole demo into ``out``; return the plot path."""
+    from rewag_ros.evaluation.metrics import run_metrics
+    from rewag_ros.maps.tile_db import TileDatabase
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    dump_config(cfg, out / 'demo_config.yaml')
+    t0 = time.monotonic()
+    weights, db_dir, drive = prepare(cfg, out)
+    t1 = time.monotonic()
+    _log(f'data ready in {t1 - t0:.0f} s; playing {drive} into the geolocalizer')
+    rec = run_live(cfg, weights, db_dir, drive, out)
+    if not len(rec['t']):
+        raise RewagError(f'no pose was published; see {out}/geolocalizer.log')
+    tile = TileDatabase.open(db_dir).tile_size_m
+    m = run_metrics(rec['est'], rec['truth'], rec['spread'], tile)
+    png = plot(rec, db_dir, m, out / 'demo.png')
+    d = rec['diagnostics']
+    result = {**m.to_dict(), 'update_t': (rec['t'] - rec['t0']).tolist(),
+              'estimate_xy': rec['est'].tolist(), 'truth_xy': rec['truth'].tolist(),
+              'diagnostics': d, 'weights': str(weights), 'db': str(db_dir),
+              'drive': str(drive), 'prepare_s': t1 - t0, 'live_s': time.monotonic() - t1}
+    (out / 'metrics.json').write_text(json.dumps(result, indent=1))
+    conv = (f'update {m.convergence_step}' if m.convergence_step else 'never (spread stayed '
+            f'above {tile:.0f} m)')
+    after = m.mean_error_after_convergence_m
+    after = '' if after is None else f'; mean error after convergence {after:.1f} m'
+    _log(f'final error {m.final_error_m:.1f} m (spread {m.final_std_m:.1f} m) after '
+         f'{m.steps} updates; converged: {conv}{after}')
+    _log(f"node: {d.get('frames_used', '?')} frames used of {d.get('frames_received', '?')}, "
+         f"median update {d.get('update_median_s', '?')} s, latency max "
+         f"{d.get('latency_max_s', '?')} s, rejected {d.get('rejected_total', '?')}")
+    _log(f'plot: {png}   metrics: {out / "metrics.json"}   total {time.monotonic() - t0:.0f} s')
+    return png
