@@ -232,10 +232,6 @@ class ParticleFilter:
         """Move by the accumulated map-frame displacement ``d_map (2,)`` (see `MotionModel`)."""
         self.xy, self.yaw = self.motion.sample(self.xy, d_map, distance_m, heading_yaw, self.rng)
 
-    def set_headings(self, heading_yaw: float) -> None:
-        """Re-scatter particle headings around ``heading_yaw`` without moving them."""
-        self.xy, self.yaw = self.motion.sample(self.xy, np.zeros(2), 0.0, heading_yaw, self.rng)
-
     def inside(self, xy: np.ndarray | None = None) -> np.ndarray:
         """Bool ``(N,)``: particle (or given point ``(N, 2)``) lies inside the bounds."""
         xy = self.xy if xy is None else np.asarray(xy, dtype=float)

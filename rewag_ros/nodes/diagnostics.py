@@ -80,11 +80,6 @@ class Health:
             self.update_times.append(time.monotonic())
             self.estimate = estimate
 
-    def total_rejected(self) -> int:
-        """All rejected messages."""
-        with self._lock:
-            return int(sum(self.rejected.values()))
-
     def rate_hz(self, now: float | None = None, horizon_s: float = 30.0) -> float:
         """Filter updates per second over the last ``horizon_s``."""
         now = time.monotonic() if now is None else now

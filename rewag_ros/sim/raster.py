@@ -128,11 +128,6 @@ class ChunkPool:
         table = np.array([self._load(k, pinned) for k in keys], dtype=np.int64)
         return Lookup(cx0, cy0, table.reshape(cy1 - cy0 + 1, cx1 - cx0 + 1), mpp, c)
 
-    def lookup_points(self, x: np.ndarray, y: np.ndarray, level: int = 0) -> Lookup:
-        """`lookup` of the bounding box of the points."""
-        return self.lookup(float(x.min()), float(y.min()), float(x.max()), float(y.max()),
-                           level)
-
     def flat_index(self, x: np.ndarray, y: np.ndarray, lk: Lookup) -> np.ndarray:
         """World points (any shape, inside the looked-up box) -> flat pixel indices."""
         if x.shape != y.shape:

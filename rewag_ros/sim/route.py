@@ -82,10 +82,6 @@ class Route:
         yaw = np.interp(s, self.s, self.yaw_unwrapped)
         return np.stack([x, y], axis=-1), wrap_angle(yaw)
 
-    def yaw_unwrapped_at(self, s) -> np.ndarray:
-        """Continuous (unwrapped) yaw at arc lengths ``s (K,)``."""
-        return np.interp(np.asarray(s, dtype=float), self.s, self.yaw_unwrapped)
-
     def curvature(self) -> np.ndarray:
         """Signed curvature dyaw/ds (1/m), (M,)."""
         return np.gradient(self.yaw_unwrapped, self.s)
@@ -184,10 +180,6 @@ def random_walk(network, length_m: float, cfg: RouteConfig,
         driven.add(e)
         total += float(np.linalg.norm(nodes[w] - nodes[cur]))
     return np.asarray(path, dtype=np.int64), np.asarray(epath, dtype=np.int64)
-
-
-def _right(d: np.ndarray) -> np.ndarray:
-    return np.array([d[1], -d[0]])
 
 
 def offset_polyline(points: np.ndarray, offsets: np.ndarray,

@@ -9,11 +9,10 @@ Shadows are found by a log-step sweep of the height field toward the sun:
 from __future__ import annotations
 
 from functools import lru_cache
-from pathlib import Path
 
 import numpy as np
 
-from rewag_ros.base.errors import GeometryError, ImageryError
+from rewag_ros.base.errors import GeometryError
 from rewag_ros.sim import materials as M
 from rewag_ros.sim.config import Conditions, SatelliteConfig
 from rewag_ros.sim.hashing import hash_u64
@@ -29,13 +28,6 @@ def _shift(a: np.ndarray, dy: int, dx: int, fill: float) -> np.ndarray:
     if r0 < r1 and c0 < c1:
         out[r0:r1, c0:c1] = a[r0 + dy:r1 + dy, c0 + dx:c1 + dx]
     return out
-
-
-def shadow_mask(height: np.ndarray, mpp: float, sun_azimuth_deg: float,
-                sun_elevation_deg: float, max_len_px: int) -> np.ndarray:
-    """Bool ``(H, W)``: pixel is in the shadow of the height field (rows grow north)."""
-    return shadow_field(height, mpp, sun_azimuth_deg, sun_elevation_deg, max_len_px) > \
-        height + 0.05
 
 
 def shadow_field(height: np.ndarray, mpp: float, sun_azimuth_deg: float,
@@ -148,22 +140,3 @@ def render_satellite(pool: ChunkPool, xmin: float, ymin: float, xmax: float, yma
         rgb = rgb.reshape(px, ss, px, ss, 3).mean(axis=(1, 3))
     key = (cfg.seed, round(xmin * 100), round(ymin * 100), round(xmax * 100), px)
     return apply_conditions(rgb[::-1], cond, key)
-
-
-def write_geotiff(path: str | Path, image: np.ndarray, xmin: float, ymax: float, mpp: float,
-                  crs_wkt: str, tile: int = 256) -> Path:
-    """Write a north-up RGB ``(H, W, 3)`` image as a tiled, georeferenced GeoTIFF."""
-    import rasterio
-    from rasterio.transform import from_origin
-    if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
-        raise ImageryError(f'GeoTIFF image must be (H, W, 3) uint8, got {image.shape}')
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    h, w, _ = image.shape
-    profile = {'driver': 'GTiff', 'width': w, 'height': h, 'count': 3, 'dtype': 'uint8',
-               'crs': crs_wkt, 'transform': from_origin(xmin, ymax, mpp, mpp), 'tiled': True,
-               'blockxsize': tile, 'blockysize': tile, 'compress': 'deflate',
-               'photometric': 'RGB', 'interleave': 'pixel'}
-    with rasterio.open(path, 'w', **profile) as dst:
-        dst.write(np.moveaxis(image, 2, 0))
-    return path
