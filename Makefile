@@ -13,10 +13,14 @@ export MPLBACKEND := Agg
 
 COLCON := $(BIN)/colcon
 COLCON_ARGS := --base-paths . --build-base build --install-base install
+# Message packages the PyPI wheels lack (tf2_msgs, nav2_msgs), built from their upstream .msg files.
+IFACE_STAMP := $(VENV)/.rewag-interfaces
+IFACE_PKGS := $(patsubst %/package.xml,%,$(wildcard interfaces/*/package.xml))
+IFACE_SRC := $(wildcard interfaces/*/package.xml interfaces/*/CMakeLists.txt interfaces/*/msg/*.msg)
 
 .PHONY: setup demo test test-py test-colcon build lint bench clean
 
-setup: $(STAMP)
+setup: $(STAMP) $(IFACE_STAMP)
 
 $(STAMP): requirements.txt setup.py package.xml
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -25,6 +29,20 @@ $(STAMP): requirements.txt setup.py package.xml
 	$(BIN)/python -m pip install -q --no-deps --no-build-isolation -e .
 	@touch $@
 	@echo "setup: $(VENV) ready ($$($(BIN)/python --version))"
+
+# The rosidl generators from PyPI build the interface packages into the venv itself (merged, like
+# the wheels' own messages), so every process of the venv's Python imports them with no extra
+# environment. The wheels' CMake exports name their build machine's Python: wheel_prefix.py points
+# them at this one first. interfaces/COLCON_IGNORE keeps the workspace build below away from them.
+$(IFACE_STAMP): $(STAMP) interfaces/requirements.txt interfaces/wheel_prefix.py $(IFACE_SRC)
+	$(BIN)/python -m pip install -q -r interfaces/requirements.txt
+	$(BIN)/python interfaces/wheel_prefix.py
+	source $(BIN)/activate && $(COLCON) build --paths $(IFACE_PKGS) --build-base build/interfaces \
+		--install-base $(VENV) --merge-install --cmake-clean-cache --event-handlers console_direct- \
+		--cmake-args -DPython3_EXECUTABLE=$(CURDIR)/$(BIN)/python -DBUILD_TESTING=OFF
+	$(BIN)/python -c 'import nav2_msgs.msg, tf2_msgs.msg'
+	@touch $@
+	@echo "setup: interfaces $(notdir $(IFACE_PKGS)) installed into $(VENV)"
 
 demo: setup
 	$(BIN)/rewag demo

@@ -1,0 +1,16 @@
+# The one tf2_msgs message a /tf broadcaster needs, from the upstream definition (same type name
+# and type hash), for installs without ROS' own tf2_msgs.
+cmake_minimum_required(VERSION 3.5)
+project(tf2_msgs)
+
+find_package(ament_cmake REQUIRED)
+find_package(rosidl_default_generators REQUIRED)
+find_package(geometry_msgs REQUIRED)
+
+rosidl_generate_interfaces(${PROJECT_NAME}
+  "msg/TFMessage.msg"
+  DEPENDENCIES geometry_msgs
+)
+
+ament_export_dependencies(rosidl_default_runtime)
+ament_package()
