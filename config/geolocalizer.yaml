@@ -1,7 +1,7 @@
 # Parameters of the rewag_ros geolocalizer node:
 #   geolocalizer --ros-args --params-file config/geolocalizer.yaml
-# (ros2 run rewag_ros geolocalizer ... on a colcon install). Generated from GeolocalizerConfig +
-# LocalizerConfig by `python -m rewag_ros.nodes.parameters`; see doc/node.md for the tables.
+# (ros2 run rewag_ros geolocalizer ... on a colcon install). Generated from the fields of
+# GeolocalizerConfig and LocalizerConfig by `rewag params --write`; doc/node.md has the table.
 geolocalizer:
   ros__parameters:
     # configure and activate on start-up (no lifecycle manager needed)
@@ -55,7 +55,7 @@ geolocalizer:
       # number of particles (30,000 in the paper)
       particles: 30000
       # initial particles: 'uniform' over the tile DB, 'gaussian' around init_mean with init_std_m,
-      #   or 'pose' (all at init_mean)
+      #   or 'pose' (all at init_mean) (one of uniform, gaussian, pose)
       init_mode: uniform
       # initial (x, y) in the map frame, metres (gaussian / pose init) (empty/NaN: unset)
       init_mean: []
@@ -65,7 +65,7 @@ geolocalizer:
       dist_noise_frac: 0.02
       # heading noise per update as a fraction of a full turn
       heading_noise_frac: 0.01
-      # sigma of the Gaussian measurement model on similarities
+      # sigma of the Gaussian measurement model on (1 - cosine similarity)
       measurement_sigma: 0.3
       # outlier mixture weight z: p = (1 - z) N(1 - s; sigma) + z bounds what one bad frame costs
       #   (0: off)
@@ -79,7 +79,7 @@ geolocalizer:
       update_min_a: 0.35
       # resample when ESS < threshold * N
       resample_threshold: 0.1
-      # resampling scheme: 'systematic', 'stratified' or 'multinomial'
+      # resampling scheme (one of systematic, stratified, multinomial)
       resampler: systematic
       # AMCL-style slow likelihood average rate (0 disables injection)
       alpha_slow: 0.0
@@ -97,11 +97,12 @@ geolocalizer:
       #   compass heading (deg)
       init_heading_tolerance_deg: 0.0
       # initial, re-initialised and injected particles: 'random' (i.i.d.) or 'sobol' (scrambled
-      #   Sobol, quasi-random: even coverage, same distribution)
+      #   Sobol, quasi-random: even coverage, same distribution) (one of random, sobol)
       init_sampler: random
       # converged when the RMS spread is below this (m); unset: the tile size (empty/NaN: unset)
       converged_spread_m: .nan
       # random seed of the filter (same seed -> same particles)
       seed: 0
-      # network variant the weights must be ('auto': whatever they are)
+      # network variant the weights must be ('auto': whatever they are) (one of auto, rewag,
+      #   heading_only, wag)
       variant: auto

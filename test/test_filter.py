@@ -11,6 +11,14 @@ from rewag_ros.localization.particle_filter import ParticleFilter
 BOUNDS = (0.0, 0.0, 3000.0, 3000.0)
 
 
+def make_filter(bounds, n, **changes) -> ParticleFilter:
+    """Build a filter with the settings these tests were written for (textbook 0.5 resampling)."""
+    kw = dict(motion=MotionModel(0.02, 0.01), resample_threshold=0.5, resampler='systematic',
+              alpha_slow=0.0, alpha_fast=0.0, roughening_m=0.0, converged_spread_m=60.0,
+              init_sampler='random', seed=0)
+    return ParticleFilter(bounds, n, **{**kw, **changes})
+
+
 def _gauss_loglik(xy, truth, sigma=40.0):
     return -np.sum((xy - truth) ** 2, axis=1) / (2 * sigma ** 2)
 
@@ -20,7 +28,7 @@ def _drive(n_steps, start=(700.0, 800.0), step=(12.0, 5.0)):
 
 
 def test_converges_from_uniform_on_synthetic_likelihood():
-    pf = ParticleFilter(BOUNDS, 5000, seed=3, converged_spread_m=60.0)
+    pf = make_filter(BOUNDS, 5000, seed=3, converged_spread_m=60.0)
     truth = _drive(25)
     rng = np.random.default_rng(0)
     spreads = []
@@ -42,7 +50,7 @@ def test_converges_from_uniform_on_synthetic_likelihood():
 def test_multimodal_likelihood_resolved_by_motion():
     # Two identical-looking places 1 km apart: one update is ambiguous; the look-alike only
     # exists at the first location, so moving on resolves it.
-    pf = ParticleFilter(BOUNDS, 8000, seed=4)
+    pf = make_filter(BOUNDS, 8000, seed=4)
     truth = _drive(12, start=(500.0, 1500.0), step=(15.0, 0.0))
     ghost_offset = np.array([1000.0, 0.0])
     for k in range(len(truth)):
@@ -62,7 +70,7 @@ def test_multimodal_likelihood_resolved_by_motion():
 
 
 def test_outside_bounds_gets_zero_weight_and_lost_filter_reinitialises():
-    pf = ParticleFilter((0, 0, 100, 100), 1000, seed=0, resample_threshold=0.0)
+    pf = make_filter((0, 0, 100, 100), 1000, seed=0, resample_threshold=0.0)
     pf.initialize_gaussian([100.0, 50.0], np.eye(2) * 20.0 ** 2)
     outside = ~pf.inside()
     assert 0.3 < outside.mean() < 0.7
@@ -75,7 +83,7 @@ def test_outside_bounds_gets_zero_weight_and_lost_filter_reinitialises():
 
 
 def test_gaussian_init_statistics_and_estimate():
-    pf = ParticleFilter(BOUNDS, 30000, seed=1)
+    pf = make_filter(BOUNDS, 30000, seed=1)
     cov = np.array([[900.0 ** 2, 2e5], [2e5, 400.0 ** 2]])
     pf.initialize_gaussian([1500.0, 1200.0], cov, yaw=0.5)
     est = pf.estimate()
@@ -91,7 +99,7 @@ def test_gaussian_init_statistics_and_estimate():
 def test_support_restricts_init_and_injection_and_falls_back_counted():
     def band(xy):   # the robot can only be where 900 <= y < 1100
         return (xy[:, 1] >= 900.0) & (xy[:, 1] < 1100.0)
-    pf = ParticleFilter(BOUNDS, 20000, seed=3, support=band)
+    pf = make_filter(BOUNDS, 20000, seed=3, support=band)
     assert band(pf.xy).all() and pf.init_shortfall == 0        # uniform init in the band
     assert pf.xy[:, 0].min() < 100 and pf.xy[:, 0].max() > BOUNDS[2] - 100
     pf.initialize_gaussian([1500.0, 1000.0], np.eye(2) * 300.0 ** 2)
@@ -106,7 +114,7 @@ def test_support_restricts_init_and_injection_and_falls_back_counted():
     assert pf.xy[:, 1].mean() == pytest.approx(2500.0, abs=1.0)  # ... so the prior is kept
     pf.initialize_pose([10.0, 20.0], yaw=0.0)                   # an explicit pose is trusted
     assert np.all(pf.xy == [10.0, 20.0])
-    inj = ParticleFilter(BOUNDS, 4000, seed=4, support=band, alpha_slow=0.05, alpha_fast=0.5)
+    inj = make_filter(BOUNDS, 4000, seed=4, support=band, alpha_slow=0.05, alpha_fast=0.5)
     inj.initialize_pose([1500.0, 1000.0])
     for k in range(6):   # a likelihood collapse after 3 updates triggers injection
         inj.update(np.full(4000, 0.0 if k < 3 else -20.0))
@@ -123,7 +131,7 @@ def test_sobol_start_same_distribution_with_fewer_holes():
     query = np.random.default_rng(0).uniform([1000.0, 900.0], [2000.0, 1100.0], (4000, 2))
     gap = {}
     for sampler in ('random', 'sobol'):
-        pf = ParticleFilter(BOUNDS, 20000, seed=3, support=band, init_sampler=sampler)
+        pf = make_filter(BOUNDS, 20000, seed=3, support=band, init_sampler=sampler)
         assert band(pf.xy).all() and pf.init_shortfall == 0
         pf.initialize_gaussian([1500.0, 1000.0], np.eye(2) * 300.0 ** 2)
         assert band(pf.xy).all() and np.all(pf.log_w == pf.log_w[0])
@@ -135,16 +143,16 @@ def test_sobol_start_same_distribution_with_fewer_holes():
     # measured: mean 1.80 -> 1.52 m, 99th percentile 4.99 -> 3.67 m
     assert gap['sobol'].mean() < 0.9 * gap['random'].mean()
     assert np.percentile(gap['sobol'], 99) < 0.85 * np.percentile(gap['random'], 99)
-    a, b, c = (ParticleFilter(BOUNDS, 500, seed=s, init_sampler='sobol').xy for s in (5, 5, 6))
+    a, b, c = (make_filter(BOUNDS, 500, seed=s, init_sampler='sobol').xy for s in (5, 5, 6))
     np.testing.assert_array_equal(a, b)
     assert not np.array_equal(a, c)
     with pytest.raises(ConfigError, match="valid: \\['random', 'sobol'\\]"):
-        ParticleFilter(BOUNDS, 10, init_sampler='halton')
+        make_filter(BOUNDS, 10, init_sampler='halton')
 
 
 def test_same_seed_same_particles():
     def run(seed):
-        pf = ParticleFilter(BOUNDS, 2000, seed=seed)
+        pf = make_filter(BOUNDS, 2000, seed=seed)
         for k in range(5):
             pf.predict(np.array([10.0, 0.0]), 10.0, 0.1)
             pf.update(_gauss_loglik(pf.xy, [1000.0 + 10 * k, 1000.0], 200.0))
@@ -158,9 +166,9 @@ def test_same_seed_same_particles():
 def test_injection_recovers_from_kidnapping():
     """Converge at A, teleport the truth to B: only the AMCL-style injection recovers."""
     def run(alpha_slow, alpha_fast):
-        pf = ParticleFilter(BOUNDS, 4000, seed=5, alpha_slow=alpha_slow, alpha_fast=alpha_fast,
-                            motion=MotionModel(0.05, 0.0))
-        meas = GaussianMeasurementModel(sigma=0.1)
+        pf = make_filter(BOUNDS, 4000, seed=5, alpha_slow=alpha_slow, alpha_fast=alpha_fast,
+                         motion=MotionModel(0.05, 0.0))
+        meas = GaussianMeasurementModel(sigma=0.1, outlier_weight=0.0)
         a, b = np.array([600.0, 600.0]), np.array([2300.0, 2200.0])
         for k in range(40):
             truth = a if k < 10 else b
@@ -177,12 +185,12 @@ def test_injection_recovers_from_kidnapping():
 
 def test_bad_arguments():
     with pytest.raises(ConfigError):
-        ParticleFilter(BOUNDS, 0)
+        make_filter(BOUNDS, 0)
     with pytest.raises(ConfigError):
-        ParticleFilter(BOUNDS, 10, alpha_slow=0.1, alpha_fast=0.05)
+        make_filter(BOUNDS, 10, alpha_slow=0.1, alpha_fast=0.05)
     with pytest.raises(GeometryError):
-        ParticleFilter((0, 0, -1, 5), 10)
-    pf = ParticleFilter(BOUNDS, 10)
+        make_filter((0, 0, -1, 5), 10)
+    pf = make_filter(BOUNDS, 10)
     with pytest.raises(ShapeError):
         pf.update(np.zeros(9))
     with pytest.raises(GeometryError):
@@ -190,18 +198,18 @@ def test_bad_arguments():
 
 
 def test_measurement_model_formula():
-    m = GaussianMeasurementModel(sigma=0.2)
+    m = GaussianMeasurementModel(sigma=0.2, outlier_weight=0.0)
     ll = m.log_likelihood(np.array([1.0, 0.8, 0.0, np.nan]), valid=[True, True, False, True])
     assert ll[0] == 0.0
     assert ll[1] == pytest.approx(-(0.2 ** 2) / (2 * 0.04))
     assert ll[2] == -np.inf and ll[3] == -np.inf
     with pytest.raises(ConfigError):
-        GaussianMeasurementModel(sigma=0.0)
+        GaussianMeasurementModel(sigma=0.0, outlier_weight=0.0)
 
 
 def test_measurement_outlier_mixture_bounds_the_cost_of_a_bad_frame():
     s = np.array([1.0, 0.8, 0.0, -1.0, np.nan])
-    plain = GaussianMeasurementModel(sigma=0.2).log_likelihood(s)
+    plain = GaussianMeasurementModel(sigma=0.2, outlier_weight=0.0).log_likelihood(s)
     mixed = GaussianMeasurementModel(sigma=0.2, outlier_weight=0.05).log_likelihood(s)
     np.testing.assert_allclose(np.exp(mixed[:4]), 0.95 * np.exp(plain[:4]) + 0.05, rtol=1e-12)
     assert mixed[3] == pytest.approx(np.log(0.05 + 0.95 * np.exp(-50.0)))   # floor ~ log z
@@ -212,14 +220,14 @@ def test_measurement_outlier_mixture_bounds_the_cost_of_a_bad_frame():
 
 
 def test_roughening_spreads_resampled_duplicates_by_its_std():
-    pf = ParticleFilter((-1e4, -1e4, 1e4, 1e4), 20000, roughening_m=3.0, seed=4)
+    pf = make_filter((-1e4, -1e4, 1e4, 1e4), 20000, roughening_m=3.0, seed=4)
     pf.initialize_pose([100.0, -50.0])            # every particle on one point
     pf.resample()
     np.testing.assert_allclose(pf.xy.mean(0), [100.0, -50.0], atol=0.1)
     np.testing.assert_allclose(pf.xy.std(0), [3.0, 3.0], rtol=0.03)
-    plain = ParticleFilter((-1e4, -1e4, 1e4, 1e4), 100, seed=4)
+    plain = make_filter((-1e4, -1e4, 1e4, 1e4), 100, seed=4)
     plain.initialize_pose([100.0, -50.0])
     plain.resample()
     assert np.all(plain.xy == [100.0, -50.0])     # off by default: duplicates stay put
     with pytest.raises(ConfigError, match='roughening_m'):
-        ParticleFilter((0, 0, 1, 1), 10, roughening_m=-1.0)
+        make_filter((0, 0, 1, 1), 10, roughening_m=-1.0)

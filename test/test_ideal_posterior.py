@@ -12,6 +12,7 @@ from rewag_ros.evaluation.bag_eval import EvalConfig
 from rewag_ros.evaluation.ideal_posterior import IdealPosterior, IdealPosteriorConfig
 from rewag_ros.io.bag_reader import read_drive
 from rewag_ros.localization.measurement import GaussianMeasurementModel
+from rewag_ros.localization.motion import MotionModel
 from rewag_ros.localization.particle_filter import ParticleFilter
 from rewag_ros.sim.drive import DriveConfig
 from rewag_ros.sim.drive import main as drive_main
@@ -23,10 +24,13 @@ class _FlatLocalizer:
 
     db = SimpleNamespace(tile_size_m=60.0)
     cfg = SimpleNamespace(init_on_drivable=False, seed=3)
-    measurement = GaussianMeasurementModel(0.3)
+    measurement = GaussianMeasurementModel(0.3, 0.0)
 
     def __init__(self):
-        self.filter = ParticleFilter((-1e4, -1e4, 1e4, 1e4), 10)
+        self.filter = ParticleFilter(
+            (-1e4, -1e4, 1e4, 1e4), 10, motion=MotionModel(0.02, 0.01), resample_threshold=0.1,
+            resampler='systematic', alpha_slow=0.0, alpha_fast=0.0, roughening_m=0.0,
+            converged_spread_m=60.0, init_sampler='random', seed=0)
 
     def similarity_at(self, base, xy, heading_yaw):
         return np.full(len(xy), 0.5)

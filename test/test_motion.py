@@ -44,7 +44,7 @@ def test_zero_noise_is_exact_and_bad_config_rejected():
     np.testing.assert_allclose(moved, [[3.0, 0.0]] * 3)
     np.testing.assert_allclose(yaw, 1.0)
     with pytest.raises(ConfigError):
-        MotionModel(dist_noise_frac=-0.1)
+        MotionModel(dist_noise_frac=-0.1, heading_noise_frac=0.0)
 
 
 def test_accumulator_rotates_odometry_into_map_with_compass():

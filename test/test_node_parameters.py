@@ -13,6 +13,7 @@ from rcl_interfaces.msg import ParameterType
 from rclpy.parameter import Parameter
 from ros_helpers import REPO, private_domain
 
+from rewag_ros.base.config import param
 from rewag_ros.base.errors import ConfigError
 from rewag_ros.nodes.parameters import (
     GeolocalizerConfig,
@@ -32,7 +33,7 @@ class _Inner:
 
 @dataclass(frozen=True)
 class _Cfg:
-    count: int = 10
+    count: int = param(10, 'how many', (1, 100))
     mean: tuple[float, float] = (1.0, 2.0)
     name: str | None = None
     inner: _Inner = _Inner()
@@ -54,7 +55,7 @@ def _node(ctx, overrides):
 
 def test_specs_follow_the_dataclass():
     """Each (nested) field becomes one typed parameter with a description and range."""
-    specs = {s.name: s for s in specs_for(_Cfg, 'loc', {'count': ('how many', (1, 100))})}
+    specs = {s.name: s for s in specs_for(_Cfg, 'loc')}
     assert set(specs) == {'loc.count', 'loc.mean', 'loc.name', 'loc.inner.sigma',
                           'loc.inner.mode'}
     assert specs['loc.count'].ptype == ParameterType.PARAMETER_INTEGER
@@ -73,7 +74,7 @@ def test_values_round_trip_through_rclpy(ctx):
     """Overrides reach the dataclass; unset optionals come back as None."""
     node = _node(ctx, {'loc.count': 42, 'loc.inner.mode': 'b', 'loc.mean': [3.0, 4.0]})
     try:
-        params = NodeParameters(node, specs_for(_Cfg, 'loc', {'count': ('n', (1, 100))}))
+        params = NodeParameters(node, specs_for(_Cfg, 'loc'))
         cfg = params.read(_Cfg, root='loc')
         assert cfg == _Cfg(count=42, mean=(3.0, 4.0), name=None, inner=_Inner(mode='b'))
     finally:
@@ -91,7 +92,7 @@ def test_bad_values_rejected_with_clear_message(ctx, overrides, match):
     """Declaration never raises; read() (at configure) raises ConfigError naming the problem."""
     node = _node(ctx, overrides)
     try:
-        params = NodeParameters(node, specs_for(_Cfg, 'loc', {'count': ('n', (1, 100))}))
+        params = NodeParameters(node, specs_for(_Cfg, 'loc'))
         with pytest.raises(ConfigError, match=match):
             params.read(_Cfg, root='loc')
     finally:
@@ -102,7 +103,7 @@ def test_fixing_a_bad_value_at_runtime_clears_the_error(ctx):
     """After `ros2 param set` of a valid value, configure can succeed."""
     node = _node(ctx, {'loc.count': 1000})
     try:
-        params = NodeParameters(node, specs_for(_Cfg, 'loc', {'count': ('n', (1, 100))}))
+        params = NodeParameters(node, specs_for(_Cfg, 'loc'))
         with pytest.raises(ConfigError):
             params.read(_Cfg, root='loc')
         assert not node.set_parameters([Parameter('loc.count', value=500)])[0].successful
@@ -133,10 +134,10 @@ def test_shipped_yaml_lists_every_parameter():
     expected = params_yaml_dict(geolocalizer_specs(loc_cls))['geolocalizer']['ros__parameters']
     assert set(flat(expected)) == want
     # the shipped values are the dataclass defaults (one source of truth with `rewag eval`);
-    # after a default changes: python -m rewag_ros.nodes.parameters
+    # after a default changes: rewag params --write
     rendered = yaml.safe_load(render_params_yaml(geolocalizer_specs(loc_cls)))
     assert yaml.safe_dump(data) == yaml.safe_dump(rendered), \
-        'config/geolocalizer.yaml is stale: run python -m rewag_ros.nodes.parameters'
+        'config/geolocalizer.yaml is stale: run rewag params --write'
 
 
 def test_demo_passes_a_city_config_to_the_node_as_parameters(tmp_path):

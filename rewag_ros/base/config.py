@@ -4,6 +4,10 @@ Frozen-dataclass configuration: defaults in code, overrides from YAML, unknown k
 Every tool and artifact uses one config dataclass (nested dataclasses allowed). `from_dict`
 merges a (partial) mapping onto the defaults; `load_config` reads YAML; `dump_config` writes the
 fully resolved config so it can be stored next to the artifact that it produced.
+
+`param` declares a field together with its description and inclusive range, the one place they
+live: `check_ranges` validates them, and the node's parameter descriptors, the generated node
+YAML, the parameter tables and the command-line help all read them from the field.
 """
 
 from __future__ import annotations
@@ -22,6 +26,32 @@ import yaml
 from rewag_ros.base.errors import ConfigError
 
 T = TypeVar('T')
+
+
+def param(default: Any = dataclasses.MISSING, description: str = '',
+          range: tuple[float, float] | None = None, *,
+          factory: Any = None) -> Any:
+    """Return a dataclass field with ``description`` and inclusive ``range`` in its metadata."""
+    meta = {'description': description, 'range': range}
+    if factory is not None:
+        return dataclasses.field(default_factory=factory, metadata=meta)
+    return dataclasses.field(default=default, metadata=meta)
+
+
+def field_range(f: dataclasses.Field) -> tuple[float, float] | None:
+    """Return the inclusive ``(lo, hi)`` range of a `param` field (None: unchecked)."""
+    return f.metadata.get('range')
+
+
+def check_ranges(cfg: Any) -> None:
+    """Raise `ConfigError` naming the first field of ``cfg`` outside its `param` range."""
+    for f in dataclasses.fields(cfg):
+        rng, value = field_range(f), getattr(cfg, f.name)
+        if rng is None or value is None or isinstance(value, (tuple, list)):
+            continue
+        if not rng[0] <= value <= rng[1]:
+            raise ConfigError(f'{type(cfg).__name__}.{f.name} must be in [{rng[0]:g}, '
+                              f'{rng[1]:g}], got {value!r}')
 
 
 def _field_types(cls) -> dict[str, Any]:

@@ -24,11 +24,14 @@ All timings of the last update are in `Localizer.last_timing` (seconds).
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 
+from rewag_ros.base.config import check_ranges, param
 from rewag_ros.base.errors import ConfigError, LocalizationError, ShapeError
 from rewag_ros.localization.measurement import GaussianMeasurementModel
 from rewag_ros.localization.motion import MotionModel, OdometryAccumulator
@@ -47,51 +50,66 @@ __all__ = ['INIT_MODES', 'LocalizationError', 'Localizer', 'LocalizerConfig']
 class LocalizerConfig:
     """Everything that configures a `Localizer` (the node's parameters map onto these)."""
 
-    particles: int = 30000
-    init_mode: str = 'uniform'               # uniform over the DB | gaussian | pose
-    init_mean: tuple[float, float] | None = None  # map-frame metres (gaussian / pose)
-    init_std_m: float = 900.0                # isotropic std of the gaussian init
-    dist_noise_frac: float = 0.02            # translation noise: fraction of distance
-    heading_noise_frac: float = 0.01         # heading noise: fraction of a full turn (2 pi)
-    measurement_sigma: float = 0.3           # sigma of the Gaussian on (1 - cosine)
-    measurement_outlier: float = 0.0         # outlier mixture weight z of the measurement model
-    measurement_tiles: int = 1               # 1: the particle's tile; 4: + the 3 neighbours
-    update_min_d: float = 5.0                # metres moved before the next update
-    update_min_a: float = 0.35               # radians turned before the next update
+    particles: int = param(30000, 'number of particles (30,000 in the paper)', (1, 10_000_000))
+    init_mode: Literal['uniform', 'gaussian', 'pose'] = param(
+        'uniform', "initial particles: 'uniform' over the tile DB, 'gaussian' around init_mean "
+        "with init_std_m, or 'pose' (all at init_mean)")
+    init_mean: tuple[float, float] | None = param(
+        None, 'initial (x, y) in the map frame, metres (gaussian / pose init)')
+    init_std_m: float = param(900.0, 'isotropic std of the gaussian initialisation (m)',
+                              (0.0, 1e6))
+    dist_noise_frac: float = param(
+        0.02, 'odometry translation noise as a fraction of distance', (0.0, 1.0))
+    heading_noise_frac: float = param(
+        0.01, 'heading noise per update as a fraction of a full turn', (0.0, 1.0))
+    measurement_sigma: float = param(
+        0.3, 'sigma of the Gaussian measurement model on (1 - cosine similarity)', (1e-6, 10.0))
+    measurement_outlier: float = param(
+        0.0, 'outlier mixture weight z: p = (1 - z) N(1 - s; sigma) + z bounds what one bad '
+        'frame costs (0: off)', (0.0, 0.999))
+    measurement_tiles: int = param(
+        1, 'tiles compared per particle: 1 (its own tile) or 4 (+ the 3 neighbours whose '
+        'footprint holds it, similarities averaged)', (1, 4))
+    update_min_d: float = param(5.0, 'filter update after this much translation (m)',
+                                (0.0, 1000.0))
+    update_min_a: float = param(0.35, 'filter update after this much rotation (rad)',
+                                (0.0, 2 * math.pi))
     # 0.1, not the textbook 0.5: rarer resampling keeps more hypotheses alive while consecutive,
     # correlated frames favour one place (doc/city.md: it fixed the one city wrong lock)
-    resample_threshold: float = 0.1          # resample when ESS < this * N
-    resampler: str = 'systematic'
-    alpha_slow: float = 0.0                  # AMCL-style injection (0 = off)
-    alpha_fast: float = 0.0
-    roughening_m: float = 0.0                # jitter std after resampling (0 = off)
-    drivable_penalty: float = 0.0            # nats lost per update off the DB's drivable area
-    init_on_drivable: bool = False           # draw initial/injected particles on roads only
-    init_heading_tolerance_deg: float = 0.0  # > 0: only on roads within this of the compass
-    init_sampler: str = 'random'             # random (i.i.d.) | sobol (quasi-random, even cover)
-    converged_spread_m: float | None = None  # default: the DB tile size
-    seed: int = 0
-    variant: str = 'auto'                    # must match the model's variant ('auto': any)
+    resample_threshold: float = param(0.1, 'resample when ESS < threshold * N', (0.0, 1.0))
+    resampler: Literal['systematic', 'stratified', 'multinomial'] = param(
+        'systematic', 'resampling scheme')
+    alpha_slow: float = param(
+        0.0, 'AMCL-style slow likelihood average rate (0 disables injection)', (0.0, 1.0))
+    alpha_fast: float = param(0.0, 'AMCL-style fast likelihood average rate', (0.0, 1.0))
+    roughening_m: float = param(
+        0.0, 'std of the jitter added to every particle after resampling (m, 0: off)',
+        (0.0, 1000.0))
+    drivable_penalty: float = param(
+        0.0, "log-weight (nats) a particle off the DB's drivable-area map loses per update "
+        '(0: off; needs `rewag db drivable`)', (0.0, 100.0))
+    init_on_drivable: bool = param(
+        False, "draw initial, re-initialised and injected particles on the DB's drivable-area "
+        'map only (needs `rewag db drivable`)')
+    init_heading_tolerance_deg: float = param(
+        0.0, '> 0: with init_on_drivable, start particles only on roads running within this '
+        'angle of the compass heading (deg)', (0.0, 90.0))
+    init_sampler: Literal['random', 'sobol'] = param(
+        'random', "initial, re-initialised and injected particles: 'random' (i.i.d.) or "
+        "'sobol' (scrambled Sobol, quasi-random: even coverage, same distribution)")
+    converged_spread_m: float | None = param(
+        None, 'converged when the RMS spread is below this (m); unset: the tile size')
+    seed: int = param(0, 'random seed of the filter (same seed -> same particles)',
+                      (0, 2**31 - 1))
+    variant: Literal['auto', 'rewag', 'heading_only', 'wag'] = param(
+        'auto', "network variant the weights must be ('auto': whatever they are)")
 
     def __post_init__(self):
+        check_ranges(self)
         if self.init_mode not in INIT_MODES:
             raise ConfigError(f'init_mode {self.init_mode!r} unknown; valid: {list(INIT_MODES)}')
         if self.init_mode in ('gaussian', 'pose') and self.init_mean is None:
             raise ConfigError(f'init_mode {self.init_mode!r} needs init_mean (x, y)')
-        if self.particles < 1 or self.particles > 10_000_000:
-            raise ConfigError(f'particles must be in [1, 1e7], got {self.particles}')
-        for name in ('init_std_m', 'update_min_d', 'update_min_a', 'roughening_m',
-                     'drivable_penalty'):
-            if getattr(self, name) < 0:
-                raise ConfigError(f'{name} must be >= 0, got {getattr(self, name)}')
-        if not self.measurement_sigma > 0:
-            raise ConfigError(f'measurement_sigma must be > 0, got {self.measurement_sigma}')
-        if not 0.0 <= self.measurement_outlier < 1.0:
-            raise ConfigError(f'measurement_outlier must be in [0, 1), got '
-                              f'{self.measurement_outlier}')
-        if not 0.0 <= self.init_heading_tolerance_deg <= 90.0:
-            raise ConfigError(f'init_heading_tolerance_deg must be in [0, 90], got '
-                              f'{self.init_heading_tolerance_deg}')
         if self.init_heading_tolerance_deg > 0 and not self.init_on_drivable:
             raise ConfigError('init_heading_tolerance_deg > 0 restricts where particles start on '
                               'the roads; it needs init_on_drivable: true')

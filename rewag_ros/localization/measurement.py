@@ -8,13 +8,13 @@ distance from 1 (as in WAG/ReWAG)::
 
     p(z | x_i) = exp(-(1 - s_i)^2 / (2 sigma^2))          log p = -(1 - s_i)^2 / (2 sigma^2)
 
-``sigma`` (default 0.3 in cosine units) sets how peaked the posterior is. When similarities are
-well below 1 the log-likelihood is nearly linear in ``s`` with slope ``(1 - s) / sigma^2``.
-Consecutive frames (10 m apart, mostly the same tile) are far from independent, so a small sigma
-over-counts them: on the 256 x 256-tile city with the shipped model and the default resample
-threshold (doc/city.md) sigma = 0.3 localised 24 of 24 runs and 0.25 locked 1 of 8 runs of one
-drive onto a wrong place; with the old threshold 0.5, 0.2 locked 2 of 5 of that drive; smaller
-sigma converges sooner when it is right.
+``sigma`` (`LocalizerConfig.measurement_sigma`, cosine units) sets how peaked the posterior is.
+When similarities are well below 1 the log-likelihood is nearly linear in ``s`` with slope
+``(1 - s) / sigma^2``. Consecutive frames (10 m apart, mostly the same tile) are far from
+independent, so a small sigma over-counts them: on the 256 x 256-tile city with the shipped model
+and the default resample threshold (doc/city.md) sigma = 0.3 localised 24 of 24 runs and 0.25
+locked 1 of 8 runs of one drive onto a wrong place; with the old threshold 0.5, 0.2 locked 2 of 5
+of that drive; smaller sigma converges sooner when it is right.
 Particles outside the tile database have no satellite evidence and get ``log p = -inf`` (zero
 weight).
 
@@ -39,8 +39,8 @@ from rewag_ros.base.errors import ConfigError, ShapeError
 class GaussianMeasurementModel:
     """``log p(z | x) = -(1 - s)^2 / (2 sigma^2)`` on cosine similarities ``s`` (+ outliers)."""
 
-    sigma: float = 0.3
-    outlier_weight: float = 0.0
+    sigma: float             # defaults: LocalizerConfig.measurement_sigma / measurement_outlier
+    outlier_weight: float
 
     def __post_init__(self):
         if not self.sigma > 0:

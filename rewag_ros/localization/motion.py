@@ -49,8 +49,8 @@ def odometry_increment(prev, cur) -> np.ndarray:
 class MotionModel:
     """Noise levels of the prediction step (see the module docstring for the exact model)."""
 
-    dist_noise_frac: float = 0.02
-    heading_noise_frac: float = 0.01
+    dist_noise_frac: float       # defaults: LocalizerConfig.dist_noise_frac / heading_noise_frac
+    heading_noise_frac: float
 
     def __post_init__(self):
         if self.dist_noise_frac < 0 or self.heading_noise_frac < 0:

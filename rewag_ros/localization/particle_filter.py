@@ -99,17 +99,14 @@ class ParticleFilter:
 
     ``converged_spread_m``: `Estimate.converged` is true when the RMS spread is below it (the
     tile size). ``resample_threshold`` is a fraction of N. Seeded with ``seed`` (or a Generator).
+    Every setting is required: their defaults and descriptions are `LocalizerConfig`'s fields.
     """
 
-    def __init__(self, bounds, n_particles: int = 30000, *,
-                 motion: MotionModel | None = None,
-                 resample_threshold: float = 0.5, resampler: str = 'systematic',
-                 alpha_slow: float = 0.0, alpha_fast: float = 0.0,
-                 roughening_m: float = 0.0,
-                 converged_spread_m: float = 60.0,
-                 init_sampler: str = 'random',
-                 support: Callable[[np.ndarray], np.ndarray] | None = None,
-                 seed: int | np.random.Generator = 0):
+    def __init__(self, bounds, n_particles: int, *, motion: MotionModel,
+                 resample_threshold: float, resampler: str, alpha_slow: float,
+                 alpha_fast: float, roughening_m: float, converged_spread_m: float,
+                 init_sampler: str, seed: int | np.random.Generator,
+                 support: Callable[[np.ndarray], np.ndarray] | None = None):
         if n_particles < 1:
             raise ConfigError(f'n_particles must be >= 1, got {n_particles}')
         if not 0.0 <= resample_threshold <= 1.0:
@@ -123,7 +120,7 @@ class ParticleFilter:
         self.init_sampler = check_init_sampler(init_sampler)
         self.bounds = _check_bounds(bounds)
         self.n = int(n_particles)
-        self.motion = motion or MotionModel()
+        self.motion = motion
         self.resample_threshold = float(resample_threshold)
         self.resampler = resampler
         self.alpha_slow = float(alpha_slow)

@@ -4,10 +4,11 @@ ROS parameters of the geolocalizer, declared FROM the config dataclasses (one so
 `GeolocalizerConfig` holds the node-only settings (topics, frames, heading source, publishing);
 the filter settings are the fields of `rewag_ros.localization.localizer.LocalizerConfig`,
 declared under the ``localizer.`` prefix (YAML: a nested ``localizer:`` mapping). Each field
-becomes one
-parameter whose type follows the annotation (bool/int/float/str/Literal/tuple) and whose
-descriptor carries a description and, where known, a range (from the dataclass field's
-``metadata={'description': ..., 'range': (lo, hi)}`` or the tables below).
+becomes one parameter whose type follows the annotation (bool/int/float/str/Literal/tuple) and
+whose descriptor carries the description and range declared on the field
+(`rewag_ros.base.config.param`).
+`rewag_ros.nodes.parameter_docs` renders the same specs as ``config/geolocalizer.yaml`` and the
+table in ``doc/node.md``.
 
 Bad values never crash the node at start-up: a value rclpy refuses at declaration (wrong type,
 out of range) is recorded, the default is declared in its place, and `read_parameters` (called at
@@ -21,7 +22,7 @@ import dataclasses
 import math
 import types
 import typing
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, Literal
 
 from rcl_interfaces.msg import (
@@ -39,14 +40,13 @@ from rclpy.exceptions import (
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-from rewag_ros.base.config import from_dict
+from rewag_ros.base.config import field_range, from_dict, param
 from rewag_ros.base.errors import ConfigError
 
 LOCALIZER_PREFIX = 'localizer'
 
 
-def _f(default, description: str, rng: tuple | None = None):
-    return field(default=default, metadata={'description': description, 'range': rng})
+_f = param   # a field with its description and range (`rewag_ros.base.config.param`)
 
 
 @dataclass(frozen=True)
@@ -92,47 +92,6 @@ class GeolocalizerConfig:
         for name in ('image_topic', 'odom_topic', 'global_frame_id'):
             if not getattr(self, name):
                 raise ConfigError(f'{name} must not be empty')
-
-
-# Descriptions/ranges of LocalizerConfig fields the filter module does not describe itself.
-LOCALIZER_DOCS: dict[str, tuple[str, tuple | None]] = {
-    'particles': ('number of particles (30,000 in the paper)', (1, 10_000_000)),
-    'init_mode': (("initial particles: 'uniform' over the tile DB, 'gaussian' around "
-                  "init_mean with init_std_m, or 'pose' (all at init_mean)"), None),
-    'init_mean': ('initial (x, y) in the map frame, metres (gaussian / pose init)', None),
-    'init_std_m': ('isotropic std of the gaussian initialisation (m)', (0.0, 1e6)),
-    'resampler': ("resampling scheme: 'systematic', 'stratified' or 'multinomial'", None),
-    'converged_spread_m': (('converged when the RMS spread is below this (m); unset: the '
-                           'tile size'), None),
-    'variant': ("network variant the weights must be ('auto': whatever they are)", None),
-    'seed': ('random seed of the filter (same seed -> same particles)', (0, 2**31 - 1)),
-    'update_min_d': ('filter update after this much translation (m)', (0.0, 1000.0)),
-    'update_min_a': ('filter update after this much rotation (rad)', (0.0, 2 * math.pi)),
-    'measurement_sigma': ('sigma of the Gaussian measurement model on similarities',
-                          (1e-6, 10.0)),
-    'measurement_outlier': (('outlier mixture weight z: p = (1 - z) N(1 - s; sigma) + z bounds '
-                             'what one bad frame costs (0: off)'), (0.0, 0.999)),
-    'measurement_tiles': (('tiles compared per particle: 1 (its own tile) or 4 (+ the 3 '
-                           'neighbours whose footprint holds it, similarities averaged)'), (1, 4)),
-    'resample_threshold': ('resample when ESS < threshold * N', (0.0, 1.0)),
-    'alpha_slow': ('AMCL-style slow likelihood average rate (0 disables injection)', (0.0, 1.0)),
-    'alpha_fast': ('AMCL-style fast likelihood average rate', (0.0, 1.0)),
-    'roughening_m': ('std of the jitter added to every particle after resampling (m, 0: off)',
-                     (0.0, 1000.0)),
-    'drivable_penalty': (('log-weight (nats) a particle off the DB\'s drivable-area map loses '
-                          'per update (0: off; needs `rewag db drivable`)'), (0.0, 100.0)),
-    'init_on_drivable': (('draw initial, re-initialised and injected particles on the DB\'s '
-                          'drivable-area map only (needs `rewag db drivable`)'), None),
-    'init_heading_tolerance_deg': (('> 0: with init_on_drivable, start particles only on roads '
-                                    'running within this angle of the compass heading (deg)'),
-                                   (0.0, 90.0)),
-    'init_sampler': (("initial, re-initialised and injected particles: 'random' (i.i.d.) or "
-                      "'sobol' (scrambled Sobol, quasi-random: even coverage, same "
-                      "distribution)"), None),
-    'dist_noise_frac': ('odometry translation noise as a fraction of distance', (0.0, 1.0)),
-    'heading_noise_frac': ('heading noise per update as a fraction of a full turn',
-                           (0.0, 1.0)),
-}
 
 
 ARRAY_TYPES = (PT.PARAMETER_DOUBLE_ARRAY, PT.PARAMETER_INTEGER_ARRAY,
@@ -202,9 +161,8 @@ def _ros_default(value, ptype: int, optional: bool):
     return value
 
 
-def specs_for(cls, prefix: str = '', docs: dict | None = None) -> list[ParamSpec]:
+def specs_for(cls, prefix: str = '') -> list[ParamSpec]:
     """One `ParamSpec` per (nested) field of the dataclass ``cls``, names joined with dots."""
-    docs = docs or {}
     hints = typing.get_type_hints(cls, include_extras=False)
     defaults = cls()
     out = []
@@ -213,12 +171,10 @@ def specs_for(cls, prefix: str = '', docs: dict | None = None) -> list[ParamSpec
         tp, optional = _unwrap_optional(hints[f.name])
         value = getattr(defaults, f.name)
         if dataclasses.is_dataclass(tp):
-            out += specs_for(tp, name, docs)
+            out += specs_for(tp, name)
             continue
         ptype = _ros_type(tp)
-        text, rng = f.metadata.get('description'), f.metadata.get('range')
-        if text is None and f.name in docs:
-            text, rng = docs[f.name]
+        text, rng = f.metadata.get('description'), field_range(f)
         text = text or f'{cls.__name__}.{f.name}'
         if typing.get_origin(tp) is Literal:
             text += f" (one of {', '.join(map(str, typing.get_args(tp)))})"
@@ -314,7 +270,7 @@ def geolocalizer_specs(localizer_cls=None) -> list[ParamSpec]:
     """All parameter specs of the node: node fields + ``localizer.*`` fields."""
     specs = specs_for(GeolocalizerConfig)
     if localizer_cls is not None:
-        specs += specs_for(localizer_cls, LOCALIZER_PREFIX, LOCALIZER_DOCS)
+        specs += specs_for(localizer_cls, LOCALIZER_PREFIX)
     return specs
 
 
@@ -370,22 +326,3 @@ def render_params_yaml(specs: list[ParamSpec], overrides: dict | None = None,
             lines.append(pad + text[1:-1].strip())
     emit(tree, '', 4)
     return '\n'.join(lines) + '\n'
-
-
-YAML_HEADER = ('Parameters of the rewag_ros geolocalizer node:\n'
-               '  geolocalizer --ros-args --params-file config/geolocalizer.yaml\n'
-               '(ros2 run rewag_ros geolocalizer ... on a colcon install). Generated from '
-               'GeolocalizerConfig +\nLocalizerConfig by `python -m rewag_ros.nodes.parameters`'
-               '; see doc/node.md for the tables.')
-
-
-def write_default_yaml(path) -> None:
-    """Regenerate ``config/geolocalizer.yaml`` from the dataclasses (after a config change)."""
-    from pathlib import Path
-    text = render_params_yaml(geolocalizer_specs(localizer_config_class()), header=YAML_HEADER)
-    Path(path).write_text(text)
-
-
-if __name__ == '__main__':
-    from rewag_ros.base.paths import share_dir
-    write_default_yaml(share_dir() / 'config' / 'geolocalizer.yaml')
