@@ -12,10 +12,10 @@ BOUNDS = (0.0, 0.0, 3000.0, 3000.0)
 
 
 def make_filter(bounds, n, **changes) -> ParticleFilter:
-    """Build a filter with the settings these tests were written for (textbook 0.5 resampling)."""
-    kw = dict(motion=MotionModel(0.02, 0.01), resample_threshold=0.5, resampler='systematic',
-              alpha_slow=0.0, alpha_fast=0.0, roughening_m=0.0, converged_spread_m=60.0,
-              init_sampler='random', seed=0)
+    """Build a filter with the settings these tests were written for (0.5 resampling)."""
+    kw = {'motion': MotionModel(0.02, 0.01), 'resample_threshold': 0.5,
+          'resampler': 'systematic', 'alpha_slow': 0.0, 'alpha_fast': 0.0, 'roughening_m': 0.0,
+          'converged_spread_m': 60.0, 'init_sampler': 'random', 'seed': 0}
     return ParticleFilter(bounds, n, **{**kw, **changes})
 
 
