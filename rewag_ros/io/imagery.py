@@ -17,22 +17,36 @@ coarser than the source) and warps it with ``rasterio.warp.reproject`` (bilinear
 bounded by the window, so rasters of any size work.
 
 **Bands.** 1 band (or gray + alpha) -> gray replicated to RGB; 3/4 bands -> the bands whose colour
-interpretation is red/green/blue, else bands 1-3. Non-``uint8`` data is linearly stretched to
-0..255 between the 2nd and 98th percentile of valid pixels (computed once on a decimated read).
-Nodata / outside-the-raster pixels are black and reported by ``with_mask=True``.
+interpretation is red/green/blue, else bands 1-3; ``bands=(r, g, b)`` (1-based) picks others
+(e.g. ``(3, 2, 1)`` for BGR+NIR multispectral), ``bands=(k,)`` one band as gray. Non-``uint8``
+data is linearly stretched to 0..255 between the 2nd and 98th percentile of valid pixels
+(computed once on a decimated read). Nodata / outside-the-raster pixels are black and reported by
+``with_mask=True``.
+
+**Refusals** (`ImageryError` naming the file): unreadable, no CRS, a GeoTIFF shorter than its
+own block table says (truncated after a valid header), a read that fails later (corrupt block),
+band indices out of range, and an ``origin`` so far from the raster that the local frame's
+scale error at the raster's far corner, ``1 - cos(d / R)``, exceeds ``max_distortion``
+(default 0.1 %, reached about 285 km from the origin).
+
+**Mosaics.** Several GeoTIFFs sharing a CRS and pixel size (or one ``.vrt``) open as one raster
+through a GDAL VRT (`rewag_ros.io.mosaic`).
 """
 
 from __future__ import annotations
 
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Self
 
 import numpy as np
 
 from rewag_ros.base.errors import ImageryError, ShapeError
+from rewag_ros.io.mosaic import mosaic_vrt
 
 try:  # rasterio is a hard dependency of GeoTIFF input only
     import rasterio
+    from rasterio._err import CPLE_BaseError
     from rasterio.enums import ColorInterp, Resampling
     from rasterio.transform import from_bounds
     from rasterio.warp import reproject, transform_bounds
@@ -43,7 +57,9 @@ except ImportError:  # pragma: no cover - reported when a GeoTIFF is opened
     rasterio = None
 
 STRETCH_PERCENTILES = (2.0, 98.0)
+MAX_DISTORTION = 1e-3         # default limit of the local frame's scale error over the raster
 _STATS_MAX_PX = 1024
+_EARTH_RADIUS_M = 6371008.8
 
 
 def local_frame_proj4(lat0: float, lon0: float) -> str:
@@ -54,36 +70,62 @@ def local_frame_proj4(lat0: float, lon0: float) -> str:
 
 class GeoRaster:
     """
-    A GeoTIFF opened for windowed reads in a local metric frame (see module docstring).
+    A GeoTIFF (or a mosaic of several) opened for windowed reads in a local metric frame.
 
     ``origin``: geodetic origin ``(lat0, lon0)`` of the local frame (default: raster centre), so
-    several sources (e.g. a simulator world's GeoTIFF) can share one map frame.
+    several sources (e.g. a simulator world's GeoTIFF) can share one map frame. ``bands``:
+    1-based band indices ``(r, g, b)`` or ``(gray,)`` (default: see module docstring).
+    ``max_distortion``: the largest scale error of the local frame accepted over the raster.
     """
 
-    def __init__(self, path: str | Path, origin: tuple[float, float] | None = None):
+    def __init__(self, path: str | Path | list, origin: tuple[float, float] | None = None,
+                 bands: tuple[int, ...] | None = None, max_distortion: float = MAX_DISTORTION):
         if rasterio is None:
             raise ImageryError('reading GeoTIFFs needs rasterio (pip install rasterio)')
-        self.path = Path(path)
-        if not self.path.is_file():
-            raise ImageryError(f'imagery file {self.path} does not exist')
+        paths = [Path(p) for p in path] if isinstance(path, (list, tuple)) else [Path(path)]
+        if not paths:
+            raise ImageryError('no imagery files given')
+        self.paths = paths
+        self.path = paths[0]
+        self.label = str(self.path) if len(paths) == 1 else \
+            f'the mosaic of {", ".join(str(p) for p in paths)}'
+        for p in paths:
+            if not p.is_file():
+                raise ImageryError(f'imagery file {p} does not exist')
+            if len(paths) > 1:
+                self._check_blocks(p)
+        self._target = str(self.path) if len(paths) == 1 else mosaic_vrt(paths)
         try:
-            self._ds = rasterio.open(self.path)
+            self._ds = rasterio.open(self._target)
         except rasterio.errors.RasterioIOError as exc:
-            raise ImageryError(f'cannot read {self.path} as a raster: {exc}') from exc
-        ds = self._ds
-        if ds.crs is None:
+            raise ImageryError(f'cannot read {self.label} as a raster: {exc}') from exc
+        try:
+            self._set_up(origin, bands, max_distortion)
+        except BaseException:
             self.close()
+            raise
+
+    def _set_up(self, origin, bands, max_distortion: float) -> None:
+        ds = self._ds
+        if len(self.paths) == 1:
+            self._check_blocks(self.path, ds)
+        if ds.crs is None:
+            gtiff = ds.driver == 'GTiff'
+            if gtiff and ds.get_tag_item('BLOCK_OFFSET_0_0', 'TIFF', bidx=1) is None:
+                raise ImageryError(f'{self.path} has neither a CRS nor a readable block table: '
+                                   'the file is truncated or corrupt; re-download or re-export '
+                                   'it')
             raise ImageryError(f'{self.path} has no CRS: georeference it first (gdal_edit -a_srs)')
         if ds.count < 1:
-            self.close()
             raise ImageryError(f'{self.path} has no bands')
         self.src_crs = ds.crs
         if origin is None:
             lon_b = transform_bounds(ds.crs, 'EPSG:4326', *ds.bounds, densify_pts=21)
             origin = ((lon_b[1] + lon_b[3]) / 2.0, (lon_b[0] + lon_b[2]) / 2.0)
         self.geo_origin = (float(origin[0]), float(origin[1]))
+        self.distortion = self._check_distortion(max_distortion)
         self.local_crs = rasterio.crs.CRS.from_proj4(local_frame_proj4(*self.geo_origin))
-        self.bands = self._pick_bands()
+        self.bands = self._pick_bands(bands)
         self._nodata = ds.nodata
         self._alpha = self._alpha_band()
         self.bounds = self._inscribed_local_bounds()
@@ -91,8 +133,61 @@ class GeoRaster:
         self.stretch = None if ds.dtypes[0] == 'uint8' else self._stretch_limits()
 
     # ---- set-up ---------------------------------------------------------------------------
-    def _pick_bands(self) -> tuple[int, int, int]:
+    @staticmethod
+    def _check_blocks(path: Path, ds=None) -> None:
+        """Refuse a GeoTIFF whose last block of any band ends past the end of the file."""
+        if ds is None:
+            try:
+                with rasterio.open(path) as opened:
+                    return GeoRaster._check_blocks(path, opened)
+            except rasterio.errors.RasterioIOError as exc:
+                raise ImageryError(f'cannot read {path} as a raster: {exc}') from exc
+        if ds.driver != 'GTiff':
+            return None
+        size = path.stat().st_size
+        for b, (bh, bw) in zip(ds.indexes, ds.block_shapes):
+            col, row = -(-ds.width // bw) - 1, -(-ds.height // bh) - 1
+            off = ds.get_tag_item(f'BLOCK_OFFSET_{col}_{row}', 'TIFF', bidx=b)
+            nbytes = ds.get_tag_item(f'BLOCK_SIZE_{col}_{row}', 'TIFF', bidx=b)
+            if off and nbytes and int(off) + int(nbytes) > size:
+                raise ImageryError(
+                    f'{path} is truncated: {size} bytes, but its band {b} ends at byte '
+                    f'{int(off) + int(nbytes)}; re-download or re-export the file')
+        return None
+
+    def _check_distortion(self, limit: float) -> float:
+        """Scale error ``1 - cos(d / R)`` of the local frame at the raster's farthest point."""
         ds = self._ds
+        left, bottom, right, top = ds.bounds
+        t = np.linspace(0.0, 1.0, 21)
+        xs = np.concatenate([left + t * (right - left), left + t * (right - left),
+                             np.full_like(t, left), np.full_like(t, right)])
+        ys = np.concatenate([np.full_like(t, bottom), np.full_like(t, top),
+                             bottom + t * (top - bottom), bottom + t * (top - bottom)])
+        lon, lat = (np.radians(v) for v in warp_transform(ds.crs, 'EPSG:4326', xs, ys))
+        lat0, lon0 = np.radians(self.geo_origin)
+        cos_c = np.sin(lat0) * np.sin(lat) + np.cos(lat0) * np.cos(lat) * np.cos(lon - lon0)
+        err = float(1.0 - np.min(np.clip(cos_c, -1.0, 1.0)))
+        if err > limit:
+            far_km = float(np.arccos(1.0 - err)) * _EARTH_RADIUS_M / 1000.0
+            ok_km = float(np.arccos(1.0 - limit)) * _EARTH_RADIUS_M / 1000.0
+            raise ImageryError(
+                f'{self.label}: the origin {self.geo_origin} is {far_km:.0f} km from the '
+                f'imagery\'s far corner, where the local map frame is {100 * err:.2g} % out of '
+                f'scale (limit {100 * limit:.2g} %); use an origin within {ok_km:.0f} km of '
+                'the imagery, or none (the raster centre)')
+        return err
+
+    def _pick_bands(self, bands: tuple[int, ...] | None) -> tuple[int, int, int]:
+        ds = self._ds
+        if bands is not None:
+            bands = tuple(int(b) for b in bands)
+            if len(bands) not in (1, 3) or not all(1 <= b <= ds.count for b in bands):
+                names = ', '.join(self.band_names(ds.indexes))
+                raise ImageryError(
+                    f'{self.label} has {ds.count} band(s) ({names}): bands {list(bands)} must '
+                    f'be 1 or 3 band numbers from 1 to {ds.count}')
+            return bands * 3 if len(bands) == 1 else bands
         interp = list(ds.colorinterp)
         if ds.count >= 3:
             want = [ColorInterp.red, ColorInterp.green, ColorInterp.blue]
@@ -100,6 +195,20 @@ class GeoRaster:
                 return tuple(interp.index(c) + 1 for c in want)
             return 1, 2, 3
         return 1, 1, 1
+
+    def band_names(self, indexes=None) -> list[str]:
+        """Colour interpretation of bands ``indexes`` (1-based; default: the bands used)."""
+        interp = self._ds.colorinterp
+        return [interp[b - 1].name for b in (self.bands if indexes is None else indexes)]
+
+    def band_summary(self) -> str:
+        """One line naming the bands used, e.g. ``bands 3, 2, 1 (red, green, blue) of 4 (...)``."""
+        n = self._ds.count
+        every = ', '.join(self.band_names(range(1, n + 1)))
+        if len(set(self.bands)) == 1:
+            return f'band {self.bands[0]} ({self.band_names()[0]}) as gray, of {n} ({every})'
+        return (f'bands {", ".join(map(str, self.bands))} ({", ".join(self.band_names())}) of '
+                f'{n} ({every})')
 
     def _alpha_band(self) -> int | None:
         interp = list(self._ds.colorinterp)
@@ -140,25 +249,44 @@ class GeoRaster:
         scale = max(1.0, max(ds.width, ds.height) / _STATS_MAX_PX)
         shape = (max(1, int(ds.height / scale)), max(1, int(ds.width / scale)))
         idx = sorted(set(self.bands))
-        data = ds.read(idx, out_shape=(len(idx),) + shape, resampling=Resampling.nearest,
-                       masked=True)
+        with self._read_errors('the pixel statistics'):
+            data = ds.read(idx, out_shape=(len(idx),) + shape, resampling=Resampling.nearest,
+                           masked=True)
         valid = np.ma.compressed(data).astype(np.float64)
         if valid.size == 0:
-            raise ImageryError(f'{self.path}: every pixel is nodata')
+            raise ImageryError(f'{self.label}: every pixel is nodata')
         lo, hi = np.percentile(valid, STRETCH_PERCENTILES)
         if hi <= lo:
             hi = lo + 1.0
         return float(lo), float(hi)
 
+    @contextmanager
+    def _read_errors(self, what: str):
+        """Turn a GDAL read failure (truncated or corrupt data) into one `ImageryError`."""
+        try:
+            yield
+        except (rasterio.errors.RasterioError, CPLE_BaseError) as exc:
+            cause = exc.__cause__ or exc.__context__ or exc
+            raise ImageryError(f'{self.label}: reading {what} failed ({cause}); the file is '
+                               'truncated or corrupt: re-download or re-export it') from exc
+
     # ---- reading ----------------------------------------------------------------------------
     def describe(self) -> dict:
         """Metadata for the tile database (JSON-safe)."""
-        return {'type': 'geotiff', 'path': str(self.path.resolve()),
+        n = self._ds.count
+        desc = {'type': 'geotiff' if len(self.paths) == 1 else 'geotiff_mosaic',
+                'path': str(self.path.resolve()),
                 'src_crs': self.src_crs.to_string(), 'local_crs': self.local_crs.to_proj4(),
                 'geo_origin': list(self.geo_origin), 'bounds': list(self.bounds),
                 'native_mpp': self.native_mpp, 'bands': list(self.bands),
+                'band_interp': self.band_names(), 'band_count': n,
+                'all_band_interp': self.band_names(range(1, n + 1)),
+                'grid_distortion': self.distortion,
                 'stretch': None if self.stretch is None else list(self.stretch),
                 'size_px': [self._ds.width, self._ds.height], 'dtype': self._ds.dtypes[0]}
+        if len(self.paths) > 1:
+            desc['paths'] = [str(p.resolve()) for p in self.paths]
+        return desc
 
     def _to_uint8(self, data: np.ndarray) -> np.ndarray:
         if self.stretch is None:
@@ -189,36 +317,44 @@ class GeoRaster:
         out = np.zeros((3, py, px), dtype=np.float32)
         valid = np.zeros((py, px), dtype=np.float32)
         if win is not None:
-            factor = max(1, int(dst_mpp / max(self.native_mpp, 1e-9) / 2.0))
-            shape = (max(1, int(np.ceil(win.height / factor))),
-                     max(1, int(np.ceil(win.width / factor))))
-            idx = sorted(set(self.bands))
-            data = ds.read(idx, window=win, out_shape=(len(idx),) + shape,
-                           resampling=Resampling.average if factor > 1 else Resampling.nearest,
-                           masked=True)
-            mask = ~np.ma.getmaskarray(data).any(axis=0)
-            if self._alpha is not None:
-                alpha = ds.read(self._alpha, window=win, out_shape=shape,
-                                resampling=Resampling.nearest)
-                mask &= alpha > 0
-            src_transform = ds.window_transform(win) @ rasterio.Affine.scale(
-                win.width / shape[1], win.height / shape[0])
-            filled = np.ma.filled(data.astype(np.float32), 0.0)
-            planes = [filled[idx.index(b)] for b in self.bands]
-            kw = {'src_transform': src_transform, 'src_crs': ds.crs,
-                  'dst_transform': dst_transform, 'dst_crs': self.local_crs}
-            for c in range(3):
-                reproject(planes[c], out[c], resampling=Resampling.bilinear, **kw)
-            reproject(mask.astype(np.float32), valid, resampling=Resampling.bilinear, **kw)
+            with self._read_errors(f'window {win.col_off}, {win.row_off} '
+                                   f'({win.width} x {win.height} px)'):
+                self._warp(win, dst_transform, dst_mpp, out, valid)
         ok = valid > 0.5
         rgb = self._to_uint8(np.where(valid > 1e-3, out / np.maximum(valid, 1e-3), 0.0))
         rgb = np.ascontiguousarray(np.moveaxis(rgb, 0, -1))
         rgb[~ok] = 0
         return (rgb, ok) if with_mask else rgb
 
+    def _warp(self, win, dst_transform, dst_mpp: float, out: np.ndarray,
+              valid: np.ndarray) -> None:
+        """Read source window ``win`` and reproject it into ``out`` (3 planes) and ``valid``."""
+        ds = self._ds
+        factor = max(1, int(dst_mpp / max(self.native_mpp, 1e-9) / 2.0))
+        shape = (max(1, int(np.ceil(win.height / factor))),
+                 max(1, int(np.ceil(win.width / factor))))
+        idx = sorted(set(self.bands))
+        data = ds.read(idx, window=win, out_shape=(len(idx),) + shape,
+                       resampling=Resampling.average if factor > 1 else Resampling.nearest,
+                       masked=True)
+        mask = ~np.ma.getmaskarray(data).any(axis=0)
+        if self._alpha is not None:
+            alpha = ds.read(self._alpha, window=win, out_shape=shape,
+                            resampling=Resampling.nearest)
+            mask &= alpha > 0
+        src_transform = ds.window_transform(win) @ rasterio.Affine.scale(
+            win.width / shape[1], win.height / shape[0])
+        filled = np.ma.filled(data.astype(np.float32), 0.0)
+        planes = [filled[idx.index(b)] for b in self.bands]
+        kw = {'src_transform': src_transform, 'src_crs': ds.crs,
+              'dst_transform': dst_transform, 'dst_crs': self.local_crs}
+        for c in range(3):
+            reproject(planes[c], out[c], resampling=Resampling.bilinear, **kw)
+        reproject(mask.astype(np.float32), valid, resampling=Resampling.bilinear, **kw)
+
     def reopen(self) -> None:
         """Open a fresh dataset handle (in a forked process: GDAL handles are per process)."""
-        self._ds = rasterio.open(self.path)
+        self._ds = rasterio.open(self._target)
 
     def close(self) -> None:
         """Close the underlying dataset."""
