@@ -1,8 +1,7 @@
-# `rewag eval --config config/road_prior.yaml`: the fastest measured city setting (doc/city.md,
-# "Road prior"). config/road_start.yaml (particles start on roads along the compass heading,
-# Sobol-drawn) plus a drivable-area penalty of 1 nat per update off the roads and measurement
-# sigma 0.2. Needs the tile DB's drivable map (`rewag db drivable`). Results measured before
-# 2026-12-17 (third session) used i.i.d. draws: add `init_sampler: random` to reproduce them.
+# `rewag eval --config config/road_prior.yaml` (or `rewag demo --config ...`): the recommended
+# city setting (doc/city.md). Particles start on roads running within 22.5 deg of the compass
+# heading, drawn from a scrambled Sobol sequence; a particle off the roads loses 1 nat per update;
+# measurement sigma 0.2. Needs the tile DB's drivable map (`rewag db drivable`).
 localizer:
   init_on_drivable: true
   init_heading_tolerance_deg: 22.5

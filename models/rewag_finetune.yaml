@@ -1,5 +1,5 @@
-# Fine-tuning config of the shipped (round-5) weights: `rewag train --init-weights <round-4 file>`
-# on worlds 43-74 (doc/model.md). The round-4 weights came from models/rewag_train.yaml.
+# Fine-tuning config of the shipped weights (stage 2): `rewag train --init-weights <stage-1 file>`
+# on worlds 43-74 (doc/model.md). The stage-1 weights came from models/rewag_train.yaml.
 model:
   backbone: tiny
   pretrained: false

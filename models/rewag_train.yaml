@@ -1,5 +1,6 @@
-# Training config of the shipped weights (models/rewag_default.safetensors = variant rewag, and the
-# heading_only / wag ablations). Reproduce commands: doc/model.md.
+# Training config of stage 1 of the shipped weights (from scratch; models/rewag_default.safetensors
+# = variant rewag, and the heading_only / wag ablations; stage 2 fine-tunes with
+# models/rewag_finetune.yaml). Reproduce commands: doc/model.md.
 model:
   backbone: tiny
   pretrained: false
