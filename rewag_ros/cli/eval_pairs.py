@@ -18,6 +18,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='split file name under splits/<City>/')
     parser.add_argument('--seed', type=int, default=0, help='seed of the query headings')
     parser.add_argument('--max-queries', type=int, default=0, help='0 = all panoramas')
+    parser.add_argument('--headings', default=None, type=_headings,
+                        help='comma-separated compass bearings (deg): one 90 deg crop of every '
+                             'panorama at each (default: one seeded random bearing)')
+
+
+def _headings(text: str) -> tuple[float, ...]:
+    try:
+        out = tuple(float(h) for h in text.split(',') if h.strip())
+    except ValueError:
+        raise argparse.ArgumentTypeError(f'--headings: expected e.g. 0,90,180,270, got {text!r}')
+    if not out:
+        raise argparse.ArgumentTypeError('--headings: give at least one bearing')
+    return out
 
 
 def run(ns: argparse.Namespace) -> int:
@@ -26,9 +39,9 @@ def run(ns: argparse.Namespace) -> int:
 
     from rewag_ros.train.evaluation import main
     path = main(ns.weights, ns.data, ns.out, variant=ns.variant, split=ns.split, seed=ns.seed,
-                max_queries=ns.max_queries)
+                max_queries=ns.max_queries, headings=ns.headings)
     m = json.loads(path.read_text())
     print(f'{m["eval_variant"]}: R@1 {m["r@1"]:.3f}  R@5 {m["r@5"]:.3f}  R@1% {m["r@1%"]:.3f}  '
-          f'hit {m["hit_rate"]:.3f}  pose_acc {m["pose_acc"]:.3f}  ({m["queries"]} queries, '
-          f'{m["gallery"]} tiles) -> {path}')
+          f'hit {m["hit_rate"]:.3f}  pose_acc {m["pose_acc"]:.3f}  median rank '
+          f'{m["median_rank"]:g}  ({m["queries"]} queries, {m["gallery"]} tiles) -> {path}')
     return 0

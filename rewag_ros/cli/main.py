@@ -21,6 +21,7 @@ COMMANDS: dict[str, str] = {
     'sim': 'rewag_ros.cli.sim',
     'train': 'rewag_ros.cli.train',
     'eval-pairs': 'rewag_ros.cli.eval_pairs',
+    'pairs': 'rewag_ros.cli.pairs',
     'db': 'rewag_ros.cli.db',
     'eval': 'rewag_ros.cli.eval',
     'params': 'rewag_ros.cli.params',

@@ -24,6 +24,7 @@ from tqdm import tqdm
 
 from rewag_ros.base.errors import DataError
 from rewag_ros.base.frames import bearing_deg_to_yaw
+from rewag_ros.io.real_pairs import perspective_bearings
 from rewag_ros.io.vigor import DatasetInfo, delta_px_to_offset_m, read_split
 from rewag_ros.model.config import ModelConfig
 from rewag_ros.model.preprocess import panorama_crop, satellite_uint8
@@ -39,6 +40,15 @@ def read_rgb(path: Path) -> np.ndarray:
     if img is None:
         raise DataError(f'cannot read image {path}')
     return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+
+
+def read_panorama(path: Path) -> np.ndarray:
+    """Read an equirectangular panorama; `DataError` unless it is 2:1 (never stretched)."""
+    img = read_rgb(path)
+    if img.shape[1] != 2 * img.shape[0]:
+        raise DataError(f'panorama {path} is {img.shape[1]}x{img.shape[0]}, not 2:1 '
+                        f'equirectangular; pad it to 2:1 (rewag pairs import does for CVUSA)')
+    return img
 
 
 def pose_vector(offset_en_m: np.ndarray, yaw: np.ndarray, tile_size_m: float) -> np.ndarray:
@@ -137,6 +147,9 @@ class VigorPairs:
                 for name in _city_tiles(r, city):
                     tile_index.setdefault((si, name), len(tile_index))
         self.tile_ids, self.offsets_m = ids, offsets
+        # Bearing of the one view of a perspective-only panorama (Dayton), else NaN.
+        persp = [perspective_bearings(r) for r, _, _, _ in sources]
+        self.given_bearing = np.array([persp[si].get(sources[si][1], np.nan) for si in src_of])
         self.tile_keys = list(tile_index)
         self.footprints = {city: fp for _, city, _, fp in sources}
         pano_files = [sources[si][0] / sources[si][1] / 'panorama' / lab.pano
@@ -145,7 +158,7 @@ class VigorPairs:
         def fill_panos(out: np.ndarray) -> None:
             for i in tqdm(range(len(pano_files)), desc=f'panoramas ({split})',
                           disable=not progress, mininterval=5):
-                out[i] = cv2.resize(read_rgb(pano_files[i]), (pano_width, pano_width // 2),
+                out[i] = cv2.resize(read_panorama(pano_files[i]), (pano_width, pano_width // 2),
                                     interpolation=cv2.INTER_AREA)
 
         def fill_sats(out: np.ndarray) -> None:
@@ -181,11 +194,20 @@ class VigorPairs:
         return len(self.labels)
 
     def batch(self, idx: np.ndarray, rng: np.random.Generator, augment: bool = False,
-              semi_choice: np.ndarray | None = None) -> PairBatch:
-        """Draw the pairs of panoramas ``idx (B,)`` (headings, semi tiles, wrong poses)."""
+              semi_choice: np.ndarray | None = None,
+              bearings: np.ndarray | None = None) -> PairBatch:
+        """
+        Draw the pairs of panoramas ``idx (B,)`` (headings, semi tiles, wrong poses).
+
+        ``bearings (B,)`` compass degrees of the crops (default: uniform random); a
+        perspective-only panorama always uses its given bearing.
+        """
         idx = np.asarray(idx, dtype=np.int64)
         b = len(idx)
-        bearings = rng.uniform(0.0, 360.0, b)
+        drawn = rng.uniform(0.0, 360.0, b)
+        bearings = drawn if bearings is None else np.asarray(bearings, dtype=float)
+        given = self.given_bearing[idx]
+        bearings = np.where(np.isnan(given), bearings, given)
         yaw = bearing_deg_to_yaw(bearings)
         crops = np.stack([panorama_crop(self.panos[i], bearings[j], self.cfg)
                           for j, i in enumerate(idx)])

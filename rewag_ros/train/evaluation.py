@@ -8,6 +8,9 @@ the ``<City>/satellite`` folder), each embedded once by the satellite branch. A 
 is compared with every tile under the same pose (the particle-filter situation: a particle at
 the same place inside another tile).
 
+With ``headings`` (`rewag eval-pairs --headings 0,90,180,270`) every panorama gives one query
+per listed compass bearing instead (a perspective-only panorama, e.g. Dayton: its given one).
+
 Metrics: R@1, R@5, R@1% (positive tile ranked within the top 1 / 5 / 1 % of the gallery),
 ``hit_rate`` (top-1 tile is the positive or a semi-positive: its footprint contains the
 panorama) and ``pose_acc`` (fraction of queries whose true pose scores higher on the positive
@@ -39,22 +42,44 @@ def embed_tiles(model: RewagModel, data: VigorPairs, batch: int = 64) -> torch.T
 
 
 @torch.no_grad()
+def query_list(data: VigorPairs, n: int, headings=None) -> tuple[np.ndarray, np.ndarray | None]:
+    """
+    Queries of the first ``n`` panoramas: ``(panorama index (Q,), bearing deg (Q,) | None)``.
+
+    Without ``headings`` one query per panorama at a seeded random bearing (None); with them,
+    one per panorama and heading, except one at its given bearing for perspective-only data.
+    """
+    if not headings:
+        return np.arange(n), None
+    pidx, bear = [], []
+    for i in range(n):
+        given = data.given_bearing[i]
+        for h in ([given] if not np.isnan(given) else headings):
+            pidx.append(i)
+            bear.append(float(h))
+    return np.array(pidx, dtype=np.int64), np.array(bear)
+
+
+@torch.no_grad()
 def retrieval(model: RewagModel, data: VigorPairs, seed: int = 0, max_queries: int = 0,
-              batch: int = 64) -> tuple[dict, dict]:
+              batch: int = 64, headings=None) -> tuple[dict, dict]:
     """Run the protocol of the module docstring; return (metrics, similarity samples)."""
     was_training = model.training
     model.eval()
     try:
         tiles = embed_tiles(model, data, batch)
-        n = len(data) if not max_queries else min(max_queries, len(data))
+        n_pano = len(data) if not max_queries else min(max_queries, len(data))
+        qpano, qbear = query_list(data, n_pano, headings)
+        n = len(qpano)
         qidx = np.arange(n)
         rng = np.random.default_rng(seed)
         ranks, hits, pose_ok = [], [], []
         pos_s, semi_s, neg_s = [], [], []
         t = tiles.shape[0]
         for s in range(0, n, batch):
-            idx = qidx[s:s + batch]
-            b = data.batch(idx, rng, augment=False)
+            idx = qpano[qidx[s:s + batch]]
+            b = data.batch(idx, rng, augment=False,
+                           bearings=None if qbear is None else qbear[s:s + batch])
             base = model.ground_base(b.ground)
             q = model.ground_head_reference(base, b.pose_pos)           # (b, D)
             sim = q @ tiles.T                                            # (b, T)
@@ -81,7 +106,8 @@ def retrieval(model: RewagModel, data: VigorPairs, seed: int = 0, max_queries: i
         rank = torch.cat(ranks)
         k1 = max(1, round(t * 0.01))
         metrics = {
-            'queries': int(n), 'gallery': int(t),
+            'queries': int(n), 'gallery': int(t), 'tiles': int(t), 'panoramas': int(n_pano),
+            'headings': [float(h) for h in headings] if headings else 'random',
             'r@1': float((rank < 1).float().mean()),
             'r@5': float((rank < 5).float().mean()),
             'r@1%': float((rank < k1).float().mean()),
@@ -123,14 +149,15 @@ def similarity_histogram(sims: dict, path: str | Path, title: str = '') -> Path:
 
 def main(weights: str | Path, data_root: str | Path | list, out: str | Path,
          variant: str | None = None, split: str = 'same_area_balanced_test.txt',
-         seed: int = 0, max_queries: int = 0, pano_width: int = 512) -> Path:
+         seed: int = 0, max_queries: int = 0, pano_width: int = 512, headings=None) -> Path:
     """``rewag eval-pairs``: metrics JSON + histogram PNG in ``out``; returns the JSON path."""
     from rewag_ros.base.config import to_dict
     from rewag_ros.model.weights import load_model, read_weights
     trained_cfg, _, _ = read_weights(weights)
     model = load_model(weights, variant=variant)
     data = VigorPairs(data_root, split, model.cfg, pano_width=pano_width, all_tiles=True)
-    metrics, sims = retrieval(model, data, seed=seed, max_queries=max_queries)
+    metrics, sims = retrieval(model, data, seed=seed, max_queries=max_queries,
+                              headings=headings)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     roots = data_root if isinstance(data_root, (list, tuple)) else [data_root]
