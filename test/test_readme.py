@@ -7,7 +7,7 @@ README.md and the reference pages stay in sync with the code they describe.
   flags, ``geolocalizer ... -p NAME:=...`` parameters and ``make <target>``;
 - every node parameter named in a parameter or topic table, and every ``localizer.*`` name, is
   declared by the node; every ``~/name`` topic or service is created by the node;
-- every relative link in README.md and doc/*.md resolves to a file (and a heading, for ``#anchor``);
+- every relative link in README.md and doc/*.md resolves to a file (and a heading for ``#anchor``);
 - no work-log words (rounds, sessions, issue numbers, times of day, machine load) and no machine
   paths in README.md, doc/*.md, config/*.yaml, models/*.yaml, and no table cell of 80+ words.
 """
@@ -15,6 +15,7 @@ README.md and the reference pages stay in sync with the code they describe.
 from __future__ import annotations
 
 import argparse
+import itertools
 import re
 import shlex
 from pathlib import Path
@@ -204,7 +205,7 @@ def test_node_parameters_named_exist(path):
             bad.append(name)
     for toks in _commands(text):
         for args in _after(toks, 'geolocalizer'):
-            for a, b in zip(args, args[1:]):
+            for a, b in itertools.pairwise(args):
                 if a == '-p' and b.split(':=')[0] not in names:
                     bad.append(b.split(':=')[0])
     assert not bad, f'{path.name}: undeclared parameter(s) {sorted(set(bad))}'
@@ -257,9 +258,8 @@ def test_relative_links_resolve(path):
             continue
         file, _, anchor = target.partition('#')
         dest = (path.parent / file) if file else path
-        if not dest.exists():
-            bad.append(target)
-        elif anchor and dest.suffix == '.md' and anchor not in _anchors(dest):
+        if not dest.exists() or (anchor and dest.suffix == '.md'
+                                 and anchor not in _anchors(dest)):
             bad.append(target)
     assert not bad, f'{path.name}: broken links {bad}'
 
