@@ -27,7 +27,7 @@ class TinyBackbone(nn.Module):
     Small from-scratch CNN, output stride 16.
 
     A 4x4/4 patchify stem (conv-BN-ReLU), then two stages of [3x3 stride-2 conv, 3x3 conv]
-    with BN + ReLU. Measured ~4x faster to train on this CPU than a 4-stage 3x3 stride-2 CNN of
+    with BN + ReLU. Measured ~4x faster to train on a 2-core CPU than a 4-stage 3x3 stride-2 CNN of
     similar width, at ~7 MFLOPs per 96 x 128 frame.
     """
 

@@ -7,7 +7,7 @@ random unit float16 embeddings, memory-mapped exactly as a built DB; its open ti
 * ``fast``: `Localizer.update_with_base` = odometry prediction + particle -> tile/pose bookkeeping
   (vectorised) + ``model.ground_similarity`` (exact fast head, deduplicated tiles) + Gaussian
   measurement model + filter update/resampling. Median over ``--repeats`` updates, for particles
-  spread like the seed's initialisation (sigma 900 m) and converged (sigma 20 m).
+  spread like the paper's initialisation (sigma 900 m) and converged (sigma 20 m).
 * ``(a) head per particle``: ``model.ground_head(base, pose_i)`` called once per particle plus the
   cosine with its tile; timed on ``--subset-head`` particles and extrapolated linearly to P.
 * ``(b) full network per particle``: ``model.embed_ground(image, pose_i)`` (backbone + head) once

@@ -32,7 +32,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--out', default='bench_sim.json', help='JSON result file')
     parser.add_argument('--all-cores', action='store_true', help='do not pin to one core')
     parser.add_argument('--ambiguity', action='store_true',
-                        help='also measure naive single-frame retrieval (issue item 12)')
+                        help='also measure naive single-frame retrieval over all tiles')
     parser.add_argument('--ambiguity-km', type=float, default=2.0, help='world side for it')
     parser.add_argument('--queries', type=int, default=200, help='ground frames for it')
 
