@@ -17,6 +17,11 @@ API::
     bag.compass_t, bag.compass_bearing_deg (M,)         /compass/bearing_deg
     bag.gt_t, bag.gt_pose (M, 3)             /ground_truth/pose (x, y, yaw) in the map frame
     bag.fix_t, bag.fix_llh (M, 3)            /ground_truth/fix (lat, lon, alt); empty if absent
+    bag.fix_var        (M, 3)                its ENU variances (m^2; NaN when unknown)
+    bag.mag_t, bag.mag_field (M, 3)          magnetometer (T, base_link); empty if absent
+    bag.D, bag.distortion_model              CameraInfo distortion (first message)
+    bag.static_tf      {child: (parent, (x, y, z), yaw)} from /tf_static (TFMessage)
+    bag.roles          {role: topic} that was read (see `BagTopics`)
     bag.frame_ids      {topic: header.frame_id}, plus '/odom child' -> child_frame_id
     bag.topics         {topic: msgtype} as stored in the bag
     bag.config         the resolved drive + world config (sidecar rewag_drive.yaml, else the
@@ -25,16 +30,24 @@ API::
 
     bag.gt_at(t) -> (K, 3)  ground truth interpolated at times t (yaw interpolated unwrapped)
     for t, image, K in iter_frames('drive_bag'): ...   # streams frames without holding them all
+    for t, image, cam in iter_frames(bag, info=True): ...  # cam: CameraInfo (K, D, model, size)
 
-Missing required topics raise `BagError` naming them. Images in rgb8, bgr8 or mono8 are returned
-as RGB.
+Topics: every input has a *role* (image, camera_info, odom, imu, compass, magnetometer,
+gt_pose, fix, tf_static). `BagTopics` names the topic of each; an empty name means "auto": the
+raw-style topic (``ROLES['raw']`` of `rewag_ros.io.bag_writer`) if the bag has it, else the
+robot-style one (``ROLES['robot']``). The image role may be ``sensor_msgs/Image`` (rgb8, bgr8 or
+mono8) or ``sensor_msgs/CompressedImage`` (JPEG/PNG, decoded by `rewag_ros.io.camera_model`);
+all are returned as RGB. The image, camera_info and odom roles are required (`BagError` naming
+the missing topic); a role whose topic the bag lacks is read as empty arrays, a topic named
+explicitly that the bag lacks is an error, and so is a topic of an unexpected message type.
 """
 
 from __future__ import annotations
 
 from collections.abc import Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 import yaml
@@ -42,11 +55,72 @@ from rosbags.rosbag2 import Reader
 
 from rewag_ros.base.errors import BagError
 from rewag_ros.base.frames import quaternion_to_yaw, wrap_angle
-from rewag_ros.io.bag_writer import TOPICS, typestore
+from rewag_ros.io.bag_writer import ROLES, typestore
 
 SIDECAR_NAME = 'rewag_drive.yaml'
-REQUIRED_TOPICS = ('/camera/image_raw', '/camera/camera_info', '/odom', '/compass/bearing_deg',
-                   '/ground_truth/pose')
+REQUIRED_ROLES = ('image', 'camera_info', 'odom')
+ROLE_TYPES: dict[str, tuple[str, ...]] = {
+    'image': ('sensor_msgs/msg/Image', 'sensor_msgs/msg/CompressedImage'),
+    'camera_info': ('sensor_msgs/msg/CameraInfo',),
+    'odom': ('nav_msgs/msg/Odometry',),
+    'imu': ('sensor_msgs/msg/Imu',),
+    'compass': ('std_msgs/msg/Float64',),
+    'magnetometer': ('sensor_msgs/msg/MagneticField',),
+    'gt_pose': ('geometry_msgs/msg/PoseStamped',),
+    'fix': ('sensor_msgs/msg/NavSatFix',),
+    'tf_static': ('tf2_msgs/msg/TFMessage',),
+}
+
+
+@dataclass(frozen=True)
+class BagTopics:
+    """The topic of each input role; empty: auto (raw-style name if present, else robot-style)."""
+
+    image: str = ''          # sensor_msgs/Image or sensor_msgs/CompressedImage
+    camera_info: str = ''    # sensor_msgs/CameraInfo
+    odom: str = ''           # nav_msgs/Odometry (odom -> base_link)
+    imu: str = ''            # sensor_msgs/Imu (orientation = heading)
+    compass: str = ''        # std_msgs/Float64 bearing in degrees
+    magnetometer: str = ''   # sensor_msgs/MagneticField (T, base_link)
+    gt_pose: str = ''        # geometry_msgs/PoseStamped ground truth in the map frame
+    fix: str = ''            # sensor_msgs/NavSatFix
+    tf_static: str = ''      # tf2_msgs/TFMessage static transforms
+
+    def resolve(self, stored: dict[str, str], where: object = 'bag') -> dict[str, str]:
+        """``{role: topic}`` for the bag's ``{topic: msgtype}``; roles it lacks are left out."""
+        out: dict[str, str] = {}
+        for f in fields(self):
+            role, given = f.name, getattr(self, f.name)
+            if given:
+                topic = given if given.startswith('/') else '/' + given
+                if topic not in stored:
+                    raise BagError(f'{where}: no topic {topic} (given as the {role} topic); the '
+                                   f'bag has {sorted(stored)}')
+            else:
+                topic = next((ROLES[s][role] for s in ('raw', 'robot')
+                              if role in ROLES[s] and ROLES[s][role] in stored), '')
+                if not topic:
+                    continue
+            if stored[topic] not in ROLE_TYPES[role]:
+                raise BagError(f'{where}: {topic} is {stored[topic]}, but the {role} topic must '
+                               f'be {" or ".join(ROLE_TYPES[role])}')
+            out[role] = topic
+        missing = [r for r in REQUIRED_ROLES if r not in out]
+        if missing:
+            raise BagError(f'{where} lacks the {", ".join(missing)} topic(s) (default names '
+                           f'{[ROLES["raw"][r] for r in missing]} or '
+                           f'{[ROLES["robot"][r] for r in missing]}; name others with the topic '
+                           f'options); it has {sorted(stored)}')
+        return out
+
+
+class CameraInfo(NamedTuple):
+    """A CameraInfo's calibration: ``K (3, 3)``, ``D (n,)``, distortion model, (width, height)."""
+
+    K: np.ndarray
+    D: np.ndarray
+    distortion_model: str
+    size: tuple[int, int]
 
 
 @dataclass(frozen=True)
@@ -74,6 +148,14 @@ class DriveBag:
     fix_llh: np.ndarray
     frame_ids: dict = field(default_factory=dict)
     config: dict = field(default_factory=dict)
+    fix_var: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    mag_t: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    mag_field: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    imu_quat: np.ndarray = field(default_factory=lambda: np.zeros((0, 4)))
+    D: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    distortion_model: str = ''
+    static_tf: dict = field(default_factory=dict)
+    roles: dict = field(default_factory=dict)
 
     @property
     def t0(self) -> float:
@@ -81,8 +163,20 @@ class DriveBag:
         stamps = [a[0] for a in (self.frame_t, self.odom_t, self.gt_t) if len(a)]
         return float(min(stamps)) if stamps else 0.0
 
+    @property
+    def camera(self) -> CameraInfo:
+        """The first CameraInfo's calibration."""
+        return CameraInfo(self.K, self.D, self.distortion_model, tuple(self.image_size))
+
+    def camera_yaw(self, base_frame: str = 'base_link') -> float | None:
+        """Yaw (rad) of the image frame in ``base_frame`` from /tf_static; None if not given."""
+        tf = self.static_tf.get(self.frame_ids.get(self.roles.get('image', ''), ''))
+        return float(tf[2]) if tf is not None and tf[0] == base_frame else None
+
     def gt_at(self, t) -> np.ndarray:
         """Ground truth (x, y, yaw) ``(K, 3)`` interpolated at stamps ``t (K,)`` (seconds)."""
+        if not len(self.gt_t):
+            raise BagError(f'{self.path}: no ground-truth pose topic (/ground_truth/pose)')
         t = np.atleast_1d(np.asarray(t, dtype=float))
         yaw = np.unwrap(self.gt_pose[:, 2])
         return np.column_stack([np.interp(t, self.gt_t, self.gt_pose[:, 0]),
@@ -99,6 +193,9 @@ def _yaw(q) -> float:
 
 
 def _image_rgb(msg) -> np.ndarray:
+    if hasattr(msg, 'format'):   # sensor_msgs/CompressedImage
+        from rewag_ros.io.camera_model import decode_image
+        return decode_image(msg.data)
     h, w = int(msg.height), int(msg.width)
     data = np.asarray(msg.data, dtype=np.uint8)
     channels = {'rgb8': 3, 'bgr8': 3, 'mono8': 1}
@@ -111,6 +208,12 @@ def _image_rgb(msg) -> np.ndarray:
     if c == 1:
         img = np.repeat(img, 3, axis=2)
     return np.ascontiguousarray(img)
+
+
+def _camera_info(msg) -> CameraInfo:
+    return CameraInfo(np.asarray(msg.k, dtype=float).reshape(3, 3),
+                      np.asarray(msg.d, dtype=float).reshape(-1), str(msg.distortion_model),
+                      (int(msg.width), int(msg.height)))
 
 
 def _open(path: Path) -> Reader:
@@ -135,96 +238,134 @@ def _config(path: Path) -> dict:
     return {}
 
 
-def iter_frames(path: str | Path) -> Iterator[tuple[float, np.ndarray, np.ndarray | None]]:
-    """Yield ``(t, image (H, W, 3) uint8 RGB, K (3, 3) or None)`` in time order."""
-    path = Path(path)
-    ts = typestore()
-    reader = _open(path)
+def stored_topics(path: str | Path) -> dict[str, str]:
+    """``{topic: msgtype}`` of the bag at ``path``."""
+    reader = _open(Path(path))
     try:
-        conns = [c for c in reader.connections
-                 if c.topic in ('/camera/image_raw', '/camera/camera_info')]
-        K = None
-        for conn, _, raw in reader.messages(connections=conns):
-            msg = ts.deserialize_cdr(raw, conn.msgtype)
-            if conn.topic == '/camera/camera_info':
-                K = np.asarray(msg.k, dtype=float).reshape(3, 3)
-            else:
-                yield _stamp(msg.header), _image_rgb(msg), K
+        return {c.topic: c.msgtype for c in reader.connections}
     finally:
         reader.close()
 
 
-def read_drive(path: str | Path, load_images: bool = True) -> DriveBag:
-    """Read every drive topic of the bag at ``path`` into a `DriveBag`."""
+def iter_frames(path: str | Path, topics: BagTopics | None = None, info: bool = False,
+                rejected: list | None = None) -> Iterator[tuple[float, np.ndarray, object]]:
+    """
+    Yield ``(t, image (H, W, 3) uint8 RGB, K (3, 3) or None)`` in time order.
+
+    With ``info=True`` the third item is the latest `CameraInfo` (or None). A frame that cannot
+    be decoded raises `BagError`, or, when a ``rejected`` list is given, is skipped and
+    ``(t, reason)`` appended to it.
+    """
+    from rewag_ros.base.errors import RewagError
+
     path = Path(path)
     ts = typestore()
     reader = _open(path)
     try:
-        topics = {c.topic: c.msgtype for c in reader.connections}
-        missing = [t for t in REQUIRED_TOPICS if t not in topics]
-        if missing:
-            raise BagError(f'bag {path} lacks topic(s) {missing}; it has {sorted(topics)}')
-        wrong = [t for t in topics if t in TOPICS and topics[t] != TOPICS[t]]
-        if wrong:
-            raise BagError(f'bag {path}: unexpected message types for {wrong}')
-        acc: dict[str, list] = {t: [] for t in TOPICS}
+        roles = (topics or BagTopics()).resolve({c.topic: c.msgtype for c in reader.connections},
+                                                path)
+        conns = [c for c in reader.connections
+                 if c.topic in (roles['image'], roles['camera_info'])]
+        cam = None
+        for conn, _, raw in reader.messages(connections=conns):
+            msg = ts.deserialize_cdr(raw, conn.msgtype)
+            if conn.topic == roles['camera_info']:
+                cam = _camera_info(msg)
+                continue
+            t = _stamp(msg.header)
+            try:
+                image = _image_rgb(msg)
+            except RewagError as exc:
+                if rejected is None:
+                    raise BagError(f'{path}: frame at t={t:.3f} s: {exc}') from exc
+                rejected.append((t, str(exc)))
+                continue
+            yield t, image, (cam if info else (None if cam is None else cam.K))
+    finally:
+        reader.close()
+
+
+def read_drive(path: str | Path, load_images: bool = True,
+               topics: BagTopics | None = None) -> DriveBag:
+    """Read every drive topic of the bag at ``path`` into a `DriveBag` (topics: `BagTopics`)."""
+    path = Path(path)
+    ts = typestore()
+    reader = _open(path)
+    try:
+        stored = {c.topic: c.msgtype for c in reader.connections}
+        roles = (topics or BagTopics()).resolve(stored, f'bag {path}')
+        role_of = {t: r for r, t in roles.items()}
+        acc: dict[str, list] = {r: [] for r in ROLE_TYPES}
         frame_ids: dict[str, str] = {}
-        K, size = None, (0, 0)
+        static_tf: dict[str, tuple] = {}
+        cam: CameraInfo | None = None
         frames: list[np.ndarray] = []
-        conns = [c for c in reader.connections if c.topic in TOPICS]
+        conns = [c for c in reader.connections if c.topic in role_of]
         for conn, t_ns, raw in reader.messages(connections=conns):
-            topic = conn.topic
+            role = role_of[conn.topic]
             msg = ts.deserialize_cdr(raw, conn.msgtype)
             if hasattr(msg, 'header'):
-                frame_ids.setdefault(topic, msg.header.frame_id)
-            if topic == '/camera/image_raw':
-                acc[topic].append(_stamp(msg.header))
+                frame_ids.setdefault(conn.topic, msg.header.frame_id)
+            if role == 'image':
+                acc[role].append(_stamp(msg.header))
                 if load_images:
                     frames.append(_image_rgb(msg))
-            elif topic == '/camera/camera_info':
-                acc[topic].append(_stamp(msg.header))
-                if K is None:
-                    K = np.asarray(msg.k, dtype=float).reshape(3, 3)
-                    size = (int(msg.width), int(msg.height))
-            elif topic == '/odom':
+            elif role == 'camera_info':
+                acc[role].append(_stamp(msg.header))
+                if cam is None:
+                    cam = _camera_info(msg)
+            elif role == 'odom':
                 frame_ids.setdefault('/odom child', msg.child_frame_id)
                 p = msg.pose.pose
                 cov = np.asarray(msg.pose.covariance, dtype=float).reshape(6, 6)
                 idx = np.array([0, 1, 5])
                 tw = msg.twist.twist
-                acc[topic].append((_stamp(msg.header), p.position.x, p.position.y,
-                                   _yaw(p.orientation), cov[idx[:, None], idx[None, :]],
-                                   (tw.linear.x, tw.linear.y, tw.angular.z)))
-            elif topic == '/imu/data':
-                acc[topic].append((_stamp(msg.header), _yaw(msg.orientation),
-                                   float(msg.orientation_covariance[8])))
-            elif topic == '/compass/bearing_deg':
+                acc[role].append((_stamp(msg.header), p.position.x, p.position.y,
+                                  _yaw(p.orientation), cov[idx[:, None], idx[None, :]],
+                                  (tw.linear.x, tw.linear.y, tw.angular.z)))
+            elif role == 'imu':
+                q = msg.orientation
+                acc[role].append((_stamp(msg.header), _yaw(q),
+                                  float(msg.orientation_covariance[8]), (q.x, q.y, q.z, q.w)))
+            elif role == 'compass':
                 # Float64 has no header: its stamp is the bag record time (= header time).
                 sec, nsec = divmod(int(t_ns), 1_000_000_000)
-                acc[topic].append((sec + 1e-9 * nsec, float(msg.data)))
-            elif topic == '/ground_truth/pose':
+                acc[role].append((sec + 1e-9 * nsec, float(msg.data)))
+            elif role == 'magnetometer':
+                m = msg.magnetic_field
+                acc[role].append((_stamp(msg.header), m.x, m.y, m.z))
+            elif role == 'gt_pose':
                 p = msg.pose
-                acc[topic].append((_stamp(msg.header), p.position.x, p.position.y,
-                                   _yaw(p.orientation)))
-            elif topic == '/ground_truth/fix':
-                acc[topic].append((_stamp(msg.header), msg.latitude, msg.longitude,
-                                   msg.altitude))
+                acc[role].append((_stamp(msg.header), p.position.x, p.position.y,
+                                  _yaw(p.orientation)))
+            elif role == 'fix':
+                known = msg.position_covariance_type > 0
+                var = np.asarray(msg.position_covariance, float)[[0, 4, 8]]
+                acc[role].append((_stamp(msg.header), msg.latitude, msg.longitude,
+                                  msg.altitude, *(var if known else np.full(3, np.nan))))
+            elif role == 'tf_static':
+                for tf in msg.transforms:
+                    tr = tf.transform.translation
+                    static_tf[tf.child_frame_id] = (tf.header.frame_id, (tr.x, tr.y, tr.z),
+                                                    _yaw(tf.transform.rotation))
         config = _config(path)
     finally:
         reader.close()
-    if K is None:
-        raise BagError(f'bag {path} has no /camera/camera_info message')
-    odom = acc['/odom']
-    imu = acc['/imu/data']
-    compass = np.asarray(acc['/compass/bearing_deg'], dtype=float).reshape(-1, 2)
-    gt = np.asarray(acc['/ground_truth/pose'], dtype=float).reshape(-1, 4)
-    fix = np.asarray(acc['/ground_truth/fix'], dtype=float).reshape(-1, 4)
+    if cam is None:
+        raise BagError(f'bag {path} has no {roles["camera_info"]} message')
+    odom = acc['odom']
+    imu = acc['imu']
+    compass = np.asarray(acc['compass'], dtype=float).reshape(-1, 2)
+    mag = np.asarray(acc['magnetometer'], dtype=float).reshape(-1, 4)
+    gt = np.asarray(acc['gt_pose'], dtype=float).reshape(-1, 4)
+    fix = np.asarray(acc['fix'], dtype=float).reshape(-1, 7)
+    size = cam.size
     return DriveBag(
-        path=path, topics=topics,
-        frame_t=np.asarray(acc['/camera/image_raw'], dtype=float),
+        path=path, topics=stored,
+        frame_t=np.asarray(acc['image'], dtype=float),
         frames=np.stack(frames) if load_images and frames else (
             np.zeros((0, size[1], size[0], 3), np.uint8) if load_images else None),
-        K=K, image_size=size,
+        K=cam.K, image_size=size,
         odom_t=np.asarray([o[0] for o in odom], dtype=float),
         odom_pose=np.asarray([o[1:4] for o in odom], dtype=float).reshape(-1, 3),
         odom_pose_cov=np.asarray([o[4] for o in odom], dtype=float).reshape(-1, 3, 3),
@@ -232,7 +373,10 @@ def read_drive(path: str | Path, load_images: bool = True) -> DriveBag:
         imu_t=np.asarray([m[0] for m in imu], dtype=float),
         imu_yaw=np.asarray([m[1] for m in imu], dtype=float),
         imu_yaw_var=np.asarray([m[2] for m in imu], dtype=float),
+        imu_quat=np.asarray([m[3] for m in imu], dtype=float).reshape(-1, 4),
         compass_t=compass[:, 0], compass_bearing_deg=compass[:, 1],
         gt_t=gt[:, 0], gt_pose=gt[:, 1:],
-        fix_t=fix[:, 0], fix_llh=fix[:, 1:],
+        fix_t=fix[:, 0], fix_llh=fix[:, 1:4], fix_var=fix[:, 4:],
+        mag_t=mag[:, 0], mag_field=mag[:, 1:],
+        D=cam.D, distortion_model=cam.distortion_model, static_tf=static_tf, roles=roles,
         frame_ids=frame_ids, config=config)

@@ -26,6 +26,14 @@ Heading noise model (``heading_noise_frac`` = h, default 0.01; ``heading_bias_de
     white (independent per sample), plus an optional constant bias drawn once per drive from
     N(0, heading_bias_deg^2). The IMU orientation and the compass bearing carry the *same*
     noisy heading at each sample (IMU as ENU yaw, compass as bearing 0 = north, clockwise).
+
+Magnetometer (robot-style bags, `simulate_magnetometer`)
+    The Earth field of a level robot in base_link, built from the same noisy heading, so it
+    agrees with the IMU and compass sample by sample.
+
+GPS (robot-style bags, `simulate_gps_error`)
+    Per-axis first-order Gauss-Markov position errors (a few metres, correlated over tens of
+    seconds), the way a consumer GNSS receiver wanders.
 """
 
 from __future__ import annotations
@@ -177,3 +185,81 @@ def simulate_heading(yaw_true, cfg: SensorConfig, rng: np.random.Generator) -> H
     bearing = yaw_to_bearing_deg(yaw)
     return Heading(yaw=yaw, bearing_deg=bearing,
                    variance_rad2=float(cfg.heading_sigma_rad ** 2 + bias_sigma ** 2))
+
+
+@dataclass(frozen=True)
+class MagnetometerConfig:
+    """Earth field seen by the robot-style bag's magnetometer (Tesla, base_link axes)."""
+
+    horizontal_t: float = 2.16e-5      # horizontal field strength, pointing to magnetic north
+    vertical_t: float = -4.29e-5       # vertical component along base_link z (up): < 0 = down
+    declination_rad: float = 0.05      # magnetic north this far east of true north
+
+    def __post_init__(self):
+        """Reject a field without a horizontal component (no heading) and absurd declinations."""
+        if not self.horizontal_t > 0:
+            raise ConfigError(f'magnetometer horizontal_t must be > 0 T, got {self.horizontal_t}')
+        if not abs(self.declination_rad) <= np.pi:
+            raise ConfigError('magnetometer declination_rad must be in [-pi, pi], got '
+                              f'{self.declination_rad}')
+
+
+def simulate_magnetometer(yaw_measured, cfg: MagnetometerConfig,
+                          heading_sigma_rad: float) -> tuple[np.ndarray, float]:
+    """
+    Field ``(M, 3)`` (T, base_link x forward, y left, z up) of a level robot, and its variance.
+
+    ``yaw_measured (M,)`` is the noisy ENU heading of `simulate_heading`, so the magnetometer
+    carries the same heading error as the IMU and the compass. The horizontal field points to
+    magnetic north, ``declination_rad`` east of true north: ``m_x = H sin(yaw + D)``,
+    ``m_y = H cos(yaw + D)``, ``m_z = vertical_t``; ``atan2(m_x, m_y) - D`` is the heading.
+    The variance per axis (T^2) is that of the heading noise mapped through H.
+    """
+    yaw = np.asarray(yaw_measured, dtype=float)
+    if yaw.ndim != 1:
+        raise ShapeError(f'measured yaw must be (M,), got {yaw.shape}')
+    psi_mag = yaw + cfg.declination_rad
+    field = np.column_stack([cfg.horizontal_t * np.sin(psi_mag),
+                             cfg.horizontal_t * np.cos(psi_mag),
+                             np.full(yaw.shape, cfg.vertical_t)])
+    return field, float((cfg.horizontal_t * heading_sigma_rad) ** 2)
+
+
+@dataclass(frozen=True)
+class GpsConfig:
+    """GNSS fixes of the robot-style bag: first-order Gauss-Markov position errors."""
+
+    sigma_m: float = 1.5               # std of the east and of the north error (m)
+    vertical_sigma_m: float = 3.0      # std of the altitude error (m)
+    correlation_s: float = 30.0        # correlation time of the errors (s)
+
+    def __post_init__(self):
+        """Reject negative errors and a non-positive correlation time."""
+        if self.sigma_m < 0 or self.vertical_sigma_m < 0:
+            raise ConfigError('gps sigma_m and vertical_sigma_m must be >= 0, got '
+                              f'{self.sigma_m}, {self.vertical_sigma_m}')
+        if not self.correlation_s > 0:
+            raise ConfigError(f'gps correlation_s must be > 0, got {self.correlation_s}')
+
+
+def simulate_gps_error(t, cfg: GpsConfig, rng: np.random.Generator) -> np.ndarray:
+    """
+    East/north/up position errors ``(M, 3)`` (m) at non-decreasing times ``t (M,)`` (s).
+
+    Each axis is a stationary first-order Gauss-Markov process, exactly discretised for any
+    spacing: ``e_k = a e_{k-1} + sqrt(1 - a^2) sigma w_k`` with ``a = exp(-dt / correlation_s)``
+    and ``e_0 ~ N(0, sigma^2)``; so every sample has std ``sigma`` and neighbours are correlated
+    by ``exp(-dt / correlation_s)``.
+    """
+    t = np.asarray(t, dtype=float)
+    if t.ndim != 1 or np.any(np.diff(t) < 0):
+        raise SimError('gps times must be a non-decreasing (M,) array')
+    sigma = np.array([cfg.sigma_m, cfg.sigma_m, cfg.vertical_sigma_m])
+    w = rng.standard_normal((len(t), 3))
+    err = np.zeros((len(t), 3))
+    if len(t):
+        err[0] = w[0] * sigma
+    a = np.exp(-np.diff(t) / cfg.correlation_s)
+    for k in range(1, len(t)):
+        err[k] = a[k - 1] * err[k - 1] + np.sqrt(1.0 - a[k - 1] ** 2) * sigma * w[k]
+    return err
