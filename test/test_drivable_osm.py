@@ -80,7 +80,8 @@ def test_cli_adds_osm_roads_to_a_geotiff_db(helsinki, tmp_path, capsys):
     origin = (lat0 - 200.0 / 111_200.0, lon0 - 300.0 / (111_200.0 * np.cos(np.radians(lat0))))
     db = tmp_path / 'db'
     assert rewag(['db', 'build', '--weights', str(WEIGHTS), '--imagery', str(tif), '--origin',
-                  *map(str, origin), '--bounds', '60', '0', '540', '480', '--out', str(db)]) == 0
+                  *map(str, origin), '--bounds', '60', '0', '540', '480', '--out', str(db),
+                  '--allow-upsample']) == 0          # 2 m/px: 2.1x the model's 0.94 m/px
     assert rewag(['db', 'drivable', '--osm', str(pbf), '--db', str(db)]) == 0
     assert '% drivable' in capsys.readouterr().out
     opened = TileDatabase.open(db)

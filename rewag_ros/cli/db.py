@@ -10,27 +10,36 @@ HELP = ('tile databases: build (embed a GeoTIFF or a simulator world), drivable 
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """Register ``build``, ``drivable`` and ``info``."""
+    """Register ``build``, ``drivable`` and ``info`` (config flags only when given)."""
+    from rewag_ros.cli.options import add_config, option
+    from rewag_ros.maps.drivable import DrivableConfig
+    from rewag_ros.maps.tile_db_builder import DbBuildConfig as C
     sub = parser.add_subparsers(dest='db_command', metavar='ACTION', required=True)
     b = sub.add_parser('build', help='cut a GeoTIFF or world into tiles and embed them')
     b.add_argument('--weights', type=Path, nargs='+', required=True,
                    help='model weights (.safetensors); several (with as many --out) render the '
                         'footprints once and embed them with each model')
     src = b.add_mutually_exclusive_group(required=True)
-    src.add_argument('--imagery', type=Path, help='GeoTIFF in any CRS (1, 3 or 4 bands)')
+    src.add_argument('--imagery', type=Path, nargs='+',
+                     help='GeoTIFF in any CRS (1, 3 or 4 bands), a .vrt, or several GeoTIFFs '
+                          'sharing a CRS and pixel size (mosaicked into one DB)')
     src.add_argument('--world', type=Path, help='simulator world directory')
-    b.add_argument('--tile-size-m', type=float, default=60.0)
+    option(b, '--tile-size-m', C, 'tile_size_m')
     b.add_argument('--out', type=Path, nargs='+', required=True,
                    help='database directory to write (one per --weights)')
-    b.add_argument('--batch-size', type=int, default=32)
-    b.add_argument('--bounds', type=float, nargs=4, metavar=('XMIN', 'YMIN', 'XMAX', 'YMAX'),
-                   help='sub-area in map-frame metres (default: the whole source)')
+    option(b, '--batch-size', C, 'batch_size')
+    option(b, '--bounds', C, 'bounds', metavar=('XMIN', 'YMIN', 'XMAX', 'YMAX'))
     b.add_argument('--origin', type=float, nargs=2, metavar=('LAT', 'LON'),
                    help='geodetic origin of the local frame for --imagery (default: centre)')
-    b.add_argument('--config', type=Path, help='YAML with DbBuildConfig overrides')
+    option(b, '--bands', C, 'bands', type=_band_list, nargs=None, metavar='R,G,B',
+           help='1-based imagery bands for red, green, blue (or one band: gray); none: by '
+                'colour interpretation, else 1,2,3')
+    option(b, '--allow-upsample', C, 'allow_upsample', action='store_true',
+           help="build even from imagery coarser than the model's m/px by more than "
+                'max_upsample (default 2x), with a warning')
+    add_config(b, C)
     b.add_argument('--threads', type=int, default=0, help='torch threads (0: default)')
-    b.add_argument('--workers', type=int, default=None,
-                   help='processes rendering satellite blocks in parallel (default: config, 1)')
+    option(b, '--workers', C, 'workers')
     d = sub.add_parser('drivable', help='add a drivable-area map (road prior) to database(s)')
     roads = d.add_mutually_exclusive_group(required=True)
     roads.add_argument('--world', type=Path, help='simulator world (its road graph)')
@@ -38,18 +47,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                        help='OpenStreetMap .osm.pbf extract covering the DB (its driving roads, '
                             'placed with the DB\'s geodetic origin)')
     d.add_argument('--db', type=Path, nargs='+', required=True, help='database folder(s)')
-    d.add_argument('--config', type=Path, help='YAML with DrivableConfig overrides')
+    add_config(d, DrivableConfig)
     i = sub.add_parser('info', help='print a database\'s metadata summary')
     i.add_argument('db', type=Path)
 
 
 def run(ns: argparse.Namespace) -> int:
     """Dispatch ``build`` / ``drivable`` / ``info``."""
-    from rewag_ros.base.config import load_config, replace
     from rewag_ros.base.errors import DatabaseError
-    from rewag_ros.maps import drivable, tile_db, tile_db_builder
+    from rewag_ros.maps import drivable, tile_db
     if ns.db_command == 'drivable':
-        dcfg = load_config(drivable.DrivableConfig, ns.config)
+        dcfg = resolve_config(ns)
         maps: dict = {}              # DBs of one world share bounds: rasterise once per extent
         for path in ns.db:
             db = tile_db.TileDatabase.open(path)
@@ -77,6 +85,10 @@ def run(ns: argparse.Namespace) -> int:
         print(f'model: {m["model"]["identity"]} ({m["model"]["variant"]}, '
               f'{m["model"]["backbone"]}), weights {m["model"]["weights"]}')
         print(f'source: {m["source"]}')
+        if 'band_interp' in m['source']:
+            s = m['source']
+            print(f'bands: {", ".join(map(str, s["bands"]))} ({", ".join(s["band_interp"])}) of '
+                  f'{s["band_count"]} ({", ".join(s["all_band_interp"])})')
         print(f'build: {m["build"].get("seconds", float("nan")):.1f} s, '
               f'{m["build"].get("tiles_per_second", float("nan")):.1f} tiles/s, '
               f'{m["build"]["bytes_embeddings"] / 2 ** 20:.1f} MB embeddings')
@@ -84,18 +96,21 @@ def run(ns: argparse.Namespace) -> int:
     if ns.threads:
         import torch
         torch.set_num_threads(ns.threads)
-    cfg = load_config(tile_db_builder.DbBuildConfig, ns.config)
-    cfg = replace(cfg, tile_size_m=ns.tile_size_m, batch_size=ns.batch_size,
-                  bounds=None if ns.bounds is None else list(ns.bounds))
-    if ns.workers is not None:
-        cfg = replace(cfg, workers=ns.workers)
-    _build(cfg, ns)
+    _build(resolve_config(ns), ns)
     for path in ns.out:
         db = tile_db.TileDatabase.open(path)
         b = db.meta['build']
         print(f'wrote {path}: {db.grid.nx}x{db.grid.ny} tiles, {b["tiles_per_second"]:.1f} '
               f'tiles/s, {b["bytes_embeddings"] / 2 ** 20:.2f} MB')
     return 0
+
+
+def resolve_config(ns: argparse.Namespace):
+    """The `DbBuildConfig` (build) or `DrivableConfig` (drivable): defaults < YAML < flags."""
+    from rewag_ros.cli.options import resolve
+    from rewag_ros.maps import drivable, tile_db_builder
+    cls = drivable.DrivableConfig if ns.db_command == 'drivable' else tile_db_builder.DbBuildConfig
+    return resolve(cls, ns)
 
 
 def _build(cfg, ns: argparse.Namespace) -> None:
@@ -108,7 +123,18 @@ def _build(cfg, ns: argparse.Namespace) -> None:
         from rewag_ros.sim.map_sources import WorldSource
         tile_db_builder.main(cfg, list(ns.weights), list(ns.out), WorldSource(ns.world))
         return
-    from rewag_ros.io.imagery import GeoRaster
     origin = None if ns.origin is None else tuple(ns.origin)
-    with GeoRaster(ns.imagery, origin=origin) as src:
+    with tile_db_builder.open_imagery(list(ns.imagery), cfg, origin) as src:
         tile_db_builder.main(cfg, list(ns.weights), list(ns.out), src)
+
+
+def _band_list(text: str) -> list[int]:
+    """Parse ``--bands 3,2,1`` (1-based band numbers)."""
+    try:
+        bands = [int(v) for v in text.split(',')]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f'bands must be comma-separated band numbers such '
+                                         f'as 3,2,1, got {text!r}') from None
+    if len(bands) not in (1, 3) or min(bands) < 1:
+        raise argparse.ArgumentTypeError(f'give 1 or 3 band numbers >= 1, got {text!r}')
+    return bands

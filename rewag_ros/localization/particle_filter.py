@@ -76,6 +76,7 @@ class Estimate:
     converged: bool
     ess: float
     n_particles: int
+    state: str = 'global_search'   # global_search | tracking | lost (localization.lock)
 
     def to_dict(self) -> dict:
         """JSON-safe dict."""
@@ -83,7 +84,7 @@ class Estimate:
                 'cov': [[float(v) for v in row] for row in self.cov],
                 'yaw': float(self.yaw), 'spread_m': float(self.spread_m),
                 'converged': bool(self.converged), 'ess': float(self.ess),
-                'n_particles': int(self.n_particles)}
+                'n_particles': int(self.n_particles), 'state': self.state}
 
 
 def _check_bounds(bounds) -> tuple[float, float, float, float]:
@@ -138,6 +139,7 @@ class ParticleFilter:
         self.n_updates = 0
         self.n_resamples = 0
         self.n_injected = 0
+        self.n_respread = 0
         self.n_all_outside = 0
         self.initialize_uniform()
 
@@ -292,6 +294,25 @@ class ParticleFilter:
                 self.n_injected += k
         self.log_w = np.full(self.n, -np.log(self.n))
         self.n_resamples += 1
+
+    def respread(self, fraction: float) -> int:
+        """
+        Resample, then redraw ``fraction`` of the particles uniformly over the bounds.
+
+        The redrawn particles come from the start distribution (on the support when there is
+        one) and keep their headings; the rest stay where the weights put them. Equal weights
+        after. Returns how many were redrawn (counted in ``n_respread``).
+        """
+        idx = resampling.resample(self.resampler, self.log_w, self.rng, self.n)
+        self.xy, self.yaw = self.xy[idx], self.yaw[idx]
+        mask = self.rng.random(self.n) < float(fraction)
+        k = int(mask.sum())
+        if k:
+            self.xy[mask] = self._uniform_xy(k)
+        self.log_w = np.full(self.n, -np.log(self.n))
+        self.w_slow = self.w_fast = 0.0
+        self.n_respread += k
+        return k
 
     # ---- summaries --------------------------------------------------------------------------
     def weights(self) -> np.ndarray:

@@ -14,26 +14,37 @@ satellite mosaic. Otherwise tiles render one by one.
 Rendering dominates the build time (the tiny model embeds > 1000 tiles/s), so with
 ``workers > 1`` the blocks are rendered by forked worker processes (each re-opens a GeoTIFF) and
 consumed in the same order: the database is byte-identical to a one-process build.
+
+**Atomic.** Each database is written into a hidden sibling folder (``.NAME.building-*``) and
+renamed to ``out`` only when complete, so a failed or interrupted build leaves nothing that
+`TileDatabase.open` accepts and an existing database at ``out`` untouched (a rebuild replaces
+it at the end; its drivable map is kept when the area and origin are unchanged). A folder that
+holds anything but tile-database files is never replaced.
+
+**Imagery checks.** Before anything is written, imagery coarser than the model's metres per
+pixel by more than ``max_upsample`` is refused unless ``allow_upsample`` (then warned), and the
+bands used are printed (`open_imagery` applies ``bands`` and ``max_grid_distortion``).
 """
 
 from __future__ import annotations
 
 import multiprocessing
+import shutil
+import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import cv2
 import numpy as np
 
-from rewag_ros.base.config import dump_config, to_dict
+from rewag_ros.base.config import dump_config, replace, to_dict
 from rewag_ros.base.errors import ConfigError, DatabaseError
+from rewag_ros.maps.db_staging import BUILD_CONFIG_NAME, check_target, commit, staging
 from rewag_ros.maps.tile_db import (
     EMB_NAME,
-    META_NAME,
     OVERVIEW_NAME,
-    VALID_NAME,
     TileDatabase,
     frame_description,
     grid_for,
@@ -44,25 +55,57 @@ from rewag_ros.maps.tile_db import (
 from rewag_ros.maps.tile_grid import TileGrid
 
 
+def _f(default, description: str, rng: tuple | None = None):
+    return field(default=default, metadata={'description': description, 'range': rng})
+
+
 @dataclass(frozen=True)
 class DbBuildConfig:
     """How a database is cut and embedded."""
 
-    tile_size_m: float = 60.0
-    batch_size: int = 32
-    bounds: tuple[float, float, float, float] | None = None  # sub-area; default = source's
-    min_valid_fraction: float = 0.5
-    overview_max_px: int = 2048
-    block_tiles: int = 8          # render blocks of N x N tiles at once (1: tile by tile)
-    cover: str = 'full'           # full: whole tiles covering the bounds, centred; inside: within
-    show_progress: bool = True
-    workers: int = 1              # processes rendering blocks in parallel (output identical)
+    tile_size_m: float | None = _f(None, "side of a tile (m); unset: the model's tile size (no "
+                                   'other is allowed)', (0, None))
+    batch_size: int = _f(32, 'footprints embedded per model call', (1, None))
+    bounds: tuple[float, float, float, float] | None = _f(
+        None, 'sub-area (xmin, ymin, xmax, ymax) in map-frame metres; none: the whole source')
+    min_valid_fraction: float = _f(
+        0.5, 'a tile is valid when at least this fraction of its core has imagery', (0, 1))
+    overview_max_px: int = _f(2048, 'longest side of overview.png (px)', (1, None))
+    block_tiles: int = _f(8, 'render blocks of N x N tiles at once (1: tile by tile)', (1, None))
+    cover: str = _f('full', "full: whole tiles covering the bounds, centred; inside: only "
+                    'tiles within them')
+    show_progress: bool = _f(True, 'show a progress bar')
+    workers: int = _f(1, 'processes rendering blocks in parallel (output identical)', (1, None))
+    bands: tuple[int, ...] | None = _f(
+        None, 'imagery bands, 1-based: (r, g, b) or (gray,); none: the red/green/blue bands by '
+        'colour interpretation, else 1-3 (a 1-band raster: gray)')
+    max_upsample: float = _f(
+        2.0, "refuse imagery coarser than the model's m/px by more than this factor", (1, None))
+    allow_upsample: bool = _f(False, 'build past max_upsample anyway (with a warning)')
+    max_grid_distortion: float = _f(
+        1e-3, "largest scale error of the local map frame over the imagery (the origin's "
+        'distance to the far corner d: 1 - cos(d / R))', (0, 1))
 
     def __post_init__(self):
         if self.cover not in ('full', 'inside'):
             raise ConfigError(f"cover must be 'full' or 'inside', got {self.cover!r}")
         if self.batch_size < 1 or self.block_tiles < 1 or self.workers < 1:
             raise ConfigError('batch_size, block_tiles and workers must be >= 1')
+        if self.bands is not None and (len(self.bands) not in (1, 3)
+                                       or min(self.bands) < 1):
+            raise ConfigError(f'bands must be 1 or 3 band numbers >= 1 (1-based), got '
+                              f'{list(self.bands)}')
+        if self.max_upsample < 1.0 or not 0.0 < self.max_grid_distortion < 1.0:
+            raise ConfigError('max_upsample must be >= 1 and max_grid_distortion in (0, 1)')
+
+
+def open_imagery(paths, cfg: DbBuildConfig | None = None,
+                 origin: tuple[float, float] | None = None):
+    """Open GeoTIFF(s) (several: one mosaic) as a `GeoRaster` with ``cfg``'s bands and limit."""
+    from rewag_ros.io.imagery import GeoRaster
+    cfg = cfg or DbBuildConfig()
+    return GeoRaster(paths, origin=origin, bands=cfg.bands,
+                     max_distortion=cfg.max_grid_distortion)
 
 
 def build(source: Any, model, out: str | Path, cfg: DbBuildConfig | None = None,
@@ -74,14 +117,13 @@ def build(source: Any, model, out: str | Path, cfg: DbBuildConfig | None = None,
 def build_many(source: Any, targets: list[tuple[Any, str | Path, str | Path | None]],
                cfg: DbBuildConfig | None = None) -> list[TileDatabase]:
     """Embed ``source`` with every ``(model, out_dir, weights_path)``; return the opened DBs."""
-    import torch
-    from tqdm import tqdm
-
     cfg = cfg or DbBuildConfig()
     if not targets:
         raise DatabaseError('no model to build a database with')
     geoms = [model_geometry(m) for m, _, _ in targets]
     geom = geoms[0]
+    if cfg.tile_size_m is None:
+        cfg = replace(cfg, tile_size_m=geom['tile_size_m'])
     if any({k: g[k] for k in g if k != 'embedding_dim'} !=
            {k: geom[k] for k in geom if k != 'embedding_dim'} for g in geoms):
         raise DatabaseError(f'models with different tile geometry cannot share a build: {geoms}')
@@ -91,52 +133,76 @@ def build_many(source: Any, targets: list[tuple[Any, str | Path, str | Path | No
                             'tile size, so the database must use the model\'s tile size')
     bounds = cfg.bounds or tuple(float(v) for v in source.bounds)
     grid = grid_for(bounds, cfg.tile_size_m, cfg.cover)
+    _check_imagery(source, geom, cfg)
+    finals = [Path(out) for _, out, _ in targets]
+    if len({p.resolve() for p in finals}) != len(finals):
+        raise DatabaseError(f'the same output folder is given twice: {finals}')
+    for out in finals:
+        check_target(out)
+    identities = [m.identity for m, _, _ in targets]
+    outs = []
+    try:
+        for out in finals:
+            outs.append(staging(out))
+        _write(source, targets, geoms, identities, grid, outs, cfg)
+        for tmp, out in zip(outs, finals):
+            commit(tmp, out, grid, frame_description(source)['geo_origin'])
+    except BaseException:
+        for tmp in outs:
+            shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return [TileDatabase.open(out, model=model, model_identity=identity)
+            for (model, _, _), out, identity in zip(targets, finals, identities)]
+
+
+def _write(source, targets: list, geoms: list[dict], identities: list[str], grid: TileGrid,
+           outs: list[Path], cfg: DbBuildConfig) -> None:
+    """Render, embed and write every database's files into its folder in ``outs``."""
+    import torch
+    from tqdm import tqdm
+
+    geom = geoms[0]
     t_count = grid.num_tiles
-    outs, embs = [], []
-    for (model, out, _), g in zip(targets, geoms):
-        out = Path(out)
-        out.mkdir(parents=True, exist_ok=True)
-        for name in (META_NAME, EMB_NAME, VALID_NAME):
-            (out / name).unlink(missing_ok=True)
-        outs.append(out)
-        embs.append(np.lib.format.open_memmap(out / EMB_NAME, mode='w+', dtype=np.float16,
-                                              shape=(t_count, g['embedding_dim'])))
+    embs = [np.lib.format.open_memmap(out / EMB_NAME, mode='w+', dtype=np.float16,
+                                      shape=(t_count, g['embedding_dim']))
+            for out, g in zip(outs, geoms)]
     valid = np.zeros(t_count, dtype=bool)
     k = int(np.clip(cfg.overview_max_px // max(grid.nx, grid.ny), 1, 64))
     overview = np.zeros((grid.ny * k, grid.nx * k, 3), np.uint8)
     foot, px, s = geom['sat_footprint_m'], geom['sat_px'], cfg.tile_size_m
     lo = round((foot - s) / 2 / foot * px) if foot > s else 0
     core = slice(lo, px - lo) if px - lo > lo else slice(None)
-    identities = [m.identity for m, _, _ in targets]
     t0 = time.perf_counter()
     render_s = embed_s = 0.0
     bar = tqdm(total=t_count, desc='embedding tiles', unit='tile',
                disable=not cfg.show_progress)
     footprints = iter_footprints(source, grid, foot, px, cfg.block_tiles, cfg.workers)
-    while True:
-        tr = time.perf_counter()
-        chunk = [f for _, f in zip(range(cfg.batch_size), footprints)]
-        if not chunk:
-            break
-        batch = np.array([tid for tid, _, _ in chunk])
-        for tid, img, mask in chunk:
-            frac = 1.0 if mask is None else float(np.mean(mask[core, core]))
-            valid[tid] = frac >= cfg.min_valid_fraction
-            ix, iy = tid % grid.nx, tid // grid.nx
-            row = (grid.ny - 1 - iy) * k
-            overview[row:row + k, ix * k:(ix + 1) * k] = cv2.resize(
-                img[core, core], (k, k), interpolation=cv2.INTER_AREA)
-        te = time.perf_counter()
-        render_s += te - tr
-        for (model, _, _), emb in zip(targets, embs):
-            inputs = torch.stack([model.prepare_satellite(img) for _, img, _ in chunk])
-            with torch.no_grad():
-                emb[batch] = model.embed_satellite(inputs).cpu().numpy().astype(np.float16)
-        embed_s += time.perf_counter() - te
-        bar.update(len(batch))
-    bar.close()
+    try:
+        while True:
+            tr = time.perf_counter()
+            chunk = [f for _, f in zip(range(cfg.batch_size), footprints)]
+            if not chunk:
+                break
+            batch = np.array([tid for tid, _, _ in chunk])
+            for tid, img, mask in chunk:
+                frac = 1.0 if mask is None else float(np.mean(mask[core, core]))
+                valid[tid] = frac >= cfg.min_valid_fraction
+                ix, iy = tid % grid.nx, tid // grid.nx
+                row = (grid.ny - 1 - iy) * k
+                overview[row:row + k, ix * k:(ix + 1) * k] = cv2.resize(
+                    img[core, core], (k, k), interpolation=cv2.INTER_AREA)
+            te = time.perf_counter()
+            render_s += te - tr
+            for (model, _, _), emb in zip(targets, embs):
+                inputs = torch.stack([model.prepare_satellite(img) for _, img, _ in chunk])
+                with torch.no_grad():
+                    emb[batch] = model.embed_satellite(inputs).cpu().numpy().astype(np.float16)
+            embed_s += time.perf_counter() - te
+            bar.update(len(batch))
+    finally:
+        footprints.close()
+        bar.close()
     elapsed = time.perf_counter() - t0
-    dbs = []
     for (model, _, weights), out, emb, identity in zip(targets, outs, embs, identities):
         emb.flush()
         cv2.imwrite(str(out / OVERVIEW_NAME), overview[:, :, ::-1])
@@ -146,11 +212,38 @@ def build_many(source: Any, targets: list[tuple[Any, str | Path, str | Path | No
         write_metadata(out, grid, model, identity, frame_description(source),
                        source_description(source), build, valid, weights,
                        overview_px_per_tile=k)
-        dump_config(cfg, out / 'build_config.yaml')
+        dump_config(cfg, out / BUILD_CONFIG_NAME)
     del embs
-    for (model, _, _), out, identity in zip(targets, outs, identities):
-        dbs.append(TileDatabase.open(out, model=model, model_identity=identity))
-    return dbs
+
+
+def _label(source) -> str:
+    return str(getattr(source, 'label', None) or getattr(source, 'path', None)
+               or type(source).__name__)
+
+
+def _note(msg: str) -> None:
+    print(msg, file=sys.stderr, flush=True)
+
+
+def _check_imagery(source, geom: dict, cfg: DbBuildConfig) -> None:
+    """Refuse (or warn about) imagery upsampled past ``max_upsample``; say which bands."""
+    if hasattr(source, 'band_summary'):
+        hint = '' if cfg.bands is not None else ' (choose others with --bands / bands:)'
+        _note(f'imagery {_label(source)}: {source.band_summary()}{hint}')
+    native = getattr(source, 'native_mpp', None)
+    if native is None:
+        return
+    model_mpp = geom['sat_footprint_m'] / geom['sat_px']
+    factor = float(native) / model_mpp
+    if factor <= cfg.max_upsample:
+        return
+    msg = (f'{_label(source)} has {native:.2f} m/px but the model sees {model_mpp:.3f} m/px: '
+           f'every tile would be upsampled {factor:.1f}x (more than {cfg.max_upsample:g}x) '
+           'and blurred')
+    if not cfg.allow_upsample:
+        raise DatabaseError(f'{msg}; use imagery of at most {cfg.max_upsample * model_mpp:.2f} '
+                            'm/px, or build anyway with --allow-upsample (allow_upsample: true)')
+    _note(f'warning: {msg} (building anyway: allow_upsample)')
 
 
 def _render(source, box, px: int) -> tuple[np.ndarray, np.ndarray | None]:

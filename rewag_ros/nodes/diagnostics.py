@@ -4,7 +4,8 @@ Geolocalizer health: reject counters, throttled warnings, latency/rate statistic
 `Health` is plain Python (thread-safe) and is filled by the node's callbacks and worker;
 `Health.to_msg` renders one `diagnostic_msgs/DiagnosticStatus` named ``geolocalizer: filter``
 whose key/values are documented in ``doc/node.md`` (update rate, latency, ESS, spread,
-converged, frames received/used/superseded, and ``rejected.<kind>.<reason>`` counters).
+converged, ``localization`` = ``global_search | tracking | lost`` (`rewag_ros.localization.lock`),
+frames received/used/superseded, and ``rejected.<kind>.<reason>`` counters).
 """
 
 from __future__ import annotations
@@ -118,6 +119,7 @@ class Health:
         if est is not None:
             d.update({'ess': float(est.ess), 'spread_m': float(est.spread_m),
                       'converged': bool(est.converged), 'n_particles': int(est.n_particles),
+                      'localization': str(est.state),
                       'x': float(est.mean[0]), 'y': float(est.mean[1])})
         return d
 
@@ -131,7 +133,8 @@ class Health:
         elif snap['state'] != 'active':
             status.level, status.message = DiagnosticStatus.WARN, f"{snap['state']}"
         elif not snap.get('converged', False):
-            status.level, status.message = DiagnosticStatus.WARN, 'active, not converged'
+            status.level = DiagnosticStatus.WARN
+            status.message = f"active, {snap.get('localization', 'global_search')}, not converged"
         else:
             status.level, status.message = DiagnosticStatus.OK, 'active, converged'
         status.values = [KeyValue(key=k, value=_fmt(v)) for k, v in snap.items()]
