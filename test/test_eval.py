@@ -44,8 +44,9 @@ def test_eval_writes_metrics_and_plots(scene):
     out = root / 'report'
     assert _eval(root, weights, out) == 0
     m = json.loads((out / 'metrics.json').read_text())
-    for key in ('final_error_m', 'mean_error_m', 'final_std_m', 'convergence_step', 'steps',
-                'error_m', 'std_m', 'timings', 'update_ms'):
+    for key in ('final_error_m', 'mean_error_m', 'final_std_m', 'converged_step', 'steps',
+                'localized_step', 'wrong_lock', 'wrong_lock_updates', 'state', 'sigma',
+                'sigma_source', 'error_m', 'std_m', 'timings', 'update_ms'):
         assert key in m
     bag = read_drive(root / 'bag', load_images=False)
     # update_min_d = 5 m and a frame every 10 m: every frame is an update.
@@ -54,7 +55,11 @@ def test_eval_writes_metrics_and_plots(scene):
     err = np.hypot(*(np.asarray(m['estimate_xy']) - truth).T)
     np.testing.assert_allclose(m['error_m'], err, atol=1e-6)
     assert m['final_error_m'] == pytest.approx(err[-1])
-    assert m['convergence_step'] is None or 1 <= m['convergence_step'] <= m['steps']
+    assert m['converged_step'] is None or 1 <= m['converged_step'] <= m['steps']
+    # a converged (spread below one tile) update more than one tile off is a wrong lock
+    wrong = (np.asarray(m['std_m']) < 60.0) & (err >= 60.0)
+    assert m['wrong_lock'] == bool(wrong.any()) and m['wrong_lock_updates'] == int(wrong.sum())
+    assert set(m['state']) <= {'global_search', 'tracking', 'lost'}
     assert m['timings']['update_given_base']['median_ms'] > 0
     for name in ('trajectory', 'error', 'spread', 'particles'):
         assert (out / f'{name}.png').read_bytes()[:4] == b'\x89PNG'
@@ -99,7 +104,7 @@ def test_shipped_weights_localize_a_held_out_drive(tmp_path):
                   '--init-std-m', '150', '--seed', '0', '--no-plots',
                   '--out', str(tmp_path / 'report')]) == 0
     m = json.loads((tmp_path / 'report' / 'metrics.json').read_text())
-    assert m['convergence_step'] is not None
+    assert m['converged_step'] is not None and not m['wrong_lock']
     assert m['final_error_m'] < FINAL_ERROR_BOUND_M, m['error_m']
     assert m['localized']
 

@@ -23,6 +23,7 @@ COMMANDS: dict[str, str] = {
     'eval-pairs': 'rewag_ros.cli.eval_pairs',
     'pairs': 'rewag_ros.cli.pairs',
     'db': 'rewag_ros.cli.db',
+    'calibrate': 'rewag_ros.cli.calibrate',
     'eval': 'rewag_ros.cli.eval',
     'params': 'rewag_ros.cli.params',
     'bench': 'rewag_ros.cli.bench',

@@ -30,6 +30,7 @@ from rewag_ros.base.errors import BagError, ConfigError
 from rewag_ros.base.frames import bearing_deg_to_yaw
 from rewag_ros.evaluation.ideal_posterior import IdealPosterior, IdealPosteriorConfig
 from rewag_ros.evaluation.metrics import run_metrics, summarize_timings
+from rewag_ros.localization.calibration import find_calibration
 from rewag_ros.localization.localizer import Localizer, LocalizerConfig
 
 
@@ -131,7 +132,8 @@ def replay(loc: Localizer, bag_path: Path, cfg: EvalConfig, progress: bool = Tru
     events.sort()
     ev = 0
     rec: dict[str, list] = {k: [] for k in ('t', 'est', 'cov', 'spread', 'ess', 'truth',
-                                            'update_s', 'base_s', 'total_s', 'converged')}
+                                            'update_s', 'base_s', 'total_s', 'converged',
+                                            'state', 'evidence')}
     initialised = False
     ideal: IdealPosterior | None = None
     bar = tqdm(total=len(bag.frame_t), desc=f'replay {bag_path.name}', unit='frame',
@@ -168,7 +170,8 @@ def replay(loc: Localizer, bag_path: Path, cfg: EvalConfig, progress: bool = Tru
         for key, val in (('t', t_f), ('est', est.mean), ('cov', est.cov), ('spread', est.spread_m),
                          ('ess', est.ess), ('truth', truth), ('update_s', tm['update_s']),
                          ('base_s', tm['base_s']), ('total_s', tm['total_s']),
-                         ('converged', est.converged)):
+                         ('converged', est.converged), ('state', est.state),
+                         ('evidence', loc.lock.last_evidence)):
             rec[key].append(val)
         if cfg.max_updates and len(rec['t']) >= cfg.max_updates:
             break
@@ -191,7 +194,7 @@ def evaluate(cfg: EvalConfig, model, db, bag: Path, out: Path, weights: str | No
     """Run one bag with one model + DB; write metrics.json and plots into ``out``."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    loc = Localizer(cfg.localizer, model, db)
+    loc = Localizer(cfg.localizer, model, db, find_calibration(weights, model.identity))
     t0 = time.perf_counter()
     rec = replay(loc, Path(bag), cfg, progress, diag_dir=out if cfg.plots else None)
     wall = time.perf_counter() - t0
@@ -203,6 +206,10 @@ def evaluate(cfg: EvalConfig, model, db, bag: Path, out: Path, weights: str | No
         'seed': cfg.localizer.seed, 'init_offset_m': cfg.init_offset_m,
         'init_std_m': cfg.init_std_m, 'tile_size_m': db.tile_size_m,
         'converged_final': bool(rec['converged'][-1]),
+        'sigma': loc.sigma, 'sigma_source': loc.sigma_source,
+        'calibration': None if loc.calibration is None else loc.calibration.to_dict(),
+        'lost_count': int(loc.lock.n_lost), 'state': [str(v) for v in rec['state']],
+        'lock_evidence': [float(v) for v in rec['evidence']],
         'timings': {'update_given_base': summarize_timings(rec['update_s']),
                     'ground_base': summarize_timings(rec['base_s']),
                     'total': summarize_timings(rec['total_s']),
@@ -228,17 +235,23 @@ def evaluate(cfg: EvalConfig, model, db, bag: Path, out: Path, weights: str | No
 
 
 def table_markdown(results: list[dict]) -> str:
-    """Markdown table (the seed's Tables I/II): one row per (bag, variant)."""
+    """Markdown table (as the paper's Tables I/II): one row per (bag, variant)."""
     lines = [('| drive | variant | final error (m) | final std (m) | converged after (updates) '
-              '| localized | mean error (m) | updates | median update (ms) |'),
-             '|---|---|---:|---:|---:|---|---:|---:|---:|']
+              '| localized after (updates) | wrong lock | mean error (m) | updates '
+              '| median update (ms) |'),
+             '|---|---|---:|---:|---:|---:|---|---:|---:|---:|']
     for r in results:
-        conv = '—' if r['convergence_step'] is None else str(r['convergence_step'])
+        conv = '—' if r['converged_step'] is None else str(r['converged_step'])
         med = r['timings']['total']['median_ms']
-        loc = 'yes' if r.get('localized') else '**no**'
+        loc = '**no**' if r['localized_step'] is None else str(r['localized_step'])
+        wrong = f'**yes** ({r["wrong_lock_updates"]})' if r['wrong_lock'] else 'no'
         lines.append(f'| {Path(r["bag"]).name} | {r["variant"]} | {r["final_error_m"]:.1f} | '
-                     f'{r["final_std_m"]:.1f} | {conv} | {loc} | {r["mean_error_m"]:.1f} | '
-                     f'{r["steps"]} | {med:.0f} |')
+                     f'{r["final_std_m"]:.1f} | {conv} | {loc} | {wrong} | '
+                     f'{r["mean_error_m"]:.1f} | {r["steps"]} | {med:.0f} |')
+    n_wrong = sum(bool(r['wrong_lock']) for r in results)
+    n_loc = sum(r['localized_step'] is not None for r in results)
+    lines.append(f'\n{n_loc} of {len(results)} runs localized; {n_wrong} with a wrong lock '
+                 '(spread below one tile while more than one tile off, at some update).')
     return '\n'.join(lines) + '\n'
 
 
@@ -258,8 +271,9 @@ def evaluate_all(cfg: EvalConfig, runs: list[tuple[str, object, object, str | No
     (out / 'table.md').write_text(table_markdown(results))
     (out / 'summary.json').write_text(json.dumps(
         [{k: r[k] for k in ('bag', 'variant', 'final_error_m', 'final_std_m', 'mean_error_m',
-                            'convergence_step', 'localized', 'localized_step', 'steps',
-                            'weights', 'db')} for r in results],
+                            'converged_step', 'localized', 'localized_step', 'wrong_lock',
+                            'wrong_lock_updates', 'steps', 'sigma', 'sigma_source',
+                            'init_offset_m', 'seed', 'weights', 'db')} for r in results],
         indent=1))
     dump_config(cfg, out / 'eval_config.yaml')
     return results

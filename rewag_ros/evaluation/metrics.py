@@ -5,14 +5,19 @@ Per update ``k`` the filter reports an estimate ``(K, 2)`` and an RMS particle s
 ground truth gives the true positions ``(K, 2)``. Conventions:
 
 * ``error_m[k]`` = Euclidean distance between estimate and truth after update ``k``;
-* ``convergence_step`` = the first update (1-based count of updates, as in the paper's
-  "converged after N updates") whose spread is below the threshold (the tile size), or ``None``;
+* ``converged_step`` = the first update (1-based count of updates, as in the paper's
+  "converged after N updates") whose reported spread is below the threshold (the tile size), or
+  ``None``. It says the filter *claimed* a lock, right or wrong;
+* ``localized_step`` = the first update from which the error stays below the threshold to the
+  end of the run (``None`` if the final error is not below it); ``localized`` = it exists;
+* ``wrong_lock`` = at some update the spread was below the threshold while the error was not (a
+  confident wrong pose); ``wrong_lock_updates`` counts those updates;
 * ``final_error_m`` / ``final_std_m`` = error / spread after the last update;
 * ``mean_error_m`` = mean error over all updates; ``mean_error_after_convergence_m`` over the
-  updates from the convergence step on (``None`` if never converged);
-* ``localized`` = the final error is below the threshold too: a run that "converges" onto a
-  wrong place (spread small, error large) is not localized; ``localized_step`` = the first update
-  whose spread *and* error are both below the threshold (``None`` if never).
+  updates from the converged step on (``None`` if never converged).
+
+The spread is the one the filter reports (`Estimate.spread_m`: the lock monitor inflates it on a
+contradicted lock), so a wrong lock the filter itself flags is not counted as converged.
 """
 
 from __future__ import annotations
@@ -50,10 +55,12 @@ class RunMetrics:
     final_error_m: float
     mean_error_m: float
     final_std_m: float
-    convergence_step: int | None
+    converged_step: int | None
     mean_error_after_convergence_m: float | None
     localized: bool
     localized_step: int | None
+    wrong_lock: bool
+    wrong_lock_updates: int
     error_m: list[float]
     std_m: list[float]
 
@@ -61,9 +68,10 @@ class RunMetrics:
         """JSON-safe dict (per-step arrays as lists)."""
         return {'steps': self.steps, 'final_error_m': self.final_error_m,
                 'mean_error_m': self.mean_error_m, 'final_std_m': self.final_std_m,
-                'convergence_step': self.convergence_step,
+                'converged_step': self.converged_step,
                 'mean_error_after_convergence_m': self.mean_error_after_convergence_m,
                 'localized': self.localized, 'localized_step': self.localized_step,
+                'wrong_lock': self.wrong_lock, 'wrong_lock_updates': self.wrong_lock_updates,
                 'error_m': self.error_m, 'std_m': self.std_m}
 
 
@@ -77,12 +85,14 @@ def run_metrics(estimates, truth, spread_m, threshold_m: float) -> RunMetrics:
         raise ShapeError('a run needs at least one update to be scored')
     conv = convergence_step(spread, threshold_m)
     after = None if conv is None else float(np.mean(err[conv - 1:]))
-    hits = np.flatnonzero((spread < threshold_m) & (err < threshold_m))
+    off = np.flatnonzero(~(err < threshold_m))
+    loc_step = (int(off[-1]) + 2 if off.size else 1) if err[-1] < threshold_m else None
+    wrong = (spread < threshold_m) & ~(err < threshold_m)
     return RunMetrics(steps=int(err.shape[0]), final_error_m=float(err[-1]),
                       mean_error_m=float(np.mean(err)), final_std_m=float(spread[-1]),
-                      convergence_step=conv, mean_error_after_convergence_m=after,
-                      localized=bool(err[-1] < threshold_m),
-                      localized_step=int(hits[0]) + 1 if hits.size else None,
+                      converged_step=conv, mean_error_after_convergence_m=after,
+                      localized=loc_step is not None, localized_step=loc_step,
+                      wrong_lock=bool(wrong.any()), wrong_lock_updates=int(wrong.sum()),
                       error_m=[float(v) for v in err], std_m=[float(v) for v in spread])
 
 

@@ -1,5 +1,5 @@
 """
-Figures of an offline run (matplotlib, Agg): the seed's trajectory / error / spread / cloud plots.
+Figures of an offline run (matplotlib, Agg): trajectory / error / spread / particle-cloud plots.
 
 `plot_run` takes the per-update record of `rewag_ros.evaluation.bag_eval.replay` and the tile DB
 (for its satellite overview and bounds) and writes ``trajectory.png``, ``error.png``,
@@ -167,5 +167,39 @@ def plot_likelihood_map(lm: dict, truth, db, measurement, path: Path, info: dict
                       fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return Path(path)
+
+
+def plot_calibration(cal, sims: dict, sequences: list, path: Path) -> Path:
+    """``rewag calibrate``: similarity histograms + fitted models, drive autocorrelation."""
+    plt = _plt()
+    fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4))
+    bins = np.linspace(-1.0, 1.0, 81)
+    s = np.linspace(-1.0, 1.0, 400)
+    for key, colour, (m, sd) in (('true', 'tab:green', (cal.true_mean, cal.true_std)),
+                                 ('near', 'tab:orange', (cal.near_mean, cal.near_std)),
+                                 ('far', 'tab:red', (cal.far_mean, cal.far_std))):
+        v = np.asarray(sims[key], float)
+        a.hist(v[np.isfinite(v)], bins=bins, density=True, alpha=0.35, color=colour,
+               label=f'{key} ({np.isfinite(v).sum()})')
+        a.plot(s, np.exp(-0.5 * ((s - m) / sd) ** 2) / (sd * np.sqrt(2 * np.pi)), color=colour)
+    a.set_xlabel('cosine similarity')
+    a.set_title(f'sigma {cal.sigma:.3f}, effective {cal.effective_sigma:.3f}')
+    a.legend()
+    from rewag_ros.localization.calibration import MAX_LAG
+    if sequences:
+        xs = [np.asarray(x, float) - np.mean(x) for x in sequences if len(x) > 2]
+        var = sum(float(np.dot(x, x)) for x in xs)
+        lags = np.arange(0, min(MAX_LAG, max(len(x) for x in xs) - 1))
+        rho = [sum(float(np.dot(x[:len(x) - k], x[k:])) for x in xs if len(x) > k) / var
+               for k in lags]
+        b.bar(lags, rho, color='tab:blue')
+        b.axhline(0.0, color='k', lw=0.5)
+    b.set_xlabel('lag (updates)')
+    b.set_ylabel('autocorrelation of log-likelihood difference')
+    b.set_title(f'looks per update {cal.looks_per_update:.3f}')
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
     plt.close(fig)
     return Path(path)

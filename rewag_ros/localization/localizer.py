@@ -24,6 +24,7 @@ All timings of the last update are in `Localizer.last_timing` (seconds).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass
@@ -33,6 +34,8 @@ import numpy as np
 
 from rewag_ros.base.config import check_ranges, param
 from rewag_ros.base.errors import ConfigError, LocalizationError, ShapeError
+from rewag_ros.localization.calibration import Calibration, resolve_sigma
+from rewag_ros.localization.lock import LockConfig, LockMonitor, monitored_update
 from rewag_ros.localization.measurement import GaussianMeasurementModel
 from rewag_ros.localization.motion import MotionModel, OdometryAccumulator
 from rewag_ros.localization.particle_filter import (
@@ -62,8 +65,9 @@ class LocalizerConfig:
         0.02, 'odometry translation noise as a fraction of distance', (0.0, 1.0))
     heading_noise_frac: float = param(
         0.01, 'heading noise per update as a fraction of a full turn', (0.0, 1.0))
-    measurement_sigma: float = param(
-        0.3, 'sigma of the Gaussian measurement model on (1 - cosine similarity)', (1e-6, 10.0))
+    measurement_sigma: float | None = param(
+        None, 'sigma of the Gaussian measurement model on (1 - cosine similarity), per update; '
+        "unset: the weights' calibration (`rewag calibrate`), else 0.3", (1e-6, 10.0))
     measurement_outlier: float = param(
         0.0, 'outlier mixture weight z: p = (1 - z) N(1 - s; sigma) + z bounds what one bad '
         'frame costs (0: off)', (0.0, 0.999))
@@ -99,6 +103,12 @@ class LocalizerConfig:
         "'sobol' (scrambled Sobol, quasi-random: even coverage, same distribution)")
     converged_spread_m: float | None = param(
         None, 'converged when the RMS spread is below this (m); unset: the tile size')
+    lock_alarm_nats: float = param(
+        6.0, 'evidence against a lock (calibrated nats, CUSUM) at which it is declared lost and '
+        'the particles are re-spread (0: no lock monitoring)', (0.0, 1000.0))
+    lock_respread_fraction: float = param(
+        0.9, 'fraction of the particles re-spread over the map when a lock is lost',
+        (0.01, 1.0))
     seed: int = param(0, 'random seed of the filter (same seed -> same particles)',
                       (0, 2**31 - 1))
     variant: Literal['auto', 'rewag', 'heading_only', 'wag'] = param(
@@ -122,7 +132,7 @@ class LocalizerConfig:
 class Localizer:
     """Global localization from camera frames + odometry + compass (see module docstring)."""
 
-    def __init__(self, cfg: LocalizerConfig, model, db):
+    def __init__(self, cfg: LocalizerConfig, model, db, calibration: Calibration | None = None):
         self.cfg = cfg
         self.model = model
         self.db = db
@@ -142,8 +152,9 @@ class Localizer:
             raise ConfigError(f'init_heading_tolerance_deg needs road directions in '
                               f'{db.path}/drivable.npz (an older file); rebuild it with '
                               f'`rewag db drivable (--osm FILE.osm.pbf | --world WORLD) --db DB`')
-        self.measurement = GaussianMeasurementModel(cfg.measurement_sigma,
-                                                    cfg.measurement_outlier)
+        self.calibration = calibration
+        self.sigma, self.sigma_source = resolve_sigma(cfg.measurement_sigma, calibration)
+        self.measurement = GaussianMeasurementModel(self.sigma, cfg.measurement_outlier)
         self.motion = OdometryAccumulator()   # before the filter: its first draw needs it
         self.filter = ParticleFilter(
             db.bounds, cfg.particles,
@@ -153,6 +164,9 @@ class Localizer:
             converged_spread_m=cfg.converged_spread_m or db.tile_size_m,
             init_sampler=cfg.init_sampler,
             support=self.start_support if cfg.init_on_drivable else None, seed=cfg.seed)
+        self.lock = LockMonitor(
+            LockConfig(cfg.lock_alarm_nats if calibration else 0.0, cfg.lock_respread_fraction),
+            self.filter.converged_spread_m)
         self._half = db.tile_size_m / 2.0
         self.n_updates = 0
         self.last_update_t: float | None = None
@@ -171,7 +185,7 @@ class Localizer:
         elif c.init_mode == 'gaussian':
             self.initialize_gaussian(c.init_mean, np.eye(2) * c.init_std_m ** 2)
         else:
-            self.filter.initialize_pose(np.asarray(c.init_mean, float), self._yaw0(), 0.0)
+            self.initialize_pose(c.init_mean)
 
     def start_support(self, xy: np.ndarray) -> np.ndarray:
         """Where particles may start: ``(K, 2)`` -> bool ``(K,)`` on the DB's drivable map."""
@@ -186,15 +200,18 @@ class Localizer:
     def initialize_gaussian(self, mean_xy, cov) -> None:
         """Particles from ``N(mean_xy (2,), cov (2, 2))`` in the map frame."""
         self.filter.initialize_gaussian(mean_xy, cov, self._yaw0())
+        self.lock.reset()
 
     def initialize_pose(self, xy, yaw: float | None = None, std_m: float = 0.0) -> None:
         """All particles at ``xy (2,)`` (isotropic ``std_m`` scatter); heading default compass."""
         self.filter.initialize_pose(np.asarray(xy, float), self._yaw0() if yaw is None else yaw,
                                     std_m)
+        self.lock.reset()
 
     def initialize_uniform(self) -> None:
         """Particles uniformly over the tile database bounds."""
         self.filter.initialize_uniform(self._yaw0())
+        self.lock.reset()
 
     def reinitialize_global(self) -> None:
         """Global re-localisation: uniform over the database (AMCL's global localization)."""
@@ -373,7 +390,11 @@ class Localizer:
         t1 = time.perf_counter()
         ll = self.log_likelihood(base)
         t2 = time.perf_counter()
-        resampled = self.filter.update(ll)
+        cal = self.calibration
+        ratio = None if cal is None else cal.log_ratio(self.last_similarity)
+        resampled = monitored_update(self.filter, self.lock, ll, ratio,
+                                     1.0 if cal is None else cal.looks_per_update,
+                                     self.cfg.lock_respread_fraction)
         t3 = time.perf_counter()
         self.n_updates += 1
         self.last_update_t = t
@@ -396,13 +417,11 @@ class Localizer:
     # ---- outputs ----------------------------------------------------------------------------
     def estimate(self) -> Estimate:
         """Return the filter estimate moved by the odometry not yet applied to the particles."""
-        est = self.filter.estimate()
+        est = self.lock.apply(self.filter.estimate())
         d = self.motion.d_map
         if np.any(d):
             h = self.motion.heading()
-            est = Estimate(mean=est.mean + d, cov=est.cov, yaw=est.yaw if h is None else h,
-                           spread_m=est.spread_m, converged=est.converged, ess=est.ess,
-                           n_particles=est.n_particles)
+            est = dataclasses.replace(est, mean=est.mean + d, yaw=est.yaw if h is None else h)
         return est
 
     @property

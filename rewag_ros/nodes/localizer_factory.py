@@ -31,6 +31,7 @@ def build_localizer(node_cfg, loc_cfg):
     """(GeolocalizerConfig, LocalizerConfig) -> (Localizer, LocalTangentPlane | None)."""
     import torch
 
+    from rewag_ros.localization.calibration import find_calibration
     from rewag_ros.localization.localizer import Localizer
     from rewag_ros.maps.tile_db import TileDatabase
     from rewag_ros.model import load_model
@@ -46,7 +47,8 @@ def build_localizer(node_cfg, loc_cfg):
     db = TileDatabase.open(db_dir, model=model)
     if db is None:  # pragma: no cover - defensive
         raise DatabaseError(f'cannot open {db_dir}')
-    localizer = Localizer(loc_cfg, model, db)
+    # The weights' measurement calibration (`rewag calibrate`), when stored next to them.
+    localizer = Localizer(loc_cfg, model, db, find_calibration(weights, model.identity))
     origin = db.geo_origin
     geo = LocalTangentPlane(*origin) if origin is not None else None
     return localizer, geo

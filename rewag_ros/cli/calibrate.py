@@ -1,0 +1,94 @@
+"""``rewag calibrate``: fit the measurement model of a set of weights on held-out data."""
+
+from __future__ import annotations
+
+import argparse
+import shlex
+from pathlib import Path
+
+HELP = ('fit the similarity likelihood (sigma, consecutive-frame tempering, lock-monitor '
+        'statistics) of weights on held-out pairs and drives -> <weights stem>.calib.yaml')
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Register the calibration options."""
+    parser.add_argument('--weights', required=True, type=Path, help='weights (.safetensors)')
+    parser.add_argument('--data', nargs='+', required=True, type=Path, metavar='PAIRS',
+                        help='VIGOR-layout pairs (`rewag sim pairs`) of worlds NOT used for '
+                             'training; every pair of each city is used')
+    parser.add_argument('--bag', nargs='*', default=[], type=Path,
+                        help='drive bag(s) of a held-out world for the consecutive-frame '
+                             'correlation (none: each update counts as one independent look)')
+    parser.add_argument('--db', type=Path, default=None,
+                        help='tile DB of the --bag world built with these weights')
+    parser.add_argument('--hypotheses', type=int, default=16,
+                        help='wrong hypotheses per drive (fixed offsets from the truth)')
+    parser.add_argument('--offset-m', type=float, nargs=2, default=[150.0, 900.0],
+                        metavar=('MIN', 'MAX'), help='range of their distance from the truth')
+    parser.add_argument('--max-queries', type=int, default=0, help='pairs used (0: all)')
+    parser.add_argument('--seed', type=int, default=0)
+    parser.add_argument('--threads', type=int, default=1, help='torch threads (0: default)')
+    parser.add_argument('--out', type=Path, default=None,
+                        help='calibration YAML (default: <weights stem>.calib.yaml next to '
+                             'the weights, where the node and rewag eval look for it)')
+
+
+def run(ns: argparse.Namespace) -> int:
+    """Collect the samples, fit, write the YAML and a plot beside it."""
+    import numpy as np
+
+    from rewag_ros.base.errors import ConfigError
+    from rewag_ros.localization import calibration as C
+    from rewag_ros.localization import calibration_samples as S
+    from rewag_ros.model import load_model
+    if ns.threads:
+        import torch
+        torch.set_num_threads(ns.threads)
+    if ns.bag and ns.db is None:
+        raise ConfigError('--bag needs --db: the tile DB of that world built with --weights '
+                          '(`rewag db build --world WORLD --weights W --out DB`)')
+    model = load_model(ns.weights)
+    pairs = [S.pair_samples(model, root, seed=ns.seed, max_queries=ns.max_queries)
+             for root in ns.data]
+    sims = {k: np.concatenate([p[k] for p in pairs]) for k in ('true', 'near', 'far')}
+    sigma = C.fit_sigma(sims['true'])
+    sequences, drive_true, drive_far = [], [], []
+    if ns.bag:
+        from rewag_ros.localization.localizer import Localizer, LocalizerConfig
+        from rewag_ros.maps.tile_db import TileDatabase
+        db = TileDatabase.open(ns.db, model=model)
+        loc = Localizer(LocalizerConfig(particles=1, measurement_sigma=sigma), model, db)
+        offsets = S.wrong_offsets(ns.hypotheses, *ns.offset_m, seed=ns.seed)
+        for bag in ns.bag:
+            s_true, s_wrong = S.drive_samples(loc, bag, offsets, loc.cfg.update_min_d)
+            ll = -np.square(1.0 - np.column_stack([s_true, s_wrong])) / (2 * sigma ** 2)
+            d = ll[:, :1] - ll[:, 1:]                         # (K, J) truth minus hypothesis
+            sequences += [d[np.isfinite(d[:, j]), j] for j in range(d.shape[1])]
+            drive_true.append(s_true)
+            drive_far.append(s_wrong.ravel())
+    command = 'rewag calibrate ' + shlex.join(_argv(ns))
+    cal = C.fit(sims['true'], sims['near'], sims['far'], sequences,
+                model_identity=model.identity, command=command)
+    if drive_true:
+        dt, df = np.concatenate(drive_true), np.concatenate(drive_far)
+        cal.samples.update({'drive_true_mean': float(np.nanmean(dt)),
+                            'drive_far_mean': float(np.nanmean(df)),
+                            'drive_sigma': C.fit_sigma(dt)})
+    out = ns.out or C.calibration_path(ns.weights)
+    cal.save(out)
+    from rewag_ros.evaluation.plots import plot_calibration
+    png = plot_calibration(cal, sims, sequences, Path(out).with_suffix('.png'))
+    print(f'sigma {cal.sigma:.3f}, looks per update {cal.looks_per_update:.3f} '
+          f'(tau {cal.samples["autocorrelation_time_updates"]:.2f}), effective sigma '
+          f'{cal.effective_sigma:.3f}; true {cal.true_mean:.3f}+-{cal.true_std:.3f}, near '
+          f'{cal.near_mean:.3f}+-{cal.near_std:.3f}, far {cal.far_mean:.3f}+-{cal.far_std:.3f}')
+    print(f'wrote {out} and {png}')
+    return 0
+
+
+def _argv(ns: argparse.Namespace) -> list[str]:
+    args = ['--weights', str(ns.weights), '--data', *map(str, ns.data)]
+    if ns.bag:
+        args += ['--bag', *map(str, ns.bag), '--db', str(ns.db)]
+    return args + ['--hypotheses', str(ns.hypotheses), '--offset-m', *map(str, ns.offset_m),
+                   '--max-queries', str(ns.max_queries), '--seed', str(ns.seed)]
