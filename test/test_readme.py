@@ -200,9 +200,10 @@ def test_node_parameters_named_exist(path):
                         full = part if part in names else f'localizer.{part}'
                         if full not in names:
                             bad.append(name)
-    for name in re.findall(r'`(localizer\.[a-z_]+)', text):
-        if name not in names:
-            bad.append(name)
+    for span in re.findall(r'`([^`]+)`', text):
+        for name in re.findall(r'(?<![\w./])(localizer\.(?!py\b)[a-z_]+)', span):
+            if name not in names:
+                bad.append(name)
     for toks in _commands(text):
         for args in _after(toks, 'geolocalizer'):
             for a, b in itertools.pairwise(args):
