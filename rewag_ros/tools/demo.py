@@ -268,9 +268,9 @@ def plot(rec: dict, db_dir: Path, metrics, png: Path) -> Path:
     bx.semilogy(steps, np.maximum(metrics.std_m, 0.1), '--', color='gray',
                 label='RMS spread (m)')
     bx.axhline(db.tile_size_m, color='k', lw=0.8, ls=':', label='one tile')
-    if metrics.convergence_step:
-        bx.axvline(metrics.convergence_step, color='green', lw=1,
-                   label=f'converged (update {metrics.convergence_step})')
+    if metrics.converged_step:
+        bx.axvline(metrics.converged_step, color='green', lw=1,
+                   label=f'converged (update {metrics.converged_step})')
     bx.set_xlabel('filter update')
     bx.set_ylabel('metres')
     bx.grid(True, which='both', alpha=0.3)
@@ -306,7 +306,7 @@ def main(cfg: DemoConfig, out: Path) -> Path:
               'diagnostics': d, 'weights': str(weights), 'db': str(db_dir),
               'drive': str(drive), 'prepare_s': t1 - t0, 'live_s': time.monotonic() - t1}
     (out / 'metrics.json').write_text(json.dumps(result, indent=1))
-    conv = (f'update {m.convergence_step}' if m.convergence_step else 'never (spread stayed '
+    conv = (f'update {m.converged_step}' if m.converged_step else 'never (spread stayed '
             f'above {tile:.0f} m)')
     after = m.mean_error_after_convergence_m
     after = '' if after is None else f'; mean error after convergence {after:.1f} m'
