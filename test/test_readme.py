@@ -15,6 +15,7 @@ README.md and the reference pages stay in sync with the code they describe.
 from __future__ import annotations
 
 import argparse
+import functools
 import itertools
 import re
 import shlex
@@ -95,6 +96,7 @@ def _after(toks: list[str], prog: str) -> list[list[str]]:
     return []
 
 
+@functools.cache
 def _rewag_parser() -> argparse.ArgumentParser:
     from rewag_ros.cli.main import build_parser
     return build_parser()
@@ -159,11 +161,13 @@ def test_bag_player_flags_exist(path):
     assert not bad, f'{path.name}: ' + '; '.join(sorted(set(bad)))
 
 
+@functools.cache
 def _param_names() -> set[str]:
     from rewag_ros.nodes.parameters import geolocalizer_specs, localizer_config_class
     return {s.name for s in geolocalizer_specs(localizer_config_class())}
 
 
+@functools.cache
 def _param_defaults() -> dict:
     from rewag_ros.nodes.parameters import geolocalizer_specs, localizer_config_class
     return {s.name: s.default for s in geolocalizer_specs(localizer_config_class())}
