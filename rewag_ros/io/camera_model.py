@@ -52,7 +52,15 @@ class ImageDecodeError(RewagError, ValueError):
 
 
 class CameraModelError(RewagError, ValueError):
-    """Camera intrinsics or distortion coefficients are unusable (NaN, wrong count, absurd)."""
+    """
+    Camera intrinsics or distortion coefficients are unusable (NaN, wrong count, absurd).
+
+    ``what`` says which part: ``'camera_info'`` (K or size) or ``'distortion'`` (D, model).
+    """
+
+    def __init__(self, message: str, what: str = 'camera_info'):
+        super().__init__(message)
+        self.what = what
 
 
 # --------------------------------------------------------------------------- decoding
@@ -151,18 +159,19 @@ def _check_D(D, model: str) -> tuple[np.ndarray, str]:
         model = 'plumb_bob' if D.size else 'none'
     if model not in DISTORTION_COEFFS:
         raise CameraModelError(f'distortion model {model!r} unknown; supported: '
-                               f'{sorted(DISTORTION_COEFFS)}')
+                               f'{sorted(DISTORTION_COEFFS)}', 'distortion')
     if not np.all(np.isfinite(D)):
-        raise CameraModelError(f'distortion coefficients contain NaN/inf: {D.tolist()}')
+        raise CameraModelError(f'distortion coefficients contain NaN/inf: {D.tolist()}',
+                               'distortion')
     if D.size and np.abs(D).max() > MAX_COEFF:
         raise CameraModelError(f'distortion coefficient of magnitude {np.abs(D).max():.3g} is '
-                               f'absurd (> {MAX_COEFF:g})')
+                               f'absurd (> {MAX_COEFF:g})', 'distortion')
     if not np.any(D):
         return np.zeros(0), 'none'
     counts = DISTORTION_COEFFS[model]
     if D.size not in counts:
         raise CameraModelError(f'{model} needs {" or ".join(map(str, counts))} coefficients, '
-                               f'got {D.size}')
+                               f'got {D.size}', 'distortion')
     return D, model
 
 
@@ -233,7 +242,7 @@ class CameraModel:
         if not err < 0.5 or not xn[1, 0] > xn[0, 0]:
             raise CameraModelError('the distortion coefficients do not invert over the image '
                                    f'(round trip error {err:.3g} px at its edges): not a real '
-                                   'lens, or a calibration for another image size')
+                                   'lens, or a calibration for another image size', 'distortion')
         return math.degrees(math.atan(xn[1, 0]) - math.atan(xn[0, 0]))
 
     def maps(self, K_out: np.ndarray, size_out: tuple[int, int]

@@ -77,6 +77,7 @@ class Estimate:
     ess: float
     n_particles: int
     state: str = 'global_search'   # global_search | tracking | lost (localization.lock)
+    yaw_var: float = 0.0           # weighted variance of the headings around ``yaw`` (rad^2)
 
     def to_dict(self) -> dict:
         """JSON-safe dict."""
@@ -84,7 +85,8 @@ class Estimate:
                 'cov': [[float(v) for v in row] for row in self.cov],
                 'yaw': float(self.yaw), 'spread_m': float(self.spread_m),
                 'converged': bool(self.converged), 'ess': float(self.ess),
-                'n_particles': int(self.n_particles), 'state': self.state}
+                'n_particles': int(self.n_particles), 'state': self.state,
+                'yaw_var': float(self.yaw_var)}
 
 
 def _check_bounds(bounds) -> tuple[float, float, float, float]:
@@ -333,6 +335,9 @@ class ParticleFilter:
         # float32 trig is SIMD-vectorised (~100x faster than numpy's float64 sin/cos here).
         y32, w32 = self.yaw.astype(np.float32), w.astype(np.float32)
         yaw = float(wrap_angle(np.arctan2(np.dot(w32, np.sin(y32)), np.dot(w32, np.cos(y32)))))
+        pi32 = np.float32(np.pi)
+        dev = (y32 - np.float32(yaw) + pi32) % np.float32(2.0 * np.pi) - pi32
         return Estimate(mean=mean, cov=cov, yaw=yaw, spread_m=spread,
                         converged=bool(spread < self.converged_spread_m),
-                        ess=self.ess(), n_particles=self.n)
+                        ess=self.ess(), n_particles=self.n,
+                        yaw_var=float(np.dot(w32, dev * dev)))
