@@ -46,7 +46,7 @@ def test_read_error_mid_build_leaves_nothing(tmp_path, model, workers):
     assert not (tmp_path / 'db').exists() and _leftovers(tmp_path) == []
 
 
-def test_failed_rebuild_keeps_the_good_database(tmp_path, model):
+def test_failed_rebuild_keeps_the_good_database(tmp_path, model, monkeypatch):
     out = tmp_path / 'db'
     with open_imagery([SPACENET], QUIET) as src:
         good = build(src, model, out, QUIET)
@@ -67,6 +67,10 @@ def test_failed_rebuild_keeps_the_good_database(tmp_path, model):
     with open_imagery([SPACENET], QUIET) as src, pytest.raises(DatabaseError, match='todo.txt'):
         build(src, model, tmp_path / 'notes', QUIET)
     assert (tmp_path / 'notes' / 'todo.txt').read_text() == 'mine'
+    monkeypatch.chdir(out)                 # nor the folder the process runs in
+    with open_imagery([SPACENET], QUIET) as src, pytest.raises(DatabaseError, match='current'):
+        build(src, model, Path('.'), QUIET)
+    TileDatabase.open(out, model=model)
 
 
 def test_cli_truncated_geotiff_is_one_line(tmp_path, weights, capsys):

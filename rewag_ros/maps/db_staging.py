@@ -35,6 +35,9 @@ def check_target(out: Path) -> None:
         return
     if not out.is_dir():
         raise DatabaseError(f'{out} exists and is not a folder; choose another output folder')
+    if Path.cwd().resolve().is_relative_to(out.resolve()):
+        raise DatabaseError(f'{out} is (or holds) the current directory, which a build cannot '
+                            'replace; run from elsewhere or choose another output folder')
     other = sorted(p.name for p in out.iterdir() if p.name not in DB_FILES)
     if other:
         raise DatabaseError(f'{out} holds files that are not part of a tile database '
@@ -44,23 +47,33 @@ def check_target(out: Path) -> None:
 
 def staging(out: Path) -> Path:
     """Create the hidden sibling folder that the build of ``out`` is written into."""
-    out.parent.mkdir(parents=True, exist_ok=True)
-    return Path(tempfile.mkdtemp(prefix=f'.{out.name}.building-', dir=out.parent))
+    out = Path(os.path.abspath(out))
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        return Path(tempfile.mkdtemp(prefix=f'.{out.name}.building-', dir=out.parent))
+    except OSError as exc:
+        raise DatabaseError(f'cannot create a build folder next to {out}: {exc.strerror or exc}'
+                            ) from exc
 
 
 def commit(tmp: Path, out: Path, grid: TileGrid, geo_origin: list) -> None:
     """Rename the finished build ``tmp`` to ``out``; a database already there goes last."""
-    if not out.exists():
-        os.rename(tmp, out)
-        return
-    keep_drivable(out, tmp, grid, geo_origin)
-    old = tmp.with_name(tmp.name.replace('.building-', '.old-', 1))
-    os.rename(out, old)
+    out = Path(os.path.abspath(out))
     try:
-        os.rename(tmp, out)
-    except BaseException:
-        os.rename(old, out)
-        raise
+        if not out.exists():
+            os.rename(tmp, out)
+            return
+        keep_drivable(out, tmp, grid, geo_origin)
+        old = tmp.with_name(tmp.name.replace('.building-', '.old-', 1))
+        os.rename(out, old)
+        try:
+            os.rename(tmp, out)
+        except BaseException:
+            os.rename(old, out)
+            raise
+    except OSError as exc:
+        raise DatabaseError(f'cannot move the finished build {tmp} to {out}: '
+                            f'{exc.strerror or exc}') from exc
     shutil.rmtree(old, ignore_errors=True)
 
 

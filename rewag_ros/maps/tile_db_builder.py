@@ -144,7 +144,10 @@ def build_many(source: Any, targets: list[tuple[Any, str | Path, str | Path | No
     try:
         for out in finals:
             outs.append(staging(out))
-        _write(source, targets, geoms, identities, grid, outs, cfg)
+        try:
+            _write(source, targets, geoms, identities, grid, outs, cfg)
+        except OSError as exc:          # disk full, permissions: nothing is kept
+            raise DatabaseError(f'writing the database {finals[0]} failed: {exc}') from exc
         for tmp, out in zip(outs, finals):
             commit(tmp, out, grid, frame_description(source)['geo_origin'])
     except BaseException:
