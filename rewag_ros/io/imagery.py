@@ -100,7 +100,8 @@ class GeoRaster:
         except rasterio.errors.RasterioIOError as exc:
             raise ImageryError(f'cannot read {self.label} as a raster: {exc}') from exc
         try:
-            self._set_up(origin, bands, max_distortion)
+            with self._read_errors('its metadata'):
+                self._set_up(origin, bands, max_distortion)
         except BaseException:
             self.close()
             raise
