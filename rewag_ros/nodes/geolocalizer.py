@@ -7,16 +7,21 @@ them to one worker thread (`scheduler.Mailbox`), which applies odometry/heading,
 update on the NEWEST frame once the robot moved ``localizer.update_min_d`` / turned
 ``localizer.update_min_a`` (or on ``~/request_nomotion_update``) and publishes ``~/pose``,
 ``~/particles`` and ``~/fix``. Callbacks never wait for an update. ``/diagnostics`` reports rates,
-latency, ESS, spread and every rejected input by kind and reason. Topics, parameters and services
-are documented in ``doc/node.md``.
+latency, ESS, spread and what became of every received message, per input kind: used,
+superseded, rejected (with the reason) or skipped (with the reason: ``no_heading``,
+``too_little_motion``, ``inactive``). Topics, parameters and services are documented in
+``doc/node.md``; the input side is `rewag_ros.nodes.inputs`.
 
 Lifecycle: *configure* reads and validates the parameters, loads the weights and the tile DB
 and creates the ROS interfaces; *activate* starts processing. ``autostart`` (default true) walks
-the node to *active* by itself.
+the node to *active* by itself; then a configure failure logs one error line and the process
+exits with status 1 (``exit_on_configure_failure``, default true) so a supervisor sees it.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import sys
 import threading
 import time
 
@@ -24,7 +29,6 @@ import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseArray, PoseWithCovarianceStamped
-from nav_msgs.msg import Odometry
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
@@ -34,14 +38,15 @@ from rclpy.qos import (
     ReliabilityPolicy,
     qos_profile_sensor_data,
 )
-from sensor_msgs.msg import CameraInfo, Image, Imu, NavSatFix
-from std_msgs.msg import Float64
+from sensor_msgs.msg import NavSatFix
 from std_srvs.srv import Empty
 
 from rewag_ros.base.errors import ConfigError, RewagError
+from rewag_ros.base.frames import wrap_angle
 from rewag_ros.nodes import conversions as cv
 from rewag_ros.nodes.diagnostics import Health, Throttle
-from rewag_ros.nodes.localizer_factory import build_localizer
+from rewag_ros.nodes.inputs import InputSubscriptions
+from rewag_ros.nodes.localizer_factory import build_localizer, resolve_paths
 from rewag_ros.nodes.parameters import (
     LOCALIZER_PREFIX,
     GeolocalizerConfig,
@@ -49,7 +54,17 @@ from rewag_ros.nodes.parameters import (
     geolocalizer_specs,
     localizer_config_class,
 )
-from rewag_ros.nodes.scheduler import Frame, Mailbox
+from rewag_ros.nodes.scheduler import (
+    CameraYaw,
+    Frame,
+    Heading,
+    InitialPose,
+    Mailbox,
+    Odom,
+    Reinitialize,
+    ResetBaseline,
+    Work,
+)
 
 try:  # map -> odom is only broadcast where tf2_ros exists (not on the PyPI-only install)
     from tf2_ros import TransformBroadcaster
@@ -58,10 +73,13 @@ except ImportError:  # pragma: no cover - depends on the installation
 
 POSE_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.TRANSIENT_LOCAL)
-INPUT_QOS = QoSProfile(depth=100)
 
 
-class Geolocalizer(LifecycleNode):
+class ConfigureFailed(RewagError):
+    """Autostart could not configure the node and ``exit_on_configure_failure`` is set."""
+
+
+class Geolocalizer(InputSubscriptions, LifecycleNode):
     """The geolocalizer lifecycle node (see the module docstring)."""
 
     def __init__(self, node_name: str = 'geolocalizer', **kwargs):
@@ -77,11 +95,10 @@ class Geolocalizer(LifecycleNode):
         self.localizer = None
         self.geo = None                 # LocalTangentPlane of a georeferenced DB
         self._active = False
-        self._have_heading = False
         self._last_odom_t: float | None = None
         self._last_image_t: float | None = None
-        self._K: np.ndarray | None = None
-        self._K_size: tuple[int, int] | None = None
+        self._cam_yaw = 0.0             # camera mounting yaw on base_link (rad), worker-side
+        self._held: tuple[Frame, str] | None = None   # last frame taken: (frame, its outcome)
         self._entities: list = []
         self._odom_pose: tuple[float, float, float] | None = None   # newest applied (x, y, yaw)
         self._tf = None
@@ -98,6 +115,8 @@ class Geolocalizer(LifecycleNode):
             self.trigger_configure()
             if self.health.state == 'inactive':
                 self.trigger_activate()
+            elif self.get_parameter('exit_on_configure_failure').value:
+                raise ConfigureFailed(self.health.message)
 
     # ------------------------------------------------------------------ lifecycle
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
@@ -118,6 +137,7 @@ class Geolocalizer(LifecycleNode):
             if errors:
                 raise ConfigError(' | '.join(errors))
             t0 = time.monotonic()
+            resolve_paths(cfg.weights_path, cfg.db_path)   # fail fast, before torch loads
             self.localizer, self.geo = build_localizer(cfg, loc_cfg)
             self.get_logger().info(f'loaded model + tile DB in {time.monotonic() - t0:.1f} s; '
                                    f'{self.localizer.estimate().n_particles} particles')
@@ -173,20 +193,10 @@ class Geolocalizer(LifecycleNode):
         self._entities, self._worker, self._mail, self.localizer = [], None, None, None
 
     def _make_interfaces(self, cfg: GeolocalizerConfig) -> None:
-        def sub(msg_type, topic, cb, qos=INPUT_QOS):
-            s = self.create_subscription(msg_type, topic, cb, qos,
-                                         callback_group=self._cb_inputs)
-            self._entities.append(('subscription', s))
-
-        sub(Image, cfg.image_topic, self._on_image, qos_profile_sensor_data)
-        if cfg.use_camera_info:
-            sub(CameraInfo, cfg.camera_info_topic, self._on_camera_info, qos_profile_sensor_data)
-        sub(Odometry, cfg.odom_topic, self._on_odom)
-        if cfg.heading_source == 'imu':
-            sub(Imu, cfg.imu_topic, self._on_imu)
-        else:
-            sub(Float64, cfg.compass_topic, self._on_compass)
-        sub(PoseWithCovarianceStamped, cfg.initialpose_topic, self._on_initialpose)
+        from rewag_ros.model.preprocess import canonical_intrinsics
+        mc = self.localizer.model.cfg
+        self._crop = (canonical_intrinsics(mc), (mc.ground_w, mc.ground_h))
+        self._subscribe_inputs(cfg)
         self._pose_pub = self.create_lifecycle_publisher(PoseWithCovarianceStamped, '~/pose',
                                                          POSE_QOS)
         self._cloud_pub = self.create_lifecycle_publisher(PoseArray, '~/particles',
@@ -205,114 +215,9 @@ class Geolocalizer(LifecycleNode):
             self.get_logger().info('tf2_ros is not installed: map -> odom is not broadcast '
                                    '(use ~/pose)')
 
-    # ------------------------------------------------------------------ input callbacks
-    def _reject(self, kind: str, reason: str, detail: str = '') -> None:
-        n = self.health.reject(kind, reason)
-        if self._throttle.ready(f'{kind}.{reason}'):
-            self.get_logger().warning(f'rejected {kind} ({reason}, {n} so far): {detail}')
-
-    def _accept(self, kind: str) -> bool:
-        self.health.receive(kind)
-        if not self._active:
-            self._reject(kind, 'inactive', 'node is not active')
-            return False
-        return True
-
-    def _on_image(self, msg: Image) -> None:
-        received = time.monotonic()
-        if not self._accept('image'):
-            return
-        try:
-            rgb = cv.image_from_msg(msg)
-            t = cv.stamp_to_sec(msg.header.stamp)
-        except cv.InputError as exc:
-            return self._reject('image', exc.reason, str(exc))
-        if not self._have_heading:
-            return self._reject('image', 'no_heading', 'no heading received yet')
-        K = None
-        if self._K is not None:
-            if self._K_size == (rgb.shape[1], rgb.shape[0]):
-                K = self._K
-            else:
-                self._reject('camera_info', 'size_mismatch',
-                             f'camera_info is {self._K_size}, image {rgb.shape[1::-1]}')
-        self._last_image_t = t
-        if self._mail.put_frame(Frame(rgb, K, t, received)):
-            self.health.superseded()
-
-    def _on_camera_info(self, msg: CameraInfo) -> None:
-        if not self._accept('camera_info'):
-            return
-        try:
-            self._K, self._K_size = cv.intrinsics_from_msg(msg)
-        except cv.InputError as exc:
-            self._reject('camera_info', exc.reason, str(exc))
-
-    def _check_time(self, kind: str, t: float) -> bool:
-        """Detect time running backwards: a big jump resets the motion baseline."""
-        last = self._last_odom_t
-        if last is not None and t < last:
-            if last - t > self.cfg.time_jump_tolerance_s:
-                self.health.time_jumps += 1
-                self._mail.push('reset')
-                self._reject(kind, 'time_jump', f'stamp {t:.3f} s < previous {last:.3f} s: '
-                             'reset the motion baseline (bag looped?)')
-                self._last_odom_t = t
-            else:
-                self._reject(kind, 'out_of_order', f'stamp {t:.3f} s < previous {last:.3f} s')
-            return False
-        return True
-
-    def _on_odom(self, msg: Odometry) -> None:
-        if not self._accept('odom'):
-            return
-        try:
-            t, x, y, yaw = cv.odometry_from_msg(msg)
-        except cv.InputError as exc:
-            return self._reject('odom', exc.reason, str(exc))
-        if not self._check_time('odom', t):
-            return
-        self._last_odom_t = t
-        self._mail.push('odom', t, x, y, yaw)
-
-    def _on_imu(self, msg: Imu) -> None:
-        if not self._accept('imu'):
-            return
-        try:
-            t, yaw = cv.imu_yaw_from_msg(msg)
-        except cv.InputError as exc:
-            return self._reject('imu', exc.reason, str(exc))
-        self._heading(t, yaw)
-
-    def _on_compass(self, msg: Float64) -> None:
-        if not self._accept('compass'):
-            return
-        try:
-            yaw = cv.compass_yaw(msg.data, self.cfg.compass_units,
-                                 self.cfg.magnetic_declination_rad)
-        except cv.InputError as exc:
-            return self._reject('compass', exc.reason, str(exc))
-        # Float64 has no stamp: use the newest odometry (else image) stamp as its time.
-        t = self._last_odom_t if self._last_odom_t is not None else (self._last_image_t or 0.0)
-        self._heading(t, yaw)
-
-    def _heading(self, t: float, yaw: float) -> None:
-        self._have_heading = True
-        self._mail.push('heading', t, yaw)
-
-    def _on_initialpose(self, msg: PoseWithCovarianceStamped) -> None:
-        if not self._accept('initialpose'):
-            return
-        try:
-            mean, cov = cv.pose_covariance_from_msg(msg, self.cfg.global_frame_id)
-        except cv.InputError as exc:
-            return self._reject('initialpose', exc.reason, str(exc))
-        self.get_logger().info(f'initial pose ({mean[0]:.1f}, {mean[1]:.1f}) received')
-        self._mail.push('initialpose', mean, cov)
-
     def _srv_reinit(self, request, response):
         if self._active:
-            self._mail.push('reinit')
+            self._push(Reinitialize())
         return response
 
     def _srv_nomotion(self, request, response):
@@ -322,56 +227,83 @@ class Geolocalizer(LifecycleNode):
 
     # ------------------------------------------------------------------ worker
     def _work(self) -> None:
-        mail = self._mail
-        while True:
-            got = mail.wait(timeout=0.5)
-            if got is None:
-                return
-            events, frame, nomotion = got
-            try:
-                self._apply(events)
-                if (frame is not None and self._active
-                        and (nomotion or self.localizer.should_update())):
-                    self._update(frame, nomotion)
-            except Exception as exc:  # noqa: BLE001 - bad input must never kill the node
-                self._reject('update', type(exc).__name__, str(exc))
+        while (work := self._mail.wait(timeout=0.5)) is not None:
+            for ev in work.events:
+                try:
+                    self._apply(ev)
+                except Exception as exc:  # noqa: BLE001 - bad input must never kill the node
+                    if ev.kind is not None:
+                        self._reject(ev.kind, 'apply_error', f'{type(exc).__name__}: {exc}')
+                    continue
+                self.health.use(ev.kind)
+            if work.frame is not None or work.nomotion:
+                self._take(work)
 
-    def _apply(self, events: list) -> None:
+    def _apply(self, ev) -> None:
         loc = self.localizer
-        for ev in events:
-            kind = ev[0]
-            if kind == 'odom':
-                loc.add_odometry(*ev[1:])
-                self._odom_pose = ev[2:5]
-            elif kind == 'heading':
-                loc.set_heading(*ev[1:])
-            elif kind == 'reset':
-                loc.reset_motion_baseline()
-            elif kind == 'initialpose':
-                mean, cov = ev[1], ev[2]
-                cov_xy = cov[:2, :2]
-                if np.linalg.eigvalsh(cov_xy).min() <= 0:   # no usable covariance given
-                    cov_xy = np.eye(2) * loc.cfg.init_std_m ** 2
-                loc.initialize_gaussian(mean[:2], cov_xy)
-                self.health.reinitializations += 1
-                if loc.filter.init_shortfall:   # init_on_drivable found no road near the pose
-                    self.get_logger().warning(
-                        f'initial pose ({mean[0]:.1f}, {mean[1]:.1f}): '
-                        f'{loc.filter.init_shortfall} of {loc.filter.n} particles could not be '
-                        f'placed on the drivable map and were drawn from the pose as given')
-                self._publish_cloud(cv.sec_to_stamp(self._last_image_t or 0.0))
-            elif kind == 'reinit':
-                loc.reinitialize_global()
-                self.health.reinitializations += 1
-                self._publish_cloud(cv.sec_to_stamp(self._last_image_t or 0.0))
+        if isinstance(ev, Odom):   # the filter tracks the camera: yaws + its mounting yaw
+            loc.add_odometry(ev.t, ev.x, ev.y, ev.yaw + self._cam_yaw)
+            self._odom_pose = (ev.x, ev.y, ev.yaw)
+        elif isinstance(ev, Heading):
+            loc.set_heading(ev.t, ev.yaw + self._cam_yaw)
+        elif isinstance(ev, CameraYaw):
+            self._cam_yaw = ev.yaw
+        elif isinstance(ev, ResetBaseline):
+            loc.reset_motion_baseline()
+        elif isinstance(ev, InitialPose):
+            mean, cov_xy = ev.mean, ev.cov[:2, :2]
+            if np.linalg.eigvalsh(cov_xy).min() <= 0:   # no usable covariance given
+                cov_xy = np.eye(2) * loc.cfg.init_std_m ** 2
+            loc.initialize_gaussian(mean[:2], cov_xy)
+            self.health.reinitializations += 1
+            if loc.filter.init_shortfall:   # init_on_drivable found no road near the pose
+                self.get_logger().warning(
+                    f'initial pose ({mean[0]:.1f}, {mean[1]:.1f}): '
+                    f'{loc.filter.init_shortfall} of {loc.filter.n} particles could not be '
+                    f'placed on the drivable map and were drawn from the pose as given')
+            self._publish_cloud(cv.sec_to_stamp(self._last_image_t or 0.0))
+        elif isinstance(ev, Reinitialize):
+            loc.reinitialize_global()
+            self.health.reinitializations += 1
+            self._publish_cloud(cv.sec_to_stamp(self._last_image_t or 0.0))
+
+    def _take(self, work: Work) -> None:
+        """Update with the newest frame, or count it skipped (each frame ends counted once)."""
+        if work.frame is not None:
+            self._held = (work.frame, '')
+        if self._held is None:
+            return
+        frame, outcome = self._held
+        loc = self.localizer
+        reason = ('inactive' if not self._active else 'no_heading'
+                  if not loc.motion.has_heading else None
+                  if work.nomotion or loc.should_update() else 'too_little_motion')
+        if reason is not None:
+            if not outcome:
+                self.health.skip('image', reason)
+                self._held = (frame, reason)
+            return
+        try:
+            self._update(frame, work.nomotion)
+        except Exception as exc:  # noqa: BLE001 - bad input must never kill the node
+            if not outcome:
+                self._reject('image', 'update_error', f'{type(exc).__name__}: {exc}')
+                self._held = (frame, 'rejected')
+            return
+        if not outcome:
+            self.health.use('image')
+        elif outcome not in ('used', 'rejected'):   # skipped before, used on request now
+            self.health.unskip_and_use('image', outcome)
+        self._held = (frame, 'used')
 
     def _update(self, frame: Frame, nomotion: bool) -> None:
         t0 = time.monotonic()
-        est = self.localizer.update(frame.rgb, frame.K, frame.stamp_s)
+        rgb = frame.rgb if frame.camera is None else frame.camera.render(frame.rgb, *self._crop)
+        est = self.localizer.update(rgb, None, frame.stamp_s)
+        est = dataclasses.replace(est, yaw=float(wrap_angle(est.yaw - self._cam_yaw)))
         t1 = time.monotonic()
         stamp = cv.sec_to_stamp(frame.stamp_s)
-        var_yaw = self._yaw_variance(est.yaw)
-        self._pose_pub.publish(cv.pose_msg(est.mean, est.cov, est.yaw, var_yaw, stamp,
+        self._pose_pub.publish(cv.pose_msg(est.mean, est.cov, est.yaw, est.yaw_var, stamp,
                                            self.cfg.global_frame_id))
         self._publish_cloud(stamp, est)
         if self.geo is not None and self.cfg.publish_fix:
@@ -387,14 +319,6 @@ class Geolocalizer(LifecycleNode):
         self._tf.sendTransform(cv.map_to_odom_msg(est.mean, float(est.yaw), self._odom_pose,
                                                   stamp, self.cfg.global_frame_id,
                                                   self.cfg.odom_frame_id))
-
-    def _yaw_variance(self, yaw: float) -> float:
-        """Weighted variance of the particle headings around ``yaw`` (rad^2)."""
-        loc = self.localizer
-        lw = np.asarray(loc.log_weights, dtype=float)
-        w = np.exp(lw - lw.max())
-        dev = np.angle(np.exp(1j * (np.asarray(loc.headings, dtype=float) - yaw)))
-        return float(np.sum(w * dev * dev) / max(w.sum(), 1e-300))
 
     def _publish_cloud(self, stamp, est=None) -> None:
         if self.localizer is None or not self._active or self.cfg.max_published_particles <= 0:
@@ -413,12 +337,14 @@ class Geolocalizer(LifecycleNode):
 def main(args: list[str] | None = None) -> None:
     """Console entry point: ``geolocalizer [--ros-args --params-file FILE ...]``."""
     rclpy.init(args=args)
-    node = None
+    node, code = None, 0
     try:
         node = Geolocalizer()
         executor = MultiThreadedExecutor(num_threads=3)
         executor.add_node(node)
         executor.spin()
+    except ConfigureFailed:   # its one error line is logged already
+        code = 1
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
@@ -426,6 +352,8 @@ def main(args: list[str] | None = None) -> None:
             node._teardown()
             node.destroy_node()
         rclpy.try_shutdown()
+    if code:
+        sys.exit(code)
 
 
 if __name__ == '__main__':
