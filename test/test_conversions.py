@@ -8,9 +8,11 @@ import numpy as np
 import pytest
 from geometry_msgs.msg import PoseWithCovarianceStamped
 from rclpy.serialization import deserialize_message, serialize_message
-from sensor_msgs.msg import CameraInfo, Image
+from sensor_msgs.msg import CameraInfo, CompressedImage, Image, MagneticField
 
 from rewag_ros.base.frames import yaw_to_bearing_deg
+from rewag_ros.io.camera_model import encode_image
+from rewag_ros.io.magnetometer import field_in_body
 from rewag_ros.nodes import conversions as cv
 from rewag_ros.nodes.conversions import InputError
 
@@ -62,18 +64,55 @@ def test_malformed_images_rejected_with_reason(mutate, reason):
 
 
 def test_camera_info():
-    """K is read and normalised; non-positive focal lengths and NaN are rejected."""
-    msg = CameraInfo(width=640, height=480)
+    """A CameraInfo becomes a validated CameraModel; bad K and bad distortion are told apart."""
+    msg = CameraInfo(width=640, height=480, distortion_model='plumb_bob')
     msg.k = [500.0, 0.0, 320.0, 0.0, 500.0, 240.0, 0.0, 0.0, 1.0]
-    K, size = cv.intrinsics_from_msg(msg)
-    assert size == (640, 480) and K[0, 0] == 500.0 and K[1, 2] == 240.0
-    msg.k = [0.0] * 9
-    with pytest.raises(InputError, match='focal'):
-        cv.intrinsics_from_msg(msg)
-    msg.k = [math.nan] + [1.0] * 8
+    msg.d = [-0.1, 0.01, 0.0, 0.0, 0.0]
+    cam = cv.camera_model_from_msg(msg)
+    assert cam.size == (640, 480) and cam.K[0, 0] == 500.0 and cam.K[1, 2] == 240.0
+    assert cam.distortion_model == 'plumb_bob' and cam.D.shape == (5,)
+    cases = (([0.0] * 9, [], 'camera_info'), ([math.nan] + [1.0] * 8, [], 'camera_info'),
+             (msg.k, [0.1, math.nan, 0, 0, 0], 'distortion'), (msg.k, [0.1, 0.2], 'distortion'))
+    for k, d, reason in cases:
+        bad = CameraInfo(width=640, height=480, distortion_model='plumb_bob', k=k, d=d)
+        with pytest.raises(InputError) as exc:
+            cv.camera_model_from_msg(bad)
+        assert exc.value.reason == reason, (k, d)
+
+
+def test_compressed_images():
+    """JPEG/PNG payloads decode to RGB; corrupt payloads and other codecs are rejected."""
+    rgb = _rgb(40, 60)
+    png = CompressedImage(format='rgb8; png compressed rgb8', data=encode_image(rgb, 'png'))
+    np.testing.assert_array_equal(cv.compressed_image_from_msg(png), rgb)
+    jpg = CompressedImage(format='rgb8; jpeg compressed bgr8', data=encode_image(rgb, 'jpeg'))
+    assert cv.compressed_image_from_msg(jpg).shape == (40, 60, 3)
+    cases = (('jpeg', b'', 'decode'), ('jpeg', bytes(jpg.data)[:200], 'decode'),
+             ('', b'\x00' * 50, 'decode'), ('16UC1; compressedDepth', png.data, 'format'),
+             ('tiff', png.data, 'format'))
+    for fmt, data, reason in cases:
+        with pytest.raises(InputError) as exc:
+            cv.compressed_image_from_msg(CompressedImage(format=fmt, data=data))
+        assert exc.value.reason == reason, fmt
+
+
+def test_magnetic_field_and_imu_orientation():
+    """A MagneticField gives the true yaw (declination, tilt); bad fields are rejected."""
+    msg = MagneticField()
+    msg.header.stamp = cv.sec_to_stamp(3.5)
+    m = field_in_body(0.7, 0.1, roll=0.2, pitch=-0.1)
+    msg.magnetic_field.x, msg.magnetic_field.y, msg.magnetic_field.z = (float(v) for v in m)
+    imu = cv.imu_msg(3.5, 0.0)
+    cr, sr, cp, sp = math.cos(0.1), math.sin(0.1), math.cos(-0.05), math.sin(-0.05)
+    imu.orientation.x, imu.orientation.y = sr * cp, cr * sp
+    imu.orientation.z, imu.orientation.w = -sr * sp, cr * cp
+    _, q = cv.imu_orientation_from_msg(imu)
+    t, yaw = cv.magnetic_yaw_from_msg(msg, 0.1, q)
+    assert t == 3.5 and yaw == pytest.approx(0.7, abs=1e-9)
+    msg.magnetic_field.x = math.nan
     with pytest.raises(InputError) as exc:
-        cv.intrinsics_from_msg(msg)
-    assert exc.value.reason == 'non_finite'
+        cv.magnetic_yaw_from_msg(msg)
+    assert exc.value.reason == 'field'
 
 
 def test_odometry_imu_compass():

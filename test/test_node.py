@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray
@@ -125,7 +127,8 @@ def test_bad_parameters_fail_configure_clearly(tmp_path, request, assets):
     lis = Listener(domain)
     node = start_geolocalizer(domain, tmp_path, {
         'weights_path': str(weights), 'db_path': str(db), 'localizer.particles': 0,
-        'magnetic_declination_rad': 'east', 'diagnostics_period_s': 0.2})
+        'magnetic_declination_rad': 'east', 'diagnostics_period_s': 0.2,
+        'exit_on_configure_failure': False})
     try:
         lis.subscribe(DiagnosticArray, '/diagnostics')
         assert lis.spin_until(lambda: diag_values(lis).get('state') == 'error', 30), \
@@ -148,6 +151,23 @@ def test_bad_parameters_fail_configure_clearly(tmp_path, request, assets):
     finally:
         node.stop()
         lis.close()
+
+
+def test_autostart_configure_failure_exits_nonzero(tmp_path, assets):
+    """A missing weights file: one clear error line, then exit status 1 within 10 s."""
+    _, db = assets
+    t0 = time.monotonic()
+    node = start_geolocalizer(private_domain(), tmp_path, {
+        'weights_path': str(tmp_path / 'missing.safetensors'), 'db_path': str(db)})
+    try:
+        code = node.wait(timeout=10.0)
+    finally:
+        node.stop()
+    out = node.output()
+    assert code == 1 and time.monotonic() - t0 < 10.0, out
+    errors = [line for line in out.splitlines() if 'ERROR' in line]
+    assert len(errors) == 1 and 'configure failed' in errors[0], out
+    assert 'missing.safetensors' in errors[0] and 'Traceback' not in out, out
 
 
 def test_init_on_drivable_parameter_and_off_road_initialpose_warning(tmp_path, request, assets):

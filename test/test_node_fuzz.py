@@ -22,7 +22,8 @@ from std_msgs.msg import Float64
 
 from rewag_ros.nodes import conversions as cv
 from rewag_ros.nodes.geolocalizer import POSE_QOS
-from rewag_ros.tools.fuzz_benchmark import MALFORMATIONS, publish_fuzz
+from rewag_ros.tools.fuzz_benchmark import publish_fuzz
+from rewag_ros.tools.fuzz_messages import malformations
 
 N_FUZZ = 1100
 
@@ -43,7 +44,12 @@ def _change(lis, transition_id):
 # Multi-process DDS timing on a shared 2-core CPU: one rerun absorbs a scheduling hiccup.
 @pytest.mark.flaky(reruns=2)
 def test_fuzz_then_valid_drive(tmp_path, request, assets):
-    """Every malformation is rejected and counted by reason; afterwards the node still tracks."""
+    """
+    Every malformation is rejected and counted by reason; afterwards the node still tracks.
+
+    Over the whole run every received message is accounted for, per input kind: received =
+    used + superseded + rejected + skipped.
+    """
     weights, db = assets
     domain = private_domain()
     lis = Listener(domain)
@@ -116,6 +122,7 @@ def test_fuzz_then_valid_drive(tmp_path, request, assets):
                 break
             img.publish(frame)
         assert cv.stamp_to_sec(lis.got['/geolocalizer/pose'][-1][1].header.stamp) == 32.0
+        assert lis.spin_until(lambda: diag_values(lis).get('in_flight_total') == '0', 10)
         lis.spin_for(0.5)
         d = diag_values(lis)
     finally:
@@ -129,12 +136,14 @@ def test_fuzz_then_valid_drive(tmp_path, request, assets):
     assert np.hypot(mean[0] - 360.0, mean[1] - 300.0) < 10.0, (mean, d)
 
     rejected = {k: int(v) for k, v in d.items() if k.startswith('rejected.')}
-    for name, (kind, reason, _) in MALFORMATIONS.items():
-        keys = [k for k in rejected if k.startswith(f'rejected.{kind}.')
-                and (reason is None or k == f'rejected.{kind}.{reason}')]
+    for name, mal in malformations('raw').items():
+        keys = [k for k in rejected if k.startswith(f'rejected.{mal.kind}.')
+                and (mal.reason is None or k == f'rejected.{mal.kind}.{mal.reason}')]
         assert keys, (name, rejected)
-    for key in ('image.no_heading', 'odom.inactive', 'compass.inactive', 'odom.time_jump'):
+    for key in ('odom.inactive', 'compass.inactive', 'odom.time_jump'):
         assert rejected.get(f'rejected.{key}', 0) >= 1, (key, rejected)
+    assert int(d.get('skipped.image.no_heading', 0)) >= 1, d
+    _assert_accounted(d)
     # reliable inputs lose (almost) nothing; best-effort images may be dropped by DDS
     for kind in ('odom', 'compass', 'initialpose'):
         got = sum(v for k, v in rejected.items() if k.startswith(f'rejected.{kind}.')
@@ -144,3 +153,17 @@ def test_fuzz_then_valid_drive(tmp_path, request, assets):
     assert int(d['time_jumps']) >= 1
     assert 'rejected image (encoding' in out      # throttled warnings were logged
     assert out.count('rejected image (encoding') < 20
+
+
+def _assert_accounted(d: dict) -> None:
+    """received.<kind> == used + superseded + rejected.* + skipped.* for every kind, and totals."""
+    kinds = {k.split('.')[1] for k in d if k.startswith('received.')}
+    assert {'image', 'odom', 'compass', 'initialpose', 'camera_info'} <= kinds, d
+    for kind in kinds:
+        parts = [int(d.get(f'used.{kind}', 0)), int(d.get(f'superseded.{kind}', 0))]
+        parts += [int(v) for k, v in d.items()
+                  if k.startswith((f'rejected.{kind}.', f'skipped.{kind}.'))]
+        assert int(d[f'received.{kind}']) == sum(parts), (kind, d)
+    assert int(d['received_total']) == sum(int(d[f'{k}_total']) for k in (
+        'used', 'superseded', 'rejected', 'skipped')), d
+    assert int(d['used.image']) >= 2 and int(d['used.odom']) >= 60, d

@@ -18,10 +18,19 @@ import numpy as np
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import Pose, PoseArray, PoseWithCovarianceStamped
 from nav_msgs.msg import Odometry
-from sensor_msgs.msg import CameraInfo, Image, Imu, NavSatFix, NavSatStatus
+from sensor_msgs.msg import (
+    CameraInfo,
+    CompressedImage,
+    Image,
+    Imu,
+    MagneticField,
+    NavSatFix,
+    NavSatStatus,
+)
 
 from rewag_ros.base.errors import RewagError, ShapeError
 from rewag_ros.base.frames import bearing_deg_to_yaw, quaternion_to_yaw, wrap_angle
+from rewag_ros.io import camera_model, magnetometer
 
 # encoding -> number of channels
 ENCODINGS: dict[str, int] = {'rgb8': 3, 'bgr8': 3, 'rgba8': 4, 'bgra8': 4, 'mono8': 1}
@@ -121,20 +130,35 @@ def image_to_msg(rgb: np.ndarray, stamp: Time | None = None, frame_id: str = 'ca
     return msg
 
 
-def intrinsics_from_msg(msg: CameraInfo) -> tuple[np.ndarray, tuple[int, int]]:
-    """sensor_msgs/CameraInfo -> (K (3, 3) float64, (width, height)); needs fx, fy > 0."""
-    k = np.asarray(msg.k, dtype=float)
-    if k.shape != (9,):
-        raise InputError('camera_info', f'K has {k.size} entries, expected 9')
-    if not np.all(np.isfinite(k)):
-        raise InputError('non_finite', 'camera_info K contains NaN/inf')
-    K = k.reshape(3, 3)
-    if K[0, 0] <= 0 or K[1, 1] <= 0 or K[2, 2] == 0:
-        raise InputError('camera_info', f'K has non-positive focal lengths: {K.tolist()}')
-    w, h = int(msg.width), int(msg.height)
-    if w <= 0 or h <= 0 or w > MAX_SIDE_PX or h > MAX_SIDE_PX:
-        raise InputError('camera_info', f'camera_info size {w}x{h} is invalid')
-    return K / K[2, 2], (w, h)
+def compressed_image_from_msg(msg: CompressedImage) -> np.ndarray:
+    """
+    sensor_msgs/CompressedImage (JPEG/PNG, as image_transport writes) -> (H, W, 3) uint8 RGB.
+
+    ``format`` may be empty, ``'jpeg'``/``'png'`` or image_transport's ``'<encoding>; jpeg
+    compressed <encoding>'``; other codecs (``compressedDepth``, ...) are rejected ('format'), an
+    undecodable payload is rejected ('decode', `rewag_ros.io.camera_model.decode_image`).
+    """
+    fmt = str(msg.format).lower()
+    if 'depth' in fmt or (fmt and 'jpeg' not in fmt and 'jpg' not in fmt and 'png' not in fmt):
+        raise InputError('format', f'compressed format {msg.format!r} is not JPEG or PNG')
+    try:
+        return camera_model.decode_image(msg.data)
+    except camera_model.ImageDecodeError as exc:
+        raise InputError('decode', str(exc)) from None
+
+
+def camera_model_from_msg(msg: CameraInfo) -> camera_model.CameraModel:
+    """
+    sensor_msgs/CameraInfo -> `CameraModel` (K, D, distortion model, size), validated once.
+
+    Rejects ('camera_info') K with NaN/inf or non-positive focal lengths and an empty or absurd
+    size, and ('distortion') NaN/inf, too many/few or absurd coefficients for the model.
+    """
+    try:
+        return camera_model.CameraModel(msg.k, msg.d, msg.distortion_model,
+                                        (msg.width, msg.height))
+    except camera_model.CameraModelError as exc:
+        raise InputError(exc.what, str(exc)) from None
 
 
 # --------------------------------------------------------------------------- odometry / heading
@@ -162,9 +186,34 @@ def odometry_from_msg(msg: Odometry) -> tuple[float, float, float, float]:
 
 def imu_yaw_from_msg(msg: Imu) -> tuple[float, float]:
     """sensor_msgs/Imu orientation -> (t, ENU yaw rad); orientation_covariance[0] == -1 rejects."""
+    t, q = imu_orientation_from_msg(msg)
+    return t, float(quaternion_to_yaw(*q))
+
+
+def imu_orientation_from_msg(msg: Imu) -> tuple[float, tuple[float, float, float, float]]:
+    """sensor_msgs/Imu -> (t, unit quaternion (x, y, z, w)); rejects a missing orientation."""
     if msg.orientation_covariance[0] == -1.0:
         raise InputError('no_orientation', 'Imu orientation_covariance[0] == -1 (no orientation)')
-    return stamp_to_sec(msg.header.stamp), _yaw_of(msg.orientation, 'imu orientation')
+    q = msg.orientation
+    _yaw_of(q, 'imu orientation')
+    n = math.sqrt(q.x * q.x + q.y * q.y + q.z * q.z + q.w * q.w)
+    return stamp_to_sec(msg.header.stamp), (q.x / n, q.y / n, q.z / n, q.w / n)
+
+
+def magnetic_yaw_from_msg(msg: MagneticField, declination_rad: float = 0.0,
+                          orientation=None) -> tuple[float, float]:
+    """
+    sensor_msgs/MagneticField (T, base_link) -> (t, true ENU yaw rad).
+
+    ``orientation``: an Imu quaternion ``(x, y, z, w)`` whose roll/pitch tilt-compensate the
+    field (`rewag_ros.io.magnetometer`); rejects ('field') NaN, absurd or vertical fields.
+    """
+    t = stamp_to_sec(msg.header.stamp)
+    m = msg.magnetic_field
+    try:
+        return t, magnetometer.heading_from_field((m.x, m.y, m.z), declination_rad, orientation)
+    except magnetometer.MagneticFieldError as exc:
+        raise InputError('field', str(exc)) from None
 
 
 def compass_yaw(bearing: float, units: str = 'deg', declination_rad: float = 0.0) -> float:

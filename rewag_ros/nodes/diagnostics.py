@@ -5,7 +5,8 @@ Geolocalizer health: reject counters, throttled warnings, latency/rate statistic
 `Health.to_msg` renders one `diagnostic_msgs/DiagnosticStatus` named ``geolocalizer: filter``
 whose key/values are documented in ``doc/node.md`` (update rate, latency, ESS, spread,
 converged, ``localization`` = ``global_search | tracking | lost`` (`rewag_ros.localization.lock`),
-frames received/used/superseded, and ``rejected.<kind>.<reason>`` counters).
+and per input kind ``received.<kind>`` = ``used.<kind>`` + ``superseded.<kind>`` +
+``rejected.<kind>.<reason>`` + ``skipped.<kind>.<reason>`` once nothing is in flight).
 """
 
 from __future__ import annotations
@@ -37,14 +38,23 @@ class Throttle:
 
 
 class Health:
-    """Counters and timing statistics of one geolocalizer (safe to call from any thread)."""
+    """
+    Counters and timing statistics of one geolocalizer (safe to call from any thread).
+
+    Every received message of an input ``kind`` ends in exactly one of: *used* (applied to the
+    filter), *superseded* (a newer frame replaced it before the worker took it), *rejected*
+    (invalid, with a reason) or *skipped* (valid but not needed, with a reason, e.g. too little
+    motion since the last update). ``in_flight.<kind>`` is what is still queued.
+    """
 
     def __init__(self, window: int = 200):
         self._lock = threading.Lock()
-        self.rejected: Counter = Counter()      # (kind, reason) -> count
         self.received: Counter = Counter()      # kind -> count
-        self.frames_used = 0
-        self.frames_superseded = 0              # newer frame arrived before it was used
+        self.used: Counter = Counter()          # kind -> count
+        self.superseded: Counter = Counter()    # kind -> count
+        self.rejected: Counter = Counter()      # (kind, reason) -> count
+        self.skipped: Counter = Counter()       # (kind, reason) -> count
+        self.filter_updates = 0
         self.nomotion_updates = 0
         self.time_jumps = 0
         self.reinitializations = 0
@@ -60,21 +70,54 @@ class Health:
         with self._lock:
             self.received[kind] += 1
 
+    def use(self, kind: str | None) -> None:
+        """Count a message of ``kind`` applied to the filter (None: not a message, ignored)."""
+        if kind is not None:
+            with self._lock:
+                self.used[kind] += 1
+
+    def supersede(self, kind: str = 'image') -> None:
+        """Count a frame replaced by a newer one before the worker took it."""
+        with self._lock:
+            self.superseded[kind] += 1
+
     def reject(self, kind: str, reason: str) -> int:
         """Count a rejected message; return the running count for (kind, reason)."""
         with self._lock:
             self.rejected[(kind, reason)] += 1
             return self.rejected[(kind, reason)]
 
-    def superseded(self, n: int = 1) -> None:
-        """Count frames replaced by a newer one before the worker took them."""
+    def skip(self, kind: str, reason: str) -> int:
+        """Count a valid message that was not needed; return the count for (kind, reason)."""
         with self._lock:
-            self.frames_superseded += n
+            self.skipped[(kind, reason)] += 1
+            return self.skipped[(kind, reason)]
+
+    def unskip_and_use(self, kind: str, reason: str) -> None:
+        """Move one message counted skipped for ``reason`` to used (a later request used it)."""
+        with self._lock:
+            if self.skipped[(kind, reason)] > 0:
+                self.skipped[(kind, reason)] -= 1
+                self.used[kind] += 1
+
+    def in_flight(self) -> dict[str, int]:
+        """Kind -> received messages not (yet) counted in any outcome."""
+        with self._lock:
+            return self._in_flight()
+
+    def _in_flight(self) -> dict[str, int]:
+        out = {}
+        for kind, n in self.received.items():
+            done = (self.used[kind] + self.superseded[kind]
+                    + sum(v for (k, _), v in self.rejected.items() if k == kind)
+                    + sum(v for (k, _), v in self.skipped.items() if k == kind))
+            out[kind] = n - done
+        return out
 
     def updated(self, latency_s: float, update_s: float, estimate, nomotion: bool) -> None:
         """Record a finished filter update (image receipt -> pose publish latency)."""
         with self._lock:
-            self.frames_used += 1
+            self.filter_updates += 1
             self.nomotion_updates += int(nomotion)
             self.latency_s.append(float(latency_s))
             self.update_s.append(float(update_s))
@@ -98,22 +141,30 @@ class Health:
             d: dict[str, object] = {
                 'state': self.state,
                 'frames_received': self.received['image'],
-                'frames_used': self.frames_used,
-                'frames_superseded': self.frames_superseded,
+                'frames_used': self.used['image'],
+                'frames_superseded': self.superseded['image'],
+                'filter_updates': self.filter_updates,
                 'nomotion_updates': self.nomotion_updates,
                 'time_jumps': self.time_jumps,
                 'reinitializations': self.reinitializations,
                 'received_total': int(sum(self.received.values())),
+                'used_total': int(sum(self.used.values())),
+                'superseded_total': int(sum(self.superseded.values())),
                 'rejected_total': int(sum(self.rejected.values())),
+                'skipped_total': int(sum(self.skipped.values())),
                 'latency_last_s': float(lat[-1]) if lat.size else float('nan'),
                 'latency_mean_s': float(lat.mean()) if lat.size else float('nan'),
                 'latency_max_s': float(lat.max()) if lat.size else float('nan'),
                 'update_median_s': float(np.median(upd)) if upd.size else float('nan'),
             }
-            for kind, n in sorted(self.received.items()):
-                d[f'received.{kind}'] = n
-            for (kind, reason), n in sorted(self.rejected.items()):
-                d[f'rejected.{kind}.{reason}'] = n
+            d['in_flight_total'] = int(sum(self._in_flight().values()))
+            for name, counter in (('received', self.received), ('used', self.used),
+                                  ('superseded', self.superseded)):
+                for kind, n in sorted(counter.items()):
+                    d[f'{name}.{kind}'] = n
+            for name, counter in (('rejected', self.rejected), ('skipped', self.skipped)):
+                for (kind, reason), n in sorted(counter.items()):
+                    d[f'{name}.{kind}.{reason}'] = n
             est = self.estimate
         d['update_rate_hz'] = self.rate_hz()
         if est is not None:

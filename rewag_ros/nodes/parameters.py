@@ -56,11 +56,12 @@ class GeolocalizerConfig:
     autostart: bool = _f(True, 'configure and activate on start-up (no lifecycle manager needed)')
     weights_path: str = _f('', 'model weights (.safetensors); empty: the shipped default model')
     db_path: str = _f('', 'tile database directory; empty: the bundled demo database')
-    heading_source: Literal['imu', 'compass'] = _f(
-        'compass', "heading from 'imu' (Imu orientation, ENU yaw) or 'compass' (Float64 bearing)")
+    heading_source: Literal['imu', 'compass', 'magnetometer'] = _f(
+        'compass', "heading from 'imu' (Imu orientation, ENU yaw), 'compass' (Float64 bearing) "
+                   "or 'magnetometer' (MagneticField in base_link, with the declination)")
     compass_units: Literal['deg', 'rad'] = _f('deg', "compass bearing units: 'deg' or 'rad'")
     magnetic_declination_rad: float = _f(
-        0.0, 'east-positive declination added to magnetic compass bearings (rad)',
+        0.0, 'east-positive magnetic declination: true = magnetic bearing + this (rad)',
         (-math.pi, math.pi))
     use_camera_info: bool = _f(True, 'use camera_info intrinsics to map images to the crop')
     image_topic: str = _f('camera/image_raw', 'sensor_msgs/Image input (sensor-data QoS)')
@@ -86,6 +87,25 @@ class GeolocalizerConfig:
     time_jump_tolerance_s: float = _f(
         0.5, 'a stamp this much older than the previous one is a time jump (reset baseline)',
         (0.0, 3600.0))
+    # --- real-robot inputs: compressed images, camera mounting, magnetometer, start-up failure
+    image_transport: Literal['raw', 'compressed'] = _f(
+        'raw', "'raw' (sensor_msgs/Image on image_topic) or 'compressed' (JPEG/PNG "
+               "sensor_msgs/CompressedImage on <image_topic>/compressed)")
+    camera_yaw_rad: float = _f(
+        0.0, 'camera mounting yaw on base_link, CCW positive (rad; /tf_static overrides it)',
+        (-math.pi, math.pi))
+    camera_yaw_from_tf: bool = _f(
+        True, 'take the mounting yaw from the base_frame_id -> image frame transform on '
+              'tf_static_topic when one arrives (needs the tf2_msgs package)')
+    tf_static_topic: str = _f('/tf_static', 'tf2_msgs/TFMessage static transforms input')
+    magnetometer_topic: str = _f(
+        'imu/mag', "sensor_msgs/MagneticField input, tesla (heading_source 'magnetometer')")
+    tilt_compensation: bool = _f(
+        True, "level the magnetic field with the newest Imu orientation on imu_topic "
+              "(heading_source 'magnetometer')")
+    exit_on_configure_failure: bool = _f(
+        True, 'with autostart: exit with status 1 after a failed configure (else stay up in '
+              'the error state, waiting for a lifecycle transition)')
 
     def __post_init__(self):
         """Cross-field checks (types and ranges are checked when reading the parameters)."""

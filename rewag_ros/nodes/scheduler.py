@@ -1,10 +1,12 @@
 """
 Hand-off between the node's subscription callbacks and its filter worker thread.
 
-Callbacks never touch the filter: they validate messages and push them here, in O(1). The
-worker thread drains the events in arrival order (odometry, heading, re-initialisations) and takes
-only the NEWEST camera frame (`LatestFrame`): a frame replaced before the worker got to it is
-counted as superseded, so a slow update never builds a queue and latency stays bounded.
+Callbacks never touch the filter: they validate messages and push typed events here, in O(1).
+The worker thread drains the events in arrival order (odometry, heading, camera mounting yaw,
+re-initialisations) and takes only the NEWEST camera frame: a frame replaced before the worker
+got to it is handed back to the caller (counted as superseded), so a slow update never builds a
+queue and latency stays bounded. Each event names the input ``kind`` it came from (the
+diagnostics counter key), or None for events that are not messages (service calls, resets).
 """
 
 from __future__ import annotations
@@ -12,18 +14,84 @@ from __future__ import annotations
 import threading
 from collections import deque
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
+
+from rewag_ros.io.camera_model import CameraModel
 
 
 @dataclass(frozen=True)
 class Frame:
-    """A validated camera frame: ``rgb (H, W, 3) uint8``, ``K (3, 3)`` or None, times."""
+    """A validated camera frame ``rgb (H, W, 3)`` uint8, its camera (None: 90 deg), times."""
 
     rgb: np.ndarray
-    K: np.ndarray | None
+    camera: CameraModel | None
     stamp_s: float          # header stamp (s)
     received: float         # time.monotonic() at receipt, for latency
+
+
+@dataclass(frozen=True)
+class Odom:
+    """Odometry pose of base_link in the odom frame at ``t`` (s): x, y (m), yaw (rad)."""
+
+    t: float
+    x: float
+    y: float
+    yaw: float
+    kind: ClassVar[str] = 'odom'
+
+
+@dataclass(frozen=True)
+class Heading:
+    """Absolute ENU yaw (rad) of base_link at ``t`` (s), from the input ``kind``."""
+
+    t: float
+    yaw: float
+    kind: str
+
+
+@dataclass(frozen=True)
+class CameraYaw:
+    """Mounting yaw (rad) of the camera relative to base_link, from the input ``kind``."""
+
+    yaw: float
+    kind: str
+
+
+@dataclass(frozen=True)
+class InitialPose:
+    """Re-seed around ``mean (3,) = x, y, yaw`` with covariance ``cov (3, 3)`` over x, y, yaw."""
+
+    mean: np.ndarray
+    cov: np.ndarray
+    kind: ClassVar[str] = 'initialpose'
+
+
+@dataclass(frozen=True)
+class Reinitialize:
+    """Global re-localisation (service call)."""
+
+    kind: ClassVar[None] = None
+
+
+@dataclass(frozen=True)
+class ResetBaseline:
+    """Forget the previous odometry pose (time jumped back)."""
+
+    kind: ClassVar[None] = None
+
+
+Event = Odom | Heading | CameraYaw | InitialPose | Reinitialize | ResetBaseline
+
+
+@dataclass(frozen=True)
+class Work:
+    """What `Mailbox.wait` hands the worker: events in order, newest frame, nomotion request."""
+
+    events: list
+    frame: Frame | None
+    nomotion: bool
 
 
 class Mailbox:
@@ -31,33 +99,29 @@ class Mailbox:
 
     def __init__(self, max_events: int = 100_000):
         self._cond = threading.Condition()
-        self._events: deque = deque(maxlen=max_events)
+        self._events: deque = deque()
+        self._max_events = int(max_events)
         self._frame: Frame | None = None
-        self._last_frame: Frame | None = None
         self._nomotion = False
         self._stop = False
-        self.superseded = 0
-        self.dropped_events = 0
 
-    def push(self, *event) -> None:
-        """Queue an event tuple ``(kind, ...)`` for the worker."""
+    def push(self, event: Event) -> Event | None:
+        """Queue an event; return the oldest one if the queue was full and dropped it."""
         with self._cond:
-            if len(self._events) == self._events.maxlen:
-                self.dropped_events += 1
+            dropped = self._events.popleft() if len(self._events) >= self._max_events else None
             self._events.append(event)
             self._cond.notify()
+            return dropped
 
-    def put_frame(self, frame: Frame) -> bool:
-        """Offer the newest frame; return True if it replaced one the worker never used."""
+    def put_frame(self, frame: Frame) -> Frame | None:
+        """Offer the newest frame; return the frame it replaced (never taken), if any."""
         with self._cond:
-            replaced = self._frame is not None
-            self.superseded += int(replaced)
-            self._frame = frame
+            replaced, self._frame = self._frame, frame
             self._cond.notify()
             return replaced
 
     def request_nomotion(self) -> None:
-        """Ask for one update without motion (on the newest or the last used frame)."""
+        """Ask for one update without motion."""
         with self._cond:
             self._nomotion = True
             self._cond.notify()
@@ -68,12 +132,13 @@ class Mailbox:
             self._stop = True
             self._cond.notify_all()
 
-    def wait(self, timeout: float) -> tuple[list, Frame | None, bool] | None:
-        """
-        Block until there is work; return (events, newest frame or None, nomotion) or None.
+    def pending(self) -> tuple[int, int]:
+        """(events queued, frames waiting: 0 or 1)."""
+        with self._cond:
+            return len(self._events), int(self._frame is not None)
 
-        With ``nomotion`` and no new frame, the last frame taken before is returned again.
-        """
+    def wait(self, timeout: float) -> Work | None:
+        """Block until there is work (or ``timeout`` s); None once stopped."""
         with self._cond:
             self._cond.wait_for(lambda: self._stop or self._events or self._frame is not None
                                 or self._nomotion, timeout=timeout)
@@ -83,8 +148,4 @@ class Mailbox:
             self._events.clear()
             frame, self._frame = self._frame, None
             nomotion, self._nomotion = self._nomotion, False
-            if frame is not None:
-                self._last_frame = frame
-            elif nomotion:
-                frame = self._last_frame
-            return events, frame, nomotion
+            return Work(events, frame, nomotion)
