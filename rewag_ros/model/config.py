@@ -4,9 +4,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from rewag_ros.base.config import param
 from rewag_ros.base.errors import ConfigError
 
 VARIANTS = ('rewag', 'heading_only', 'wag')
+# SAFA head activation between its two layers: 'relu' (an MLP per pose) or 'linear' (SAFA's
+# original head: the embedding is then affine in the pose, see `RewagModel.ground_similarity`).
+HEAD_ACTIVATIONS = ('relu', 'linear')
 # Which pose entries (dx, dy, cos psi, sin psi) each variant sees; the others are zeroed.
 POSE_MASKS = {
     'rewag': (1.0, 1.0, 1.0, 1.0),
@@ -40,10 +44,14 @@ class ModelConfig:
     mean: tuple[float, float, float] = (0.485, 0.456, 0.406)
     std: tuple[float, float, float] = (0.229, 0.224, 0.225)
     head_chunk: int = 2048
+    head: str = param('relu', "SAFA head activation between its two layers: 'relu' or "
+                      "'linear' (embedding affine in the pose: a few numbers per particle)")
 
     def __post_init__(self):
         if self.variant not in VARIANTS:
             raise ConfigError(f'variant {self.variant!r} unknown; valid: {list(VARIANTS)}')
+        if self.head not in HEAD_ACTIVATIONS:
+            raise ConfigError(f'head {self.head!r} unknown; valid: {list(HEAD_ACTIVATIONS)}')
         for name in ('sat_px', 'ground_w', 'ground_h'):
             if getattr(self, name) % 16 or getattr(self, name) < 32:
                 raise ConfigError(f'{name} must be a multiple of 16 and >= 32 '

@@ -17,6 +17,10 @@ Fast exact path (one frame, many poses): ``u_k = W1m_k m + b1_k`` and ``A_k = F 
 ``c_k = F b2_k`` are computed once per frame; per pose only ``z_k = relu(u_k + W1p_k p)``
 (4 -> n/2) and ``e_k = A_k z_k + c_k`` ((n/2) -> C) remain: O(K * n/2 * (4 + C)) per pose
 instead of O(K * n * (n/2 + C)), and identical up to float rounding.
+
+With ``linear=True`` (no ReLU, as in SAFA's original head) the embedding is affine in the pose,
+``e(p) = e0 + p J`` (`affine`), so a cosine against a tile needs only ``e0 . t``, ``J t`` per
+tile and the 4 x 4 Gram ``J J^T`` per frame: O(1) per pose, whatever K and C.
 """
 
 from __future__ import annotations
@@ -30,10 +34,11 @@ from torch import nn
 class PoseSAFA(nn.Module):
     """K pose-conditioned SAFA heads over an (h, w) feature map with C channels."""
 
-    def __init__(self, n: int, heads: int, pose_dim: int):
+    def __init__(self, n: int, heads: int, pose_dim: int, linear: bool = False):
         super().__init__()
         hid = max(n // 2, 1)
         self.n, self.heads, self.hid, self.pose_dim = n, heads, hid, pose_dim
+        self.linear = linear          # no ReLU between the two layers (SAFA's original head)
         b1 = 1.0 / math.sqrt(n + pose_dim)
         b2 = 1.0 / math.sqrt(hid)
         self.w1m = nn.Parameter(torch.empty(heads, hid, n).uniform_(-b1, b1))
@@ -63,7 +68,8 @@ class PoseSAFA(nn.Module):
         m = f.amax(dim=1)                                              # (B, n)
         p = poses.shape[0] if poses is not None else b
         u = torch.einsum('bn,khn->bkh', m, self.w1m) + self.b1         # (B, K, hid)
-        z = torch.relu(u + self._pose_term(poses, p))                  # (P, K, hid)
+        z = u + self._pose_term(poses, p)                              # (P, K, hid)
+        z = z if self.linear else torch.relu(z)
         a = torch.einsum('pkh,knh->pkn', z, self.w2) + self.b2         # (P, K, n)
         e = torch.einsum('bcn,pkn->pkc', f, a) if b == 1 else torch.einsum('pcn,pkn->pkc', f, a)
         e = e.reshape(p, -1)
@@ -84,6 +90,18 @@ class PoseSAFA(nn.Module):
         cc = torch.einsum('cn,kn->kc', f, self.b2).reshape(-1)         # (K*C,)
         return u, w1p, at, cc
 
+    def affine(self, pre: tuple[torch.Tensor, ...]) -> tuple[torch.Tensor, torch.Tensor]:
+        """
+        Linear head only: ``e(p) = e0 + p @ J`` exactly; returns ``e0 (K*C,)``, ``J (4, K*C)``.
+
+        From `precompute`: ``e0 = A (u) + c`` and ``J[j] = A (W1p[j])`` per head.
+        """
+        u, w1p, at, cc = pre
+        k, hid, _ = at.shape
+        e0 = torch.einsum('kh,khc->kc', u.view(k, hid), at).reshape(-1) + cc
+        jac = torch.einsum('jkh,khc->jkc', w1p.view(-1, k, hid), at).reshape(w1p.shape[0], -1)
+        return e0, jac
+
     def fast_unnormalised(self, pre: tuple[torch.Tensor, ...],
                           poses: torch.Tensor) -> torch.Tensor:
         """
@@ -94,8 +112,9 @@ class PoseSAFA(nn.Module):
         u, w1p, at, cc = pre
         p = poses.shape[0]
         if self.pose_dim == 0:
-            z = torch.relu(u).expand(p, -1)
+            z = (u if self.linear else torch.relu(u)).expand(p, -1)
         else:
-            z = torch.addmm(u, poses, w1p).relu_()                     # (P, K*hid)
+            z = torch.addmm(u, poses, w1p)                             # (P, K*hid)
+            z = z if self.linear else z.relu_()
         e = torch.einsum('pkh,khc->pkc', z.reshape(p, self.heads, self.hid), at)
         return e.reshape(p, -1).add_(cc)

@@ -16,7 +16,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from rewag_ros.base.config import config_hash
+from rewag_ros.base.config import config_hash, to_dict
 from rewag_ros.base.errors import ShapeError
 from rewag_ros.model import preprocess
 from rewag_ros.model.backbone import build_backbone
@@ -57,8 +57,9 @@ class RewagModel(nn.Module):
         self.sat_reduce = nn.Conv2d(c_out, cfg.channels, 1)
         gh, gw = cfg.ground_feat_hw
         sh, sw = cfg.sat_feat_hw
-        self.ground_safa = PoseSAFA(gh * gw, cfg.heads, pose_dim=4)
-        self.sat_safa = PoseSAFA(sh * sw, cfg.heads, pose_dim=0)
+        linear = cfg.head == 'linear'
+        self.ground_safa = PoseSAFA(gh * gw, cfg.heads, pose_dim=4, linear=linear)
+        self.sat_safa = PoseSAFA(sh * sw, cfg.heads, pose_dim=0, linear=linear)
         self.register_buffer('pose_mask', torch.tensor(POSE_MASKS[cfg.variant]),
                              persistent=False)
 
@@ -167,6 +168,8 @@ class RewagModel(nn.Module):
         if p and (int(tile_idx.min()) < 0 or int(tile_idx.max()) >= tile_emb.shape[0]):
             raise ShapeError('ground_similarity: tile_idx out of range of tile_emb')
         pre = self.ground_safa.precompute(base)
+        if self.cfg.head == 'linear':
+            return self._affine_similarity(pre, self.masked_poses(poses), tile_emb, tile_idx)
         out = torch.empty(p)
         for s in range(0, p, self.cfg.head_chunk):
             sl = slice(s, s + self.cfg.head_chunk)
@@ -177,6 +180,26 @@ class RewagModel(nn.Module):
                              * torch.linalg.vector_norm(t, dim=1)).clamp_min(1e-12)
         return out
 
+    def _affine_similarity(self, pre, poses: torch.Tensor, tile_emb: torch.Tensor,
+                           tile_idx: torch.Tensor) -> torch.Tensor:
+        """
+        Exact cosine for the linear head: ``e(p) = e0 + p J``, ``(P, 4) -> (P,)``.
+
+        Per tile in use: ``a = e0.t / |t|``, ``b = J t / |t|`` (4); per frame: ``|e0|^2``,
+        ``g = J e0`` (4), ``G = J J^T`` (4, 4); per pose:
+        ``cos = (a + p.b) / sqrt(|e0|^2 + 2 p.g + p G p^T)``: a few numbers per particle.
+        """
+        e0, jac = self.ground_safa.affine(pre)                          # (D,), (4, D)
+        used, inv = torch.unique(tile_idx, return_inverse=True)
+        t = tile_emb.index_select(0, used).float()                       # (U, D)
+        t = t / torch.linalg.vector_norm(t, dim=1, keepdim=True).clamp_min(1e-12)
+        ab = t @ torch.cat([e0[:, None], jac.T], 1)                      # (U, 5)
+        num = ab.index_select(0, inv)                                    # (P, 5)
+        num = num[:, 0] + (num[:, 1:] * poses).sum(1)
+        g, gram = jac @ e0, jac @ jac.T
+        quad = (e0 @ e0) + 2.0 * (poses @ g) + ((poses @ gram) * poses).sum(1)
+        return num / quad.clamp_min(1e-24).sqrt()
+
     # ----------------------------------------------------------------- identity
     @property
     def identity(self) -> str:
@@ -185,4 +208,7 @@ class RewagModel(nn.Module):
         for name, t in sorted(self.state_dict().items()):
             h.update(name.encode())
             h.update(t.detach().cpu().contiguous().numpy().tobytes())
-        return f'{config_hash(self.cfg)}-{h.hexdigest()[:16]}'
+        cfg = to_dict(self.cfg)
+        if cfg['head'] == 'relu':        # the field's default: same identity as before it existed
+            del cfg['head']
+        return f'{config_hash(cfg)}-{h.hexdigest()[:16]}'

@@ -43,16 +43,16 @@ def file_stamps(paths) -> list[tuple[str, int, int]]:
 
 
 def cached_array(cache_dir: str | Path | None, name: str, key: str, shape: tuple[int, ...],
-                 fill: Callable[[np.ndarray], None]) -> np.ndarray:
+                 fill: Callable[[np.ndarray], None], dtype=np.uint8) -> np.ndarray:
     """
-    Return a uint8 array of ``shape`` filled by ``fill(out)``, shared via a file if cached.
+    Return a ``dtype`` array of ``shape`` filled by ``fill(out)``, shared via a file if cached.
 
     Without a cache directory this is ``fill`` on a fresh in-memory array. With one, the array
     is ``cache_dir/<name>_<key>.npy``, created once (atomically, under a lock so concurrent
     callers wait instead of decoding twice) and returned as a read-only memory map.
     """
     if cache_dir is None:
-        out = np.zeros(shape, np.uint8)
+        out = np.zeros(shape, dtype)
         fill(out)
         return out
     cache_dir = Path(cache_dir)
@@ -62,13 +62,13 @@ def cached_array(cache_dir: str | Path | None, name: str, key: str, shape: tuple
         fcntl.flock(lock, fcntl.LOCK_EX)
         if not path.exists():
             tmp = cache_dir / f'{name}_{key}.partial.npy'
-            out = np.lib.format.open_memmap(tmp, mode='w+', dtype=np.uint8, shape=shape)
+            out = np.lib.format.open_memmap(tmp, mode='w+', dtype=dtype, shape=shape)
             fill(out)
             out.flush()
             del out
             os.replace(tmp, path)      # readers never see a half-written file
     arr = np.load(path, mmap_mode='r', allow_pickle=False)
-    if arr.shape != tuple(shape) or arr.dtype != np.uint8:
+    if arr.shape != tuple(shape) or arr.dtype != np.dtype(dtype):
         raise DataError(f'cache file {path} holds {arr.dtype}{arr.shape}, expected '
-                        f'uint8{tuple(shape)}; delete it and rerun')
+                        f'{np.dtype(dtype)}{tuple(shape)}; delete it and rerun')
     return arr

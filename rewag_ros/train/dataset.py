@@ -211,29 +211,40 @@ class VigorPairs:
         yaw = bearing_deg_to_yaw(bearings)
         crops = np.stack([panorama_crop(self.panos[i], bearings[j], self.cfg)
                           for j, i in enumerate(idx)])
-        semi = rng.integers(1, 4, b) if semi_choice is None else semi_choice
-        off = self.offsets_m[idx]                                        # (B, 4, 2)
-        ts = self.cfg.tile_size_m
-        pose_pos = pose_vector(off[:, 0], yaw, ts)
-        pose_semi = pose_vector(off[np.arange(b), semi], yaw, ts)
-        mode = rng.integers(0, 3, b)                      # 0 offset, 1 heading, 2 both
-        ang = rng.uniform(0.0, 2 * math.pi, b)
-        mag = rng.uniform(*WRONG_SHIFT_M, b) * (mode != 1)
-        shift = np.stack([np.cos(ang), np.sin(ang)], 1) * mag[:, None]
-        turn = np.radians(rng.uniform(*WRONG_TURN_DEG, b)) * (mode != 0)
-        pose_wrong = pose_vector(off[:, 0] + shift, yaw + turn, ts)
+        poses = self.poses(idx, yaw, rng, semi_choice)
         ground = images_to_tensor(crops, self.cfg)
         if augment:
             gain = torch.from_numpy(rng.uniform(0.8, 1.2, (b, 1, 1, 1))).float()
             bias = torch.from_numpy(rng.uniform(-0.2, 0.2, (b, 3, 1, 1))).float()
             ground = ground * gain + bias
-        ids = self.tile_ids[idx]
-        semi_ids = ids[np.arange(b), semi]
+        ids, semi_ids = poses['ids'], poses['semi_ids']
         return PairBatch(
             ground=ground,
             sat_pos=images_to_tensor(self.sats[ids[:, 0]], self.cfg),
             sat_semi=images_to_tensor(self.sats[semi_ids], self.cfg),
-            pose_pos=torch.from_numpy(pose_pos), pose_semi=torch.from_numpy(pose_semi),
-            pose_wrong=torch.from_numpy(pose_wrong),
+            pose_pos=torch.from_numpy(poses['pos']), pose_semi=torch.from_numpy(poses['semi']),
+            pose_wrong=torch.from_numpy(poses['wrong']),
             tile_pos=torch.from_numpy(ids[:, 0]), tile_semi=torch.from_numpy(semi_ids),
             containing=torch.from_numpy(ids))
+
+    def poses(self, idx: np.ndarray, yaw: np.ndarray, rng: np.random.Generator,
+              semi_choice: np.ndarray | None = None) -> dict[str, np.ndarray]:
+        """
+        Poses of panoramas ``idx (B,)`` seen with ENU ``yaw (B,)``: ``pos``, ``semi``, ``wrong``.
+
+        Each ``(B, 4)``; ``ids (B, 4)`` the containing tiles, ``semi_ids (B,)`` the drawn one.
+        """
+        b = len(idx)
+        semi = rng.integers(1, 4, b) if semi_choice is None else semi_choice
+        off = self.offsets_m[idx]                                        # (B, 4, 2)
+        ts = self.cfg.tile_size_m
+        mode = rng.integers(0, 3, b)                      # 0 offset, 1 heading, 2 both
+        ang = rng.uniform(0.0, 2 * math.pi, b)
+        mag = rng.uniform(*WRONG_SHIFT_M, b) * (mode != 1)
+        shift = np.stack([np.cos(ang), np.sin(ang)], 1) * mag[:, None]
+        turn = np.radians(rng.uniform(*WRONG_TURN_DEG, b)) * (mode != 0)
+        ids = self.tile_ids[idx]
+        return {'pos': pose_vector(off[:, 0], yaw, ts),
+                'semi': pose_vector(off[np.arange(b), semi], yaw, ts),
+                'wrong': pose_vector(off[:, 0] + shift, yaw + turn, ts),
+                'ids': ids, 'semi_ids': ids[np.arange(b), semi]}

@@ -31,7 +31,7 @@ from safetensors.torch import load_file, save_file
 from torch import nn
 from tqdm import tqdm
 
-from rewag_ros.base.config import dump_config, from_dict, load_config, to_dict
+from rewag_ros.base.config import dump_config, from_dict, load_config, param, to_dict
 from rewag_ros.base.errors import ConfigError, DataError
 from rewag_ros.model.config import ModelConfig
 from rewag_ros.model.siamese import RewagModel
@@ -41,6 +41,7 @@ from rewag_ros.model.weights import (
     read_weights,
     save_model,
 )
+from rewag_ros.train.augment import RandomizationConfig
 from rewag_ros.train.dataset import PairBatch, VigorPairs
 from rewag_ros.train.evaluation import retrieval
 from rewag_ros.train.loss import (
@@ -74,6 +75,11 @@ class TrainConfig:
     threads: int = 0                  # torch intra-op threads per process (0 = default)
     device: str = 'auto'              # auto | cpu | cuda
     init_weights: str = ''            # fine-tune: start from this weights file ('' = scratch)
+    freeze_backbone: bool = param(False, 'keep the (pretrained) backbones frozen: their '
+                                  'features are computed once and only the heads train')
+    feature_headings: int = param(4, 'freeze_backbone: crops per panorama (evenly spaced '
+                                  'bearings)', (1, 64))
+    randomization: RandomizationConfig = field(default_factory=RandomizationConfig)
 
     def __post_init__(self):
         if self.batch_size < 2:
@@ -223,6 +229,9 @@ def main(cfg: TrainConfig, data: str | Path | list, out: str | Path, resume: boo
     ``stop_after_epochs`` ends the run early (as if interrupted) after that many epochs in
     total; ``resume=True`` continues from ``out/checkpoint``.
     """
+    if cfg.freeze_backbone:
+        from rewag_ros.train import head_trainer
+        return head_trainer.main(cfg, data, out, resume, progress, stop_after_epochs, cache_dir)
     rank, world, local = _dist_info()
     use_cuda = cfg.device == 'cuda' or (cfg.device == 'auto' and torch.cuda.is_available())
     if world > 1 and not dist.is_initialized():

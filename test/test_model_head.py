@@ -1,0 +1,52 @@
+"""The linear SAFA head: embedding affine in the pose, exact O(1)-per-pose similarity."""
+
+import numpy as np
+import pytest
+import torch
+
+from rewag_ros.base.errors import ConfigError
+from rewag_ros.model import ModelConfig, build_model, load_model
+
+
+def _poses(p, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    yaw = torch.rand(p, generator=g) * 6.283
+    return torch.cat([torch.rand(p, 2, generator=g) * 2 - 1,
+                      torch.stack([yaw.cos(), yaw.sin()], 1)], 1)
+
+
+@pytest.mark.parametrize('variant', ['rewag', 'heading_only', 'wag'])
+def test_linear_head_fast_similarity_is_exact(variant):
+    """ground_similarity (affine path) == cosine of the reference embeddings with the tiles."""
+    m = build_model(ModelConfig(head='linear', variant=variant), seed=3)
+    base = torch.randn(1, 16, 6, 8)
+    poses = _poses(3000)
+    tiles = torch.randn(12, m.cfg.embedding_dim).half()
+    idx = torch.randint(0, 12, (3000,))
+    fast = m.ground_similarity(base, poses, tiles, idx)
+    t = torch.nn.functional.normalize(tiles.float(), dim=1)[idx]
+    with torch.no_grad():
+        ref = (m.ground_head_reference(base, poses) * t).sum(1)
+    assert float((fast - ref).abs().max()) < 1e-5
+
+
+def test_linear_head_embedding_is_affine_in_pose():
+    """Un-normalised e(p): e(a p1 + (1-a) p2) = a e(p1) + (1-a) e(p2); with ReLU it is not."""
+    for head, affine in (('linear', True), ('relu', False)):
+        m = build_model(ModelConfig(head=head), seed=1)
+        pre = m.ground_safa.precompute(torch.randn(1, 16, 6, 8))
+        p1, p2 = _poses(200, 1), _poses(200, 2)
+        e = [m.ground_safa.fast_unnormalised(pre, p).detach()
+             for p in (0.3 * p1 + 0.7 * p2, p1, p2)]
+        gap = float((e[0] - 0.3 * e[1] - 0.7 * e[2]).abs().max())
+        assert (gap < 1e-4) == affine, (head, gap)
+
+
+def test_head_field_default_keeps_old_identity_and_rejects_unknown():
+    """Shipped (relu) weights keep their identity; an unknown head lists the valid ones."""
+    m = load_model('models/rewag_wag.safetensors')
+    assert m.cfg.head == 'relu' and len(m.identity) == 33
+    with pytest.raises(ConfigError, match=r"head 'gelu' unknown; valid: \['relu', 'linear'\]"):
+        ModelConfig(head='gelu')
+    assert np.isfinite(float(m.ground_similarity(torch.zeros(1, 16, 6, 8), _poses(4),
+                                                 torch.ones(4, 128)).sum()))
