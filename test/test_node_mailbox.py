@@ -77,7 +77,7 @@ def test_nomotion_request_wakes_the_worker_without_a_frame():
 
 
 def test_health_accounts_for_every_message():
-    """received = used + superseded + rejected + skipped per kind; in-flight is the rest."""
+    """Per kind, received = used + superseded + rejected + skipped; in-flight is the rest."""
     h = Health()
     for _ in range(6):
         h.receive('image')
