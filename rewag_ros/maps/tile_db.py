@@ -4,7 +4,8 @@ Satellite tile database: a grid of tiles embedded once by the satellite branch, 
 Layout of a database directory::
 
     db.yaml          metadata (format, grid, bounds, frame/CRS, geodetic origin, m/px, model
-                     identity + config hash + tile geometry, source, build config, counts)
+                     identity + config hash + tile geometry, source (a GeoTIFF's path(s), CRS,
+                     bands used and their colour interpretation), build config, counts)
     embeddings.npy   (T, D) float16, row = flat tile id ``iy * nx + ix`` (see `TileGrid`)
     valid.npy        (T,) bool: the tile has imagery over at least ``min_valid_fraction``
     overview.png     north-up RGB map of the whole area (for plots), bounds = grid bounds
@@ -20,7 +21,9 @@ number of tiles and only rows that particles touch are ever read.
 A source is anything with ``bounds -> (xmin, ymin, xmax, ymax)`` (metres, local ENU frame),
 ``geo_origin -> (lat0, lon0)`` and ``render_satellite(xmin, ymin, xmax, ymax, px) -> (px, px, 3)
 uint8`` north-up: a simulator `World` or a `rewag_ros.io.imagery.GeoRaster`. Building (rendering
-and embedding, with its `DbBuildConfig`) lives in `rewag_ros.maps.tile_db_builder`.
+and embedding, with its `DbBuildConfig`) lives in `rewag_ros.maps.tile_db_builder`; it writes
+into a hidden sibling folder renamed into place when complete (`rewag_ros.maps.db_staging`), so
+`open` never sees a partial build.
 """
 
 from __future__ import annotations
