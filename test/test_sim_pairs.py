@@ -20,7 +20,7 @@ from rewag_ros.sim.pairs import tile_centres_for, write_pairs
 from rewag_ros.sim.world import World
 
 SMALL = {'count': 14, 'seed': 3, 'sat_px': 64, 'pano_width': 128, 'pano_height': 64,
-         'test_fraction': 0.3}
+         'test_fraction': 0.3, 'tile_size_m': 60.0}
 
 
 @pytest.fixture(scope='module')

@@ -29,7 +29,7 @@ T = TypeVar('T')
 
 
 def param(default: Any = dataclasses.MISSING, description: str = '',
-          range: tuple[float, float] | None = None, *,
+          range: tuple[float | None, float | None] | None = None, *,
           factory: Any = None) -> Any:
     """Return a dataclass field with ``description`` and inclusive ``range`` in its metadata."""
     meta = {'description': description, 'range': range}
@@ -38,8 +38,8 @@ def param(default: Any = dataclasses.MISSING, description: str = '',
     return dataclasses.field(default=default, metadata=meta)
 
 
-def field_range(f: dataclasses.Field) -> tuple[float, float] | None:
-    """Return the inclusive ``(lo, hi)`` range of a `param` field (None: unchecked)."""
+def field_range(f: dataclasses.Field) -> tuple[float | None, float | None] | None:
+    """Return the inclusive ``(lo, hi)`` range of a `param` field (None: unchecked/open end)."""
     return f.metadata.get('range')
 
 
@@ -49,9 +49,17 @@ def check_ranges(cfg: Any) -> None:
         rng, value = field_range(f), getattr(cfg, f.name)
         if rng is None or value is None or isinstance(value, (tuple, list)):
             continue
-        if not rng[0] <= value <= rng[1]:
-            raise ConfigError(f'{type(cfg).__name__}.{f.name} must be in [{rng[0]:g}, '
-                              f'{rng[1]:g}], got {value!r}')
+        lo, hi = rng
+        if not ((lo is None or lo <= value) and (hi is None or value <= hi)):
+            raise ConfigError(f'{type(cfg).__name__}.{f.name} must be in '
+                              f'{range_text(rng)}, got {value!r}')
+
+
+def range_text(rng: tuple[float | None, float | None]) -> str:
+    """Return ``'[lo, hi]'`` of a `param` range (an open end, None, is written as an infinity)."""
+    lo = '-inf' if rng[0] is None else f'{rng[0]:g}'
+    hi = 'inf' if rng[1] is None else f'{rng[1]:g}'
+    return f'[{lo}, {hi}]'
 
 
 def _field_types(cls) -> dict[str, Any]:
@@ -147,6 +155,17 @@ def from_dict(cls: type[T], data: Mapping[str, Any] | None = None, *, _where: st
         raise ConfigError(f'{cls.__name__}: {exc}') from exc
 
 
+def merge(base: Mapping[str, Any], over: Mapping[str, Any]) -> dict[str, Any]:
+    """Deep-merge ``over`` onto ``base``: nested mappings merge key by key, other values win."""
+    out = dict(base)
+    for k, v in over.items():
+        if isinstance(v, Mapping) and isinstance(out.get(k), Mapping):
+            out[k] = merge(out[k], v)
+        else:
+            out[k] = v
+    return out
+
+
 def replace(cfg: T, **changes: Any) -> T:
     """Return a copy of a frozen config with ``changes`` applied (validated like YAML)."""
     merged = to_dict(cfg)
@@ -169,10 +188,10 @@ def to_dict(cfg: Any) -> dict[str, Any]:
     return plain(cfg)
 
 
-def load_config(cls: type[T], path: str | Path | None, section: str | None = None) -> T:
-    """Load ``cls`` from a YAML file (optionally one top-level ``section`` of it)."""
-    if path is None:
-        return from_dict(cls, {})
+def read_yaml(path: str | Path | None, section: str | None = None) -> dict[str, Any]:
+    """Return the mapping in a YAML file (or in its top-level ``section``); {} without a path."""
+    if not path:
+        return {}
     path = Path(path)
     if not path.is_file():
         raise ConfigError(f'config file {path} does not exist')
@@ -180,11 +199,16 @@ def load_config(cls: type[T], path: str | Path | None, section: str | None = Non
         data = yaml.safe_load(path.read_text()) or {}
     except yaml.YAMLError as exc:
         raise ConfigError(f'{path}: not valid YAML: {exc}') from exc
-    if section is not None:
+    if section is not None and isinstance(data, Mapping):
         data = data.get(section, {}) or {}
     if not isinstance(data, Mapping):
         raise ConfigError(f'{path}: expected a mapping at the top level')
-    return from_dict(cls, data)
+    return dict(data)
+
+
+def load_config(cls: type[T], path: str | Path | None, section: str | None = None) -> T:
+    """Load ``cls`` from a YAML file (optionally one top-level ``section`` of it)."""
+    return from_dict(cls, read_yaml(path, section))
 
 
 def dump_config(cfg: Any, path: str | Path) -> Path:

@@ -106,7 +106,7 @@ def run(ns: argparse.Namespace) -> int:
 
 
 def resolve_config(ns: argparse.Namespace):
-    """The `DbBuildConfig` (build) or `DrivableConfig` (drivable): defaults < YAML < flags."""
+    """Return the build's `DbBuildConfig` or the `DrivableConfig`: defaults < YAML < flags."""
     from rewag_ros.cli.options import resolve
     from rewag_ros.maps import drivable, tile_db_builder
     cls = drivable.DrivableConfig if ns.db_command == 'drivable' else tile_db_builder.DbBuildConfig

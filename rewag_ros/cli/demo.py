@@ -10,39 +10,33 @@ HELP = ('the bundled demo: play a held-out simulated drive into the geolocalizer
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """Demo options (defaults: the fixed-seed demo)."""
+    """Demo options: `DemoConfig` fields, each set only when given (defaults: the fixed demo)."""
+    from rewag_ros.cli.options import option
+    from rewag_ros.tools.demo import DemoConfig as C
     parser.add_argument('--out', type=Path, default=Path('runs/demo'), help='output directory')
-    parser.add_argument('--weights', default='', help='weights (default: the shipped model)')
-    parser.add_argument('--length-m', type=float, default=1000.0, help='drive length')
-    parser.add_argument('--particles', type=int, default=30000)
-    parser.add_argument('--rate', type=float, default=1.0, help='bag playback speed')
-    parser.add_argument('--init-std-m', type=float, default=-1.0,
-                        help='Gaussian init around the true start with this std '
-                             '(default < 0: uniform over the whole map)')
-    parser.add_argument('--init-offset-m', type=float, default=0.0,
-                        help='with --init-std-m: the Gaussian mean this far from the true start, '
-                             'in a direction drawn from the filter seed (as rewag eval)')
-    parser.add_argument('--config', default='',
-                        help='YAML with a localizer: section (e.g. config/road_prior.yaml) '
-                             'passed to the node as localizer.* parameters')
-    parser.add_argument('--filter-seed', type=int, default=0, help='localizer.seed')
-    parser.add_argument('--drive-seed', type=int, default=9001)
-    parser.add_argument('--measurement-sigma', type=float, default=0.0,
-                        help='> 0: override localizer.measurement_sigma')
-    parser.add_argument('--data-dir', default='',
-                        help='where world/ and db/ live (default: the package data/demo)')
+    option(parser, '--weights', C, 'weights')
+    option(parser, '--length-m', C, 'drive_length_m')
+    option(parser, '--particles', C, 'particles')
+    option(parser, '--rate', C, 'rate')
+    option(parser, '--init-std-m', C, 'init_std_m')
+    option(parser, '--init-offset-m', C, 'init_offset_m')
+    option(parser, '--config', C, 'localizer_config', metavar='YAML')
+    option(parser, '--filter-seed', C, 'filter_seed')
+    option(parser, '--drive-seed', C, 'drive_seed')
+    option(parser, '--measurement-sigma', C, 'measurement_sigma')
+    option(parser, '--data-dir', C, 'data_dir')
+
+
+def resolve_config(ns: argparse.Namespace):
+    """`DemoConfig`: the defaults with the flags given (``--config`` is a field: the node's)."""
+    from rewag_ros.base.config import from_dict
+    from rewag_ros.cli.options import given
+    from rewag_ros.tools.demo import DemoConfig
+    return from_dict(DemoConfig, given(ns))
 
 
 def run(ns: argparse.Namespace) -> int:
     """Run the demo; 0 on success."""
-    from rewag_ros.base.config import from_dict
-    from rewag_ros.tools.demo import DemoConfig, main
-
-    cfg = from_dict(DemoConfig, {'weights': ns.weights, 'drive_length_m': ns.length_m,
-                                 'particles': ns.particles, 'rate': ns.rate,
-                                 'init_std_m': ns.init_std_m, 'drive_seed': ns.drive_seed,
-                                 'data_dir': ns.data_dir, 'init_offset_m': ns.init_offset_m,
-                                 'localizer_config': ns.config, 'filter_seed': ns.filter_seed,
-                                 'measurement_sigma': ns.measurement_sigma})
-    main(cfg, ns.out)
+    from rewag_ros.tools.demo import main
+    main(resolve_config(ns), ns.out)
     return 0

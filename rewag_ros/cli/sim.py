@@ -8,39 +8,43 @@ from pathlib import Path
 HELP = 'simulator: make a world (procedural or OSM), VIGOR pairs from it, or a drive rosbag2'
 
 
-def _merge(base: dict, over: dict) -> dict:
-    out = dict(base)
-    for k, v in over.items():
-        out[k] = _merge(out.get(k) or {}, v) if isinstance(v, dict) else v
-    return out
+def resolve_config(ns: argparse.Namespace):
+    """Return the chosen action's config: defaults < ``--config`` YAML < the flags given."""
+    from rewag_ros.cli.options import resolve
+    if ns.sim_command == 'world':
+        extra = {}
+        if ns.osm:
+            extra = {'kind': 'osm', 'osm_file': str(Path(ns.osm).resolve())}
+        return resolve(_world_config(), ns, extra)
+    return resolve(_pairs_config() if ns.sim_command == 'pairs' else _drive_config(), ns)
 
 
-def _config(cls, path: str | None, overrides: dict):
-    """Config ``cls`` from an optional YAML file with command-line ``overrides`` on top."""
-    import yaml
+def _world_config():
+    from rewag_ros.sim.config import WorldConfig
+    return WorldConfig
 
-    from rewag_ros.base.config import from_dict
-    from rewag_ros.base.errors import ConfigError
-    data: dict = {}
-    if path:
-        p = Path(path)
-        if not p.is_file():
-            raise ConfigError(f'config file {p} does not exist')
-        data = yaml.safe_load(p.read_text()) or {}
-        if not isinstance(data, dict):
-            raise ConfigError(f'{p}: expected a mapping at the top level')
-    return from_dict(cls, _merge(data, {k: v for k, v in overrides.items() if v is not None}))
+
+def _pairs_config():
+    from rewag_ros.sim.config import PairsConfig
+    return PairsConfig
+
+
+def _drive_config():
+    from rewag_ros.sim.drive import DriveConfig
+    return DriveConfig
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """Register ``world``, ``pairs`` and ``drive``."""
+    """Register ``world``, ``pairs`` and ``drive`` (config flags only when given)."""
+    from rewag_ros.cli.options import add_config, option
+    W, P, D = _world_config(), _pairs_config(), _drive_config()
     sub = parser.add_subparsers(dest='sim_command', metavar='WHAT', required=True)
     w = sub.add_parser('world', help='make a world directory (+ GeoTIFF when small enough)')
     src = w.add_mutually_exclusive_group()
-    src.add_argument('--size-km', type=float, default=None, help='procedural city side (km)')
+    option(src, '--size-km', W, 'size_km', help='procedural city side (km)')
     src.add_argument('--osm', default=None, help='OpenStreetMap extract (.osm.pbf) to import')
-    w.add_argument('--seed', type=int, default=None, help='world seed')
-    w.add_argument('--config', default=None, help='WorldConfig YAML')
+    option(w, '--seed', W, 'seed', help='world seed')
+    add_config(w, W)
     w.add_argument('--out', required=True, help='world directory to write')
     w.add_argument('--geotiff-mpp', type=float, default=0.5, help='GeoTIFF resolution (m/px)')
     w.add_argument('--geotiff-max-km', type=float, default=2.0,
@@ -48,30 +52,30 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     w.set_defaults(_sim=_run_world)
     p = sub.add_parser('pairs', help='write VIGOR-layout panorama/satellite training pairs')
     p.add_argument('--world', required=True, help='world directory')
-    p.add_argument('--count', type=int, default=None, help='number of panoramas')
-    p.add_argument('--seed', type=int, default=None, help='sampling seed')
-    p.add_argument('--city', default=None, help='city name (default Sim<world seed>)')
-    p.add_argument('--config', default=None, help='PairsConfig YAML')
+    option(p, '--count', P, 'count', help='number of panoramas')
+    option(p, '--seed', P, 'seed', help='sampling seed')
+    option(p, '--city', P, 'city', help='city name (none: Sim<world seed>)')
+    add_config(p, P)
     p.add_argument('--out', required=True, help='data root to write')
     p.set_defaults(_sim=_run_pairs)
     d = sub.add_parser('drive', help='drive a random route and record a rosbag2')
     d.add_argument('--world', required=True, help='world directory')
-    d.add_argument('--seed', type=int, default=None, help='route/noise seed')
-    d.add_argument('--length-m', type=float, default=None, help='route length (m)')
-    d.add_argument('--storage', choices=['mcap', 'sqlite3'], default=None, help='bag storage')
-    d.add_argument('--config', default=None, help='DriveConfig YAML')
+    option(d, '--seed', D, 'seed', help='route/noise seed')
+    option(d, '--length-m', D, 'length_m', help='route length (m)')
+    option(d, '--storage', D, 'storage', help='bag storage')
+    option(d, '--style', D, 'style',
+           help="topics and sensors: raw (the simulator's own, default) or robot (a real "
+                "robot's: JPEG CompressedImage, distorted wide camera, magnetometer, "
+                'noisy /gps/fix, /tf_static camera mount)')
+    add_config(d, D)
     d.add_argument('--out', required=True, help='bag directory to write')
     d.set_defaults(_sim=_run_drive)
 
 
 def _run_world(ns: argparse.Namespace) -> int:
-    from rewag_ros.sim.config import WorldConfig
     from rewag_ros.sim.geotiff import write_world_geotiff
     from rewag_ros.sim.world import World
-    over = {'seed': ns.seed, 'size_km': ns.size_km}
-    if ns.osm:
-        over.update(kind='osm', osm_file=str(Path(ns.osm).resolve()))
-    cfg = _config(WorldConfig, ns.config, over)
+    cfg = resolve_config(ns)
     world = World.create(cfg)
     out = world.save(ns.out)
     xmin, ymin, xmax, ymax = world.bounds
@@ -85,20 +89,15 @@ def _run_world(ns: argparse.Namespace) -> int:
 
 
 def _run_pairs(ns: argparse.Namespace) -> int:
-    from rewag_ros.sim.config import PairsConfig
     from rewag_ros.sim.pairs import main
-    cfg = _config(PairsConfig, ns.config, {'count': ns.count, 'seed': ns.seed, 'city': ns.city})
+    cfg = resolve_config(ns)
     print(f'pairs: {main(cfg, Path(ns.world), Path(ns.out))}')
     return 0
 
 
 def _run_drive(ns: argparse.Namespace) -> int:
-    from rewag_ros.sim.drive import (  # written by the drive helper; lazy
-        DriveConfig,
-        main,
-    )
-    cfg = _config(DriveConfig, ns.config,
-                  {'seed': ns.seed, 'length_m': ns.length_m, 'storage': ns.storage})
+    from rewag_ros.sim.drive import main
+    cfg = resolve_config(ns)
     print(f'bag: {main(cfg, Path(ns.world), Path(ns.out))}')
     return 0
 

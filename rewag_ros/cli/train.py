@@ -9,44 +9,44 @@ HELP = ('train the pose-aware Siamese network (triplet then trinomial) on VIGOR-
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """Register the options of ``rewag train``."""
+    """Register the options of ``rewag train`` (config flags only when given)."""
+    from rewag_ros.cli.options import option
     parser.add_argument('--data', required=True, nargs='+',
                         help='VIGOR-layout data root(s); cities of all roots are used')
-    parser.add_argument('--config', default=None, help='TrainConfig YAML (model: section inside)')
+    parser.add_argument('--config', default=None, metavar='YAML',
+                        help='YAML with TrainConfig fields (model: section inside; unknown keys '
+                             'are refused); flags given on the command line override it')
     parser.add_argument('--out', required=True, help='run directory')
     parser.add_argument('--resume', action='store_true', help='continue from RUN/checkpoint')
-    parser.add_argument('--variant', default=None, choices=['rewag', 'heading_only', 'wag'],
-                        help='override model.variant')
-    parser.add_argument('--backbone', default=None, help='override model.backbone')
-    parser.add_argument('--seed', type=int, default=None, help='override seed')
+    # TrainConfig imports torch: the flags name their fields without importing it for --help
+    option(parser, '--variant', None, 'model.variant', choices=['rewag', 'heading_only', 'wag'],
+           help='model.variant')
+    option(parser, '--backbone', None, 'model.backbone', help='model.backbone')
+    option(parser, '--seed', None, 'seed', type=int, help='seed')
     parser.add_argument('--epochs', type=int, nargs=2, default=None, metavar=('TRIPLET', 'TRI'),
-                        help='override epochs_triplet and epochs_trinomial')
-    parser.add_argument('--init-weights', default=None,
-                        help='fine-tune: start from this weights file (same model config)')
+                        help='epochs_triplet and epochs_trinomial')
+    option(parser, '--init-weights', None, 'init_weights', metavar='WEIGHTS',
+           help='init_weights: fine-tune from this weights file (same model config)')
     parser.add_argument('--cache-dir', default=None,
                         help='share decoded images between concurrent runs via this folder '
                              '(memory only; same result)')
     parser.add_argument('--no-progress', action='store_true', help='hide progress bars')
 
 
+def resolve_config(ns: argparse.Namespace):
+    """`TrainConfig`: defaults < ``--config`` YAML < the flags given."""
+    from rewag_ros.cli.options import resolve
+    from rewag_ros.train.trainer import TrainConfig
+    extra = {}
+    if ns.epochs:
+        extra = {'epochs_triplet': ns.epochs[0], 'epochs_trinomial': ns.epochs[1]}
+    return resolve(TrainConfig, ns, extra)
+
+
 def run(ns: argparse.Namespace) -> int:
     """Run ``rewag train``."""
-    from rewag_ros.train.trainer import load_train_config, main
-    over: dict = {}
-    model: dict = {}
-    if ns.variant:
-        model['variant'] = ns.variant
-    if ns.backbone:
-        model['backbone'] = ns.backbone
-    if model:
-        over['model'] = model
-    if ns.seed is not None:
-        over['seed'] = ns.seed
-    if ns.epochs:
-        over['epochs_triplet'], over['epochs_trinomial'] = ns.epochs
-    if ns.init_weights:
-        over['init_weights'] = ns.init_weights
-    cfg = load_train_config(ns.config, over)
+    from rewag_ros.train.trainer import main
+    cfg = resolve_config(ns)
     path = main(cfg, ns.data, ns.out, resume=ns.resume, progress=not ns.no_progress,
                 cache_dir=ns.cache_dir)
     import os

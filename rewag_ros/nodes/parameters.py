@@ -201,7 +201,7 @@ def specs_for(cls, prefix: str = '') -> list[ParamSpec]:
         if optional:
             text += ' (empty/NaN: unset)'
         d = ParameterDescriptor(name=name, type=ptype, description=text)
-        if rng is not None and not optional:
+        if rng is not None and not optional and None not in rng:   # open end: no range
             if ptype == PT.PARAMETER_INTEGER:
                 d.integer_range = [IntegerRange(from_value=int(rng[0]), to_value=int(rng[1]))]
             elif ptype == PT.PARAMETER_DOUBLE:

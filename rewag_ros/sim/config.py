@@ -151,7 +151,9 @@ class PairsConfig:
     count: int = 1000
     seed: int = 0
     city: str | None = None          # default 'Sim<seed of the world>'
-    tile_size_m: float = 60.0           # satellite tile side; tiles on a half-tile stride grid
+    # Side of a satellite image, on a half-side stride grid: the shipped model's satellite
+    # footprint (120 m around its 60 m DB tiles), at twice its resolution (0.47 m/px).
+    tile_size_m: float = 120.0
     sat_px: int = 256
     pano_width: int = 512
     pano_height: int = 256

@@ -29,29 +29,41 @@ from pathlib import Path
 
 import numpy as np
 
-from rewag_ros.base.config import dump_config
+from rewag_ros.base.config import check_ranges, dump_config, param
 from rewag_ros.base.errors import ConfigError, DatabaseError, ModelError, RewagError
 from rewag_ros.base.paths import default_paths
+from rewag_ros.localization.localizer import LocalizerConfig
 
 
 @dataclass(frozen=True)
 class DemoConfig:
     """What the demo builds and runs."""
 
-    world_seed: int = 99              # held out: the shipped model trained on seeds 11-13
-    world_size_km: float = 1.0
-    drive_seed: int = 9001            # held out: training drives use other seeds
-    drive_length_m: float = 1000.0
-    particles: int = 30000
-    init_std_m: float = -1.0          # < 0: uniform over the whole DB (global localization)
-    init_offset_m: float = 0.0        # Gaussian mean this far from the true start (as rewag eval)
-    localizer_config: str = ''        # YAML with a `localizer:` section (config/road_prior.yaml)
-    rate: float = 1.0                 # bag playback speed
-    filter_seed: int = 0
-    measurement_sigma: float = 0.0    # > 0: override localizer.measurement_sigma
-    weights: str = ''                 # empty: models/rewag_default.safetensors
-    data_dir: str = ''                # empty: data/demo (world/ and db/ inside)
-    startup_timeout_s: float = 120.0
+    world_seed: int = param(99, 'seed of the held-out world (the shipped model never saw it)')
+    world_size_km: float = param(1.0, 'side of the procedural world (km)', (0.2, 40.0))
+    drive_seed: int = param(9001, 'seed of the held-out drive (training drives use others)')
+    drive_length_m: float = param(1000.0, 'drive length (m)', (10.0, None))
+    particles: int = param(LocalizerConfig.particles, 'localizer.particles', (1, 10_000_000))
+    init_std_m: float | None = param(
+        None, 'Gaussian start around the true start with this std (m); unset: uniform over the '
+        'whole map (global localization)', (0.0, 1e6))
+    init_offset_m: float = param(
+        0.0, 'with init_std_m: the Gaussian mean this far from the true start, in a direction '
+        'drawn from the filter seed (as rewag eval)', (0.0, 1e6))
+    localizer_config: str = param(
+        '', 'YAML with a localizer: section (e.g. config/road_prior.yaml) passed to the node as '
+        'localizer.* parameters')
+    rate: float = param(1.0, 'bag playback speed', (0.01, 100.0))
+    filter_seed: int = param(0, 'localizer.seed')
+    measurement_sigma: float | None = param(None, 'localizer.measurement_sigma (unset: the '
+                                            "node's)", (1e-6, 10.0))
+    weights: str = param('', 'weights; empty: the shipped model')
+    data_dir: str = param('', 'where world/ and db/ live; empty: the package data/demo')
+    startup_timeout_s: float = param(120.0, 'seconds the node may take to become active',
+                                     (1.0, None))
+
+    def __post_init__(self):
+        check_ranges(self)
 
 
 def _log(msg: str) -> None:
@@ -160,9 +172,9 @@ def run_live(cfg: DemoConfig, weights: Path, db_dir: Path, drive: Path, out: Pat
     overrides.update({'weights_path': str(weights), 'db_path': str(db_dir),
                       'localizer.particles': cfg.particles, 'localizer.seed': cfg.filter_seed,
                       'heading_source': 'compass', 'diagnostics_period_s': 1.0})
-    if cfg.measurement_sigma > 0:
+    if cfg.measurement_sigma is not None:
         overrides['localizer.measurement_sigma'] = float(cfg.measurement_sigma)
-    if cfg.init_std_m >= 0:
+    if cfg.init_std_m is not None:
         from rewag_ros.evaluation.bag_eval import init_mean
         start = init_mean(bag.gt_pose[0, :2], cfg.init_offset_m, cfg.filter_seed)
         overrides.update({'localizer.init_mode': 'gaussian',

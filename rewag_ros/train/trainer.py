@@ -31,7 +31,14 @@ from safetensors.torch import load_file, save_file
 from torch import nn
 from tqdm import tqdm
 
-from rewag_ros.base.config import dump_config, from_dict, load_config, param, to_dict
+from rewag_ros.base.config import (
+    dump_config,
+    from_dict,
+    load_config,
+    merge,
+    param,
+    to_dict,
+)
 from rewag_ros.base.errors import ConfigError, DataError
 from rewag_ros.model.config import ModelConfig
 from rewag_ros.model.siamese import RewagModel
@@ -343,12 +350,4 @@ def main(cfg: TrainConfig, data: str | Path | list, out: str | Path, resume: boo
 def load_train_config(path: str | Path | None, overrides: dict | None = None) -> TrainConfig:
     """`TrainConfig` from YAML (or defaults) with a dict of top-level overrides applied."""
     cfg = load_config(TrainConfig, path)
-    if overrides:
-        merged = to_dict(cfg)
-        for k, v in overrides.items():
-            if isinstance(v, dict) and isinstance(merged.get(k), dict):
-                merged[k].update(v)
-            else:
-                merged[k] = v
-        cfg = from_dict(TrainConfig, merged)
-    return cfg
+    return from_dict(TrainConfig, merge(to_dict(cfg), overrides)) if overrides else cfg
