@@ -10,12 +10,12 @@ geolocalizer:
     weights_path: ''
     # tile database directory; empty: the bundled demo database
     db_path: ''
-    # heading from 'imu' (Imu orientation, ENU yaw) or 'compass' (Float64 bearing) (one of imu,
-    #   compass)
+    # heading from 'imu' (Imu orientation, ENU yaw), 'compass' (Float64 bearing) or 'magnetometer'
+    #   (MagneticField in base_link, with the declination) (one of imu, compass, magnetometer)
     heading_source: compass
     # compass bearing units: 'deg' or 'rad' (one of deg, rad)
     compass_units: deg
-    # east-positive declination added to magnetic compass bearings (rad)
+    # east-positive magnetic declination: true = magnetic bearing + this (rad)
     magnetic_declination_rad: 0.0
     # use camera_info intrinsics to map images to the crop
     use_camera_info: true
@@ -41,16 +41,39 @@ geolocalizer:
     max_published_particles: 500
     # publish ~/fix (NavSatFix) when the tile DB is georeferenced
     publish_fix: true
-    # broadcast map -> odom (only if tf2_ros is importable)
+    # broadcast map -> odom on /tf (tf2_msgs/TFMessage, REP-105)
     tf_broadcast: true
+    # post-date map -> odom by this much: how long it stays valid (s, as AMCL)
+    transform_tolerance: 1.0
+    # ~/particles as 'nav2' (nav2_msgs/ParticleCloud, with weights, as AMCL) or 'pose_array'
+    #   (geometry_msgs/PoseArray) (one of nav2, pose_array)
+    particle_cloud_type: nav2
     # period of /diagnostics (s)
     diagnostics_period_s: 1.0
     # minimum time between two warnings of one kind (s)
     warn_throttle_s: 5.0
-    # torch CPU threads for the network (1 measured fastest on a loaded 2-core CPU)
+    # torch CPU threads for the network (1 is fastest on a small, busy CPU)
     torch_threads: 1
     # a stamp this much older than the previous one is a time jump (reset baseline)
     time_jump_tolerance_s: 0.5
+    # 'raw' (sensor_msgs/Image on image_topic) or 'compressed' (JPEG/PNG
+    #   sensor_msgs/CompressedImage on <image_topic>/compressed) (one of raw, compressed)
+    image_transport: raw
+    # camera mounting yaw on base_link, CCW positive (rad; /tf_static overrides it)
+    camera_yaw_rad: 0.0
+    # take the mounting yaw from the base_frame_id -> image frame transform on tf_static_topic when
+    #   one arrives (needs the tf2_msgs package)
+    camera_yaw_from_tf: true
+    # tf2_msgs/TFMessage static transforms input
+    tf_static_topic: /tf_static
+    # sensor_msgs/MagneticField input, tesla (heading_source 'magnetometer')
+    magnetometer_topic: imu/mag
+    # level the magnetic field with the newest Imu orientation on imu_topic (heading_source
+    #   'magnetometer')
+    tilt_compensation: true
+    # with autostart: exit with status 1 after a failed configure (else stay up in the error state,
+    #   waiting for a lifecycle transition)
+    exit_on_configure_failure: true
     localizer:
       # number of particles (30,000 in the paper)
       particles: 30000
@@ -65,8 +88,9 @@ geolocalizer:
       dist_noise_frac: 0.02
       # heading noise per update as a fraction of a full turn
       heading_noise_frac: 0.01
-      # sigma of the Gaussian measurement model on (1 - cosine similarity)
-      measurement_sigma: 0.3
+      # sigma of the Gaussian measurement model on (1 - cosine similarity), per update; unset: the
+      #   weights' calibration (`rewag calibrate`), else 0.3 (empty/NaN: unset)
+      measurement_sigma: .nan
       # outlier mixture weight z: p = (1 - z) N(1 - s; sigma) + z bounds what one bad frame costs
       #   (0: off)
       measurement_outlier: 0.0
@@ -101,6 +125,14 @@ geolocalizer:
       init_sampler: random
       # converged when the RMS spread is below this (m); unset: the tile size (empty/NaN: unset)
       converged_spread_m: .nan
+      # evidence against a lock (calibrated nats, CUSUM) at which it is declared lost and the
+      #   particles are re-spread (0: no lock monitoring)
+      lock_alarm_nats: 6.0
+      # evidence for a collapsed cloud (calibrated nats) before it is reported as a lock
+      #   ('tracking', converged)
+      lock_confirm_nats: 2.0
+      # fraction of the particles re-spread over the map when a lock is lost
+      lock_respread_fraction: 0.9
       # random seed of the filter (same seed -> same particles)
       seed: 0
       # network variant the weights must be ('auto': whatever they are) (one of auto, rewag,
