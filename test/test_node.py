@@ -47,7 +47,8 @@ def test_initialpose_reinitialize_and_nomotion_update(tmp_path, request, assets)
     lis = Listener(domain)
     node = start_geolocalizer(domain, tmp_path, {
         'weights_path': str(weights), 'db_path': str(db), 'localizer.particles': 2000,
-        'max_published_particles': 400, 'diagnostics_period_s': 0.2})
+        'max_published_particles': 400, 'diagnostics_period_s': 0.2,
+        'particle_cloud_type': 'pose_array'})
     try:
         lis.subscribe(DiagnosticArray, '/diagnostics')
         lis.subscribe(PoseArray, '/geolocalizer/particles', qos_profile_sensor_data)
@@ -186,7 +187,8 @@ def test_init_on_drivable_parameter_and_off_road_initialpose_warning(tmp_path, r
     lis = Listener(domain)
     node = start_geolocalizer(domain, tmp_path, {
         'weights_path': str(weights), 'db_path': str(db_copy), 'localizer.particles': 2000,
-        'localizer.init_on_drivable': True, 'max_published_particles': 400})
+        'localizer.init_on_drivable': True, 'max_published_particles': 400,
+        'particle_cloud_type': 'pose_array'})
     try:
         lis.subscribe(PoseArray, '/geolocalizer/particles', qos_profile_sensor_data)
         init = lis.publisher(PoseWithCovarianceStamped, '/initialpose')

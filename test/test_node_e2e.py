@@ -62,6 +62,7 @@ def test_bag_player_into_geolocalizer(tmp_path, request, drive_assets):
         'weights_path': str(weights), 'db_path': str(db), 'localizer.particles': 3000,
         'localizer.init_mode': 'gaussian', 'localizer.init_mean': [float(v) for v in start],
         'localizer.init_std_m': 15.0, 'max_published_particles': 200,
+        'particle_cloud_type': 'pose_array',   # test_node_tf checks the nav2 ParticleCloud
         'heading_source': 'imu',           # the other node tests use the compass
         'diagnostics_period_s': 0.5})
     player = None

@@ -28,7 +28,7 @@ import time
 import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
-from geometry_msgs.msg import PoseArray, PoseWithCovarianceStamped
+from geometry_msgs.msg import PoseWithCovarianceStamped
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
@@ -44,6 +44,7 @@ from std_srvs.srv import Empty
 from rewag_ros.base.errors import ConfigError, RewagError
 from rewag_ros.base.frames import wrap_angle
 from rewag_ros.nodes import conversions as cv
+from rewag_ros.nodes import transforms
 from rewag_ros.nodes.diagnostics import Health, Throttle
 from rewag_ros.nodes.inputs import InputSubscriptions
 from rewag_ros.nodes.localizer_factory import build_localizer, resolve_paths
@@ -65,11 +66,6 @@ from rewag_ros.nodes.scheduler import (
     ResetBaseline,
     Work,
 )
-
-try:  # map -> odom is only broadcast where tf2_ros exists (not on the PyPI-only install)
-    from tf2_ros import TransformBroadcaster
-except ImportError:  # pragma: no cover - depends on the installation
-    TransformBroadcaster = None
 
 POSE_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -199,7 +195,8 @@ class Geolocalizer(InputSubscriptions, LifecycleNode):
         self._subscribe_inputs(cfg)
         self._pose_pub = self.create_lifecycle_publisher(PoseWithCovarianceStamped, '~/pose',
                                                          POSE_QOS)
-        self._cloud_pub = self.create_lifecycle_publisher(PoseArray, '~/particles',
+        self._cloud_type, missing = transforms.particle_cloud_class(cfg.particle_cloud_type)
+        self._cloud_pub = self.create_lifecycle_publisher(self._cloud_type, '~/particles',
                                                           qos_profile_sensor_data)
         self._fix_pub = self.create_lifecycle_publisher(NavSatFix, '~/fix', 10)
         for p in (self._pose_pub, self._cloud_pub, self._fix_pub):
@@ -208,12 +205,15 @@ class Geolocalizer(InputSubscriptions, LifecycleNode):
                          ('~/request_nomotion_update', self._srv_nomotion)):
             self._entities.append(('service', self.create_service(
                 Empty, name, cb, callback_group=self._cb_misc)))
-        self._tf = None
-        if cfg.tf_broadcast and TransformBroadcaster is not None:
-            self._tf = TransformBroadcaster(self)
-        elif cfg.tf_broadcast:
-            self.get_logger().info('tf2_ros is not installed: map -> odom is not broadcast '
-                                   '(use ~/pose)')
+        self._tf, tf_missing = None, ''
+        if cfg.tf_broadcast:
+            self._tf, tf_missing = transforms.map_odom_broadcaster(
+                self, cfg.transform_tolerance, cfg.global_frame_id, cfg.odom_frame_id)
+        if self._tf is not None:
+            self._entities.append(('publisher', self._tf.publisher))
+        missing = '; '.join(m for m in (tf_missing, missing) if m)
+        if missing:
+            self.get_logger().warning(f'{missing} ({transforms.MISSING_HINT})')
 
     def _srv_reinit(self, request, response):
         if self._active:
@@ -315,19 +315,16 @@ class Geolocalizer(InputSubscriptions, LifecycleNode):
         self.health.updated(time.monotonic() - frame.received, t1 - t0, est, nomotion)
 
     def _broadcast_map_to_odom(self, est, stamp) -> None:
-        """Send map -> odom = (map -> base_link estimate) * (odom -> base_link)^-1."""
-        self._tf.sendTransform(cv.map_to_odom_msg(est.mean, float(est.yaw), self._odom_pose,
-                                                  stamp, self.cfg.global_frame_id,
-                                                  self.cfg.odom_frame_id))
+        """Send map -> odom = (map -> base_link estimate) * (odom -> base_link)^-1 on /tf."""
+        self._tf.send(est.mean, float(est.yaw), self._odom_pose, stamp)
 
     def _publish_cloud(self, stamp, est=None) -> None:
         if self.localizer is None or not self._active or self.cfg.max_published_particles <= 0:
             return
-        est = est or self.localizer.estimate()
-        self._cloud_pub.publish(cv.particles_msg(self.localizer.particles,
-                                                 self.localizer.headings, stamp,
-                                                 self.cfg.max_published_particles,
-                                                 self.cfg.global_frame_id))
+        loc = self.localizer
+        self._cloud_pub.publish(transforms.particle_cloud_msg(
+            self._cloud_type, loc.particles, loc.headings, loc.log_weights, stamp,
+            self.cfg.max_published_particles, self.cfg.global_frame_id))
 
     def _publish_diagnostics(self) -> None:
         stamp = self.get_clock().now().to_msg()

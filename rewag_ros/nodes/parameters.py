@@ -77,7 +77,13 @@ class GeolocalizerConfig:
     max_published_particles: int = _f(500, 'particles published on ~/particles (decimated)',
                                       (0, 100000))
     publish_fix: bool = _f(True, 'publish ~/fix (NavSatFix) when the tile DB is georeferenced')
-    tf_broadcast: bool = _f(True, 'broadcast map -> odom (only if tf2_ros is importable)')
+    tf_broadcast: bool = _f(True, 'broadcast map -> odom on /tf (tf2_msgs/TFMessage, REP-105)')
+    transform_tolerance: float = _f(
+        1.0, 'post-date map -> odom by this much: how long it stays valid (s, as AMCL)',
+        (0.0, 3600.0))
+    particle_cloud_type: Literal['nav2', 'pose_array'] = _f(
+        'nav2', "~/particles as 'nav2' (nav2_msgs/ParticleCloud, with weights, as AMCL) or "
+                "'pose_array' (geometry_msgs/PoseArray)")
     diagnostics_period_s: float = _f(1.0, 'period of /diagnostics (s)', (0.05, 60.0))
     warn_throttle_s: float = _f(5.0, 'minimum time between two warnings of one kind (s)',
                                 (0.0, 3600.0))
