@@ -119,3 +119,34 @@ def test_region_restricts_positions(world):
     pts = sample_positions(world, cfg, np.random.default_rng(0))
     assert pts.shape == (30, 2)
     assert np.all((pts >= (-100.0, -80.0)) & (pts <= (40.0, 60.0)))
+
+
+def test_default_pairs_fit_the_shipped_model(tmp_path):
+    """`rewag sim pairs` with its defaults -> `rewag eval-pairs` of the shipped weights runs."""
+    import json
+
+    from rewag_ros.base.paths import default_paths
+    from rewag_ros.cli.main import main
+    from rewag_ros.model.weights import read_weights
+    weights = default_paths()['model']
+    shipped = read_weights(weights)[0]
+    d = PairsConfig()
+    # satellite images are the model's footprint on a half-side stride: the DB tile is the
+    # positive's central quarter; they are at least as sharp as the model's input
+    assert d.tile_size_m == shipped.sat_footprint_m == 2 * shipped.tile_size_m
+    assert d.tile_size_m / d.sat_px <= shipped.sat_footprint_m / shipped.sat_px
+    wdir = tmp_path / 'w'
+    World.procedural(seed=5, size_km=0.4).save(wdir)
+    assert main(['sim', 'pairs', '--world', str(wdir), '--count', '6', '--seed', '1',
+                 '--out', str(tmp_path / 'p')]) == 0
+    assert main(['eval-pairs', '--weights', str(weights), '--data', str(tmp_path / 'p'),
+                 '--split', 'pano_label_balanced.txt', '--out', str(tmp_path / 'e')]) == 0
+    m = json.loads((tmp_path / 'e' / 'metrics.json').read_text())
+    assert m['queries'] == 6 and m['gallery'] > 6
+    # 60 m satellite images (half the footprint) are refused with the reason
+    small = tmp_path / 'small.yaml'
+    small.write_text('tile_size_m: 60.0\n')
+    assert main(['sim', 'pairs', '--world', str(wdir), '--count', '3', '--config', str(small),
+                 '--out', str(tmp_path / 'p60')]) == 0
+    assert main(['eval-pairs', '--weights', str(weights), '--data', str(tmp_path / 'p60'),
+                 '--split', 'pano_label_balanced.txt', '--out', str(tmp_path / 'e60')]) == 1
