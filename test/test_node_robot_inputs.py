@@ -60,13 +60,29 @@ def _field(t: float, yaw: float) -> MagneticField:
     return msg
 
 
-def test_compressed_distorted_magnetometer_mounted_camera(tmp_path, assets):
+def _tf_static(yaw: float):
+    from geometry_msgs.msg import TransformStamped
+    from tf2_msgs.msg import TFMessage
+    tr = TransformStamped()
+    tr.header.frame_id, tr.child_frame_id = 'base_link', 'front_camera'
+    tr.transform.translation.x = 0.5
+    tr.transform.rotation.z, tr.transform.rotation.w = math.sin(yaw / 2), math.cos(yaw / 2)
+    other = TransformStamped()
+    other.header.frame_id, other.child_frame_id = 'base_link', 'lidar'
+    other.transform.rotation.w = 1.0
+    return TFMessage(transforms=[other, tr])
+
+
+@pytest.mark.parametrize('mount_from', ['parameter', 'tf_static'])
+def test_compressed_distorted_magnetometer_mounted_camera(tmp_path, assets, mount_from):
     """
     The pose's yaw is the base's: tilt-compensated, declination applied, camera mount removed.
 
-    Corrupt JPEGs are rejected 'decode'; a narrow camera is warned about once; every message is
-    accounted for.
+    The mount comes from ``camera_yaw_rad`` or, overriding it, from /tf_static. Corrupt JPEGs
+    are rejected 'decode'; a narrow camera is warned about once; every message is accounted for.
     """
+    if mount_from == 'tf_static':
+        pytest.importorskip('tf2_msgs.msg', reason='tf2_msgs is not built')
     weights, db = assets
     domain = private_domain()
     lis = Listener(domain)
@@ -74,7 +90,8 @@ def test_compressed_distorted_magnetometer_mounted_camera(tmp_path, assets):
         'weights_path': str(weights), 'db_path': str(db), 'localizer.particles': 2000,
         'diagnostics_period_s': 0.2, 'image_transport': 'compressed',
         'heading_source': 'magnetometer', 'magnetic_declination_rad': DECL,
-        'camera_yaw_rad': MOUNT, 'localizer.update_min_d': 2.0})
+        'camera_yaw_rad': MOUNT if mount_from == 'parameter' else -0.5,
+        'localizer.update_min_d': 2.0})
     yaw = 0.7
     try:
         lis.subscribe(DiagnosticArray, '/diagnostics')
@@ -89,6 +106,11 @@ def test_compressed_distorted_magnetometer_mounted_camera(tmp_path, assets):
             node.output()
         pubs = (img, info, odom, imu, mag, init)
         assert lis.spin_until(lambda: all(p.get_subscription_count() for p in pubs), 10)
+        if mount_from == 'tf_static':
+            from rclpy.qos import DurabilityPolicy, QoSProfile
+            from tf2_msgs.msg import TFMessage
+            latched = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+            lis.publisher(TFMessage, '/tf_static', latched).publish(_tf_static(MOUNT))
         lis.spin_for(1.0)
         rgb = np.random.default_rng(0).integers(0, 256, (H, W, 3), dtype=np.uint8)
         jpeg = encode_image(rgb)
@@ -130,6 +152,9 @@ def test_compressed_distorted_magnetometer_mounted_camera(tmp_path, assets):
     assert int(d['used.magnetometer']) >= 25 and int(d['used.imu']) >= 25, d
     assert not [k for k in d if k.startswith('rejected.') and k != 'rejected.image.decode'], d
     assert out.count('camera HFOV 45.') == 1 and '< 60 deg' in out, out
+    if mount_from == 'tf_static':
+        assert f'camera mounting yaw {MOUNT:.4f} rad from /tf_static' in out, out
+        assert d['used.tf_static'] == '1', d
     for kind in ('image', 'camera_info', 'odom', 'imu', 'magnetometer', 'initialpose'):
         parts = [int(d.get(f'used.{kind}', 0)), int(d.get(f'superseded.{kind}', 0))]
         parts += [int(v) for k, v in d.items()
