@@ -212,3 +212,17 @@ def test_missing_messages_warn_once_and_node_runs(tmp_path, monkeypatch):
     warnings = [ln for ln in out.splitlines() if 'not importable' in ln]
     assert len(warnings) == 1, out
     assert 'tf2_msgs' in warnings[0] and 'nav2_msgs' in warnings[0] and 'make setup' in warnings[0]
+
+
+def test_post_dating_and_published_weights():
+    """Post-dating carries into seconds; weights of the published subset sum to 1 (or uniform)."""
+    from builtin_interfaces.msg import Time
+
+    from rewag_ros.nodes.transforms import particle_weights, post_dated
+
+    t = post_dated(Time(sec=10, nanosec=900_000_000), 0.25)
+    assert (t.sec, t.nanosec) == (11, 150_000_000)
+    lw = np.log(np.array([0.1, 0.2, 0.3, 0.4]))
+    np.testing.assert_allclose(particle_weights(lw, np.array([1, 3])), [1 / 3, 2 / 3])
+    np.testing.assert_allclose(particle_weights(np.full(4, -np.inf), np.arange(4)), 0.25)
+    assert particle_weights(lw, np.zeros(0, np.int64)).shape == (0,)
