@@ -74,7 +74,10 @@ def test_yaml_roundtrip_and_lookup_next_to_the_weights(tmp_path):
 def test_sigma_precedence_and_errors():
     cal = C.fit(*_synthetic(0.2), [_ar1(0.5, 300, np.random.default_rng(2))])
     assert C.resolve_sigma(0.25, cal) == (0.25, 'measurement_sigma')
-    assert C.resolve_sigma(None, cal) == (cal.effective_sigma, 'calibration')
+    assert C.resolve_sigma(None, cal) == (cal.sigma, 'calibration')
+    assert C.resolve_sigma(None, cal, 1.0) == (pytest.approx(cal.effective_sigma), 'calibration')
+    half = cal.sigma / cal.looks_per_update ** 0.25
+    assert C.resolve_sigma(None, cal, 0.5)[0] == pytest.approx(half)
     assert C.resolve_sigma(float('nan'), None) == (C.UNCALIBRATED_SIGMA, 'uncalibrated')
     with pytest.raises(DataError):
         C.fit_sigma([0.5])

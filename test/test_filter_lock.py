@@ -1,5 +1,7 @@
 """Lock monitoring on a synthetic similarity field: contradicted locks widen, kidnaps recover."""
 
+import itertools
+
 import numpy as np
 import pytest
 
@@ -25,7 +27,7 @@ def _setup(n=4000, seed=0):
     pf = ParticleFilter(BOUNDS, n, motion=MotionModel(0.02, 0.01), resample_threshold=0.1,
                         resampler='systematic', alpha_slow=0.0, alpha_fast=0.0, roughening_m=0.0,
                         converged_spread_m=60.0, init_sampler='random', seed=seed)
-    mon = LockMonitor(LockConfig(alarm_nats=6.0, respread_fraction=0.9), 60.0)
+    mon = LockMonitor(LockConfig(alarm_nats=6.0, respread_fraction=0.9, confirm_nats=2.0), 60.0)
     return pf, mon, GaussianMeasurementModel(CAL.effective_sigma, 0.0)
 
 
@@ -66,6 +68,10 @@ def test_covariance_of_a_contradicted_lock_grows_and_it_is_not_converged():
     truth = np.array([700.0, 700.0])
     pf.initialize_pose(truth, std_m=5.0)
     est = _step(pf, mon, meas, truth, rng, step=(0.0, 0.0))
+    assert est.state == 'global_search' and not est.converged    # collapsed, not yet confirmed
+    assert est.spread_m > 60.0
+    for _ in range(3):
+        est = _step(pf, mon, meas, truth, rng, step=(0.0, 0.0))
     assert est.state == 'tracking' and est.converged and est.spread_m < 20.0
     elsewhere = truth + (0.0, 600.0)                # the camera now sees another place
     traces, converged = [], []
@@ -76,7 +82,7 @@ def test_covariance_of_a_contradicted_lock_grows_and_it_is_not_converged():
         traces.append(float(np.trace(est.cov)))
         converged.append(est.converged)
     assert len(traces) >= 2
-    assert all(b > a for a, b in zip(traces, traces[1:]))       # wider at every update
+    assert all(b > a for a, b in itertools.pairwise(traces))    # wider at every update
     assert traces[-1] > 10 * 60.0 ** 2 / 4                       # far wider than a tile
     assert not converged[-1]
     assert mon.state == 'lost' and est.spread_m > 300.0         # re-spread over the map
@@ -87,10 +93,10 @@ def test_a_right_lock_stays_tracking_and_tight():
     pf, mon, meas = _setup(n=2000)
     truth = np.array([300.0, 300.0])
     pf.initialize_pose(truth, std_m=5.0)
-    for _ in range(80):
+    for k in range(80):
         truth = truth + (10.0, 0.0)
         est = _step(pf, mon, meas, truth, rng)
-        assert est.state == 'tracking' and est.converged
+        assert k < 3 or (est.state == 'tracking' and est.converged)   # confirmed, then kept
     assert mon.n_lost == 0 and est.spread_m < 30.0
 
 
@@ -99,9 +105,9 @@ def test_evidence_and_config_checks():
     assert LockMonitor.evidence(lw, np.array([2.0, 4.0, -4.0]), 0.5) == pytest.approx(1.5)
     assert LockMonitor.evidence(lw, np.full(3, np.nan), 1.0) == 0.0
     with pytest.raises(ConfigError):
-        LockConfig(alarm_nats=-1.0, respread_fraction=0.5)
+        LockConfig(alarm_nats=-1.0, respread_fraction=0.5, confirm_nats=2.0)
     with pytest.raises(ConfigError):
-        LockConfig(alarm_nats=6.0, respread_fraction=0.0)
-    off = LockMonitor(LockConfig(0.0, 0.9), 60.0)
+        LockConfig(alarm_nats=6.0, respread_fraction=0.0, confirm_nats=2.0)
+    off = LockMonitor(LockConfig(0.0, 0.9, 2.0), 60.0)
     off.observe(0.0, 10.0)
     assert off.state == 'tracking' and not off.observe(-100.0, 10.0) and off.inflation_var == 0

@@ -11,8 +11,13 @@ held-out data instead of a hand-set ``sigma``:
   apart, mostly the same tile): along a drive, the per-update log-likelihood difference between
   the truth and a wrong hypothesis that moves with the robot is autocorrelated; its integrated
   autocorrelation time ``tau`` (`integrated_autocorrelation`) is the number of updates that
-  carry one independent look, so each update counts ``1 / tau`` of a look. The filter uses the
-  tempered sigma ``sigma / sqrt(looks_per_update)`` (`effective_sigma`);
+  carry one independent look, so each update counts ``1 / tau`` of a look
+  (``looks_per_update``). The lock monitor always tempers its evidence by it. The particle
+  weights use ``sigma / sqrt(looks_per_update ** t)`` (`tempered_sigma`, ``t`` =
+  ``localizer.measurement_tempering``): ``t = 1`` is the fully tempered
+  ``effective_sigma``, the default ``t = 0`` the single-frame ``sigma``, whose over-counting of
+  correlated frames the lock monitor guards against (fully tempered weights localized 5x
+  slower on the calibration world, doc/filter.md);
 * the similarity distributions (mean, std) at the true pose, at NEAR wrong poses (the tiles
   whose footprint also holds the camera, the semi-positives) and at FAR wrong poses (other
   tiles under the same pose, the negatives) feed the lock monitor: `log_ratio` is the
@@ -110,6 +115,12 @@ class Calibration:
     def effective_sigma(self) -> float:
         """Per-update sigma of the tempered model: ``sigma / sqrt(looks_per_update)``."""
         return self.sigma / float(np.sqrt(self.looks_per_update))
+
+    def tempered_sigma(self, tempering: float) -> float:
+        """``sigma / sqrt(looks_per_update ** tempering)``: 0 single-frame, 1 fully tempered."""
+        if not 0.0 <= tempering <= 1.0:
+            raise ConfigError(f'measurement tempering must be in [0, 1], got {tempering}')
+        return self.sigma / float(np.sqrt(self.looks_per_update ** tempering))
 
     def log_ratio(self, similarity) -> np.ndarray:
         """
@@ -212,15 +223,17 @@ def find_calibration(weights: str | Path | None, identity: str = '') -> Calibrat
 UNCALIBRATED_SIGMA = 0.3      # per-update sigma when neither a calibration nor a sigma is given
 
 
-def resolve_sigma(sigma: float | None, calibration: Calibration | None) -> tuple[float, str]:
+def resolve_sigma(sigma: float | None, calibration: Calibration | None,
+                  tempering: float = 0.0) -> tuple[float, str]:
     """
     Return the per-update sigma of the filter and where it comes from.
 
-    A hand-set ``sigma`` wins ('measurement_sigma'); else the calibration's tempered
-    `Calibration.effective_sigma` ('calibration'); else `UNCALIBRATED_SIGMA` ('uncalibrated').
+    A hand-set ``sigma`` wins ('measurement_sigma'); else the calibration's
+    `Calibration.tempered_sigma` ``(tempering)`` ('calibration'); else `UNCALIBRATED_SIGMA`
+    ('uncalibrated').
     """
     if sigma is not None and np.isfinite(sigma):
         return float(sigma), 'measurement_sigma'
     if calibration is not None:
-        return calibration.effective_sigma, 'calibration'
+        return calibration.tempered_sigma(tempering), 'calibration'
     return UNCALIBRATED_SIGMA, 'uncalibrated'

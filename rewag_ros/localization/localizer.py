@@ -68,6 +68,10 @@ class LocalizerConfig:
     measurement_sigma: float | None = param(
         None, 'sigma of the Gaussian measurement model on (1 - cosine similarity), per update; '
         "unset: the weights' calibration (`rewag calibrate`), else 0.3", (1e-6, 10.0))
+    measurement_tempering: float = param(
+        0.0, "calibrated sigma: exponent t of the calibration's looks per update in sigma / "
+        'sqrt(looks^t) (0: single-frame sigma, 1: fully tempered for correlated frames)',
+        (0.0, 1.0))
     measurement_outlier: float = param(
         0.0, 'outlier mixture weight z: p = (1 - z) N(1 - s; sigma) + z bounds what one bad '
         'frame costs (0: off)', (0.0, 0.999))
@@ -106,6 +110,9 @@ class LocalizerConfig:
     lock_alarm_nats: float = param(
         6.0, 'evidence against a lock (calibrated nats, CUSUM) at which it is declared lost and '
         'the particles are re-spread (0: no lock monitoring)', (0.0, 1000.0))
+    lock_confirm_nats: float = param(
+        2.0, 'evidence for a collapsed cloud (calibrated nats) before it is reported as a lock '
+        "('tracking', converged)", (0.0, 1000.0))
     lock_respread_fraction: float = param(
         0.9, 'fraction of the particles re-spread over the map when a lock is lost',
         (0.01, 1.0))
@@ -153,7 +160,8 @@ class Localizer:
                               f'{db.path}/drivable.npz (an older file); rebuild it with '
                               f'`rewag db drivable (--osm FILE.osm.pbf | --world WORLD) --db DB`')
         self.calibration = calibration
-        self.sigma, self.sigma_source = resolve_sigma(cfg.measurement_sigma, calibration)
+        self.sigma, self.sigma_source = resolve_sigma(cfg.measurement_sigma, calibration,
+                                                      cfg.measurement_tempering)
         self.measurement = GaussianMeasurementModel(self.sigma, cfg.measurement_outlier)
         self.motion = OdometryAccumulator()   # before the filter: its first draw needs it
         self.filter = ParticleFilter(
@@ -165,7 +173,8 @@ class Localizer:
             init_sampler=cfg.init_sampler,
             support=self.start_support if cfg.init_on_drivable else None, seed=cfg.seed)
         self.lock = LockMonitor(
-            LockConfig(cfg.lock_alarm_nats if calibration else 0.0, cfg.lock_respread_fraction),
+            LockConfig(cfg.lock_alarm_nats if calibration else 0.0, cfg.lock_respread_fraction,
+                       cfg.lock_confirm_nats),
             self.filter.converged_spread_m)
         self._half = db.tile_size_m / 2.0
         self.n_updates = 0

@@ -5,7 +5,8 @@ States (`STATES`, in `Estimate.state` and on ``/diagnostics``):
 
 * ``global_search``: since the (re-)initialisation the cloud has not yet collapsed below
   ``converged_spread_m`` (the tile size);
-* ``tracking``: it has, and the frames since then have not contradicted it;
+* ``tracking``: it has, the evidence since then confirmed it (``lock_confirm_nats`` in its
+  favour) and nothing has contradicted it since;
 * ``lost``: a lock was contradicted; part of the cloud was re-spread over the map and the filter
   searches again until it collapses onto a place (then ``tracking``).
 
@@ -16,15 +17,18 @@ predicted cloud ``e_k = looks * sum_i w_i r(s_i)`` (``looks``: the calibrated in
 per update), in nats: positive when the cloud sees what a camera at the truth sees, negative
 when it sees what a wrong place sees. While tracking, a CUSUM test accumulates the evidence
 against the lock, ``S_k = max(0, S_{k-1} - e_k)``; a lock that stays right keeps ``S`` near 0,
-a contradicted one (kidnapping, a wrong lock) makes it grow by ``|e_k|`` per update.
+a contradicted one (kidnapping, a wrong lock) makes it grow by ``|e_k|`` per update. The same
+test runs on a collapsed cloud before it is confirmed (the sum of its evidence since it
+collapsed must reach ``lock_confirm_nats``), so a wrong lock is caught before it is claimed.
 
 What it changes:
 
 * the reported covariance (`LockMonitor.apply`) is the particles' covariance plus
   ``(S / alarm) * (2 * converged_spread_m)^2 I``: the more the evidence contradicts the lock,
-  the wider the pose published on ``~/pose``; ``converged`` also needs ``tracking`` and the
-  inflated spread below ``converged_spread_m``, so a contradicted lock is never reported
-  converged (from ``S > alarm / 4`` on);
+  the wider the pose published on ``~/pose``; a collapsed cloud not yet confirmed gets
+  ``converged_spread_m^2 I`` more. ``converged`` also needs ``tracking`` and the inflated spread
+  below ``converged_spread_m``, so neither an unconfirmed nor a contradicted lock (from
+  ``S > alarm / 4`` on) is reported converged;
 * at ``S >= alarm`` (``lock_alarm_nats``) the state becomes ``lost`` and the filter re-spreads
   ``lock_respread_fraction`` of its particles over the map (`ParticleFilter.respread`), keeping
   the rest where they were: a right lock wrongly doubted re-collapses from the kept particles,
@@ -47,14 +51,16 @@ STATES = ('global_search', 'tracking', 'lost')
 
 @dataclass(frozen=True)
 class LockConfig:
-    """CUSUM alarm (nats; 0: monitoring off) and the fraction re-spread when a lock is lost."""
+    """CUSUM alarm and confirmation (nats; alarm 0: off), fraction re-spread on a lost lock."""
 
     alarm_nats: float
     respread_fraction: float
+    confirm_nats: float
 
     def __post_init__(self):
-        if self.alarm_nats < 0:
-            raise ConfigError(f'lock alarm_nats must be >= 0, got {self.alarm_nats}')
+        if self.alarm_nats < 0 or self.confirm_nats < 0:
+            raise ConfigError(f'lock alarm_nats and confirm_nats must be >= 0, got '
+                              f'{self.alarm_nats}, {self.confirm_nats}')
         if not 0.0 < self.respread_fraction <= 1.0:
             raise ConfigError(f'lock respread_fraction must be in (0, 1], got '
                               f'{self.respread_fraction}')
@@ -72,7 +78,8 @@ class LockMonitor:
     def reset(self) -> None:
         """Back to ``global_search`` (after a (re-)initialisation of the particles)."""
         self.state = 'global_search'
-        self.cusum = 0.0
+        self.cusum = self.support = 0.0
+        self.collapsed = False
         self.last_evidence = float('nan')
 
     @property
@@ -105,23 +112,38 @@ class LockMonitor:
         Returns True when the lock was just lost (the caller re-spreads the particles).
         """
         self.last_evidence = float(evidence)
-        if self.state == 'tracking':
-            if self.enabled and np.isfinite(evidence):
-                self.cusum = max(0.0, self.cusum - float(evidence))
-            if self.enabled and self.cusum >= self.cfg.alarm_nats:
-                self.state, self.cusum = 'lost', 0.0
-                self.n_lost += 1
-                return True
-        elif spread_m < self.converged_spread_m:
+        collapsed = self.collapsed = bool(spread_m < self.converged_spread_m)
+        if not self.enabled:
+            if collapsed:
+                self.state = 'tracking'
+            return False
+        e = float(evidence) if np.isfinite(evidence) else 0.0
+        if self.state == 'tracking' or collapsed:
+            self.cusum = max(0.0, self.cusum - e)
+            if self.state != 'tracking':
+                self.support += e
+        else:                             # a wide cloud: no lock to judge yet
+            self.cusum = self.support = 0.0
+        if self.cusum >= self.cfg.alarm_nats:
+            self.state, self.cusum, self.support = 'lost', 0.0, 0.0
+            self.n_lost += 1
+            return True
+        if self.state != 'tracking' and collapsed and self.support >= self.cfg.confirm_nats:
             self.state, self.cusum = 'tracking', 0.0
         return False
 
     @property
     def inflation_var(self) -> float:
-        """Variance (m^2, per axis) added to the reported covariance: grows with the CUSUM."""
+        """
+        Variance (m^2, per axis) added to the reported covariance.
+
+        Grows with the CUSUM; a collapsed cloud not yet confirmed also gets one tile squared.
+        """
         if not self.enabled:
             return 0.0
-        return self.cusum / self.cfg.alarm_nats * (2.0 * self.converged_spread_m) ** 2
+        L = self.converged_spread_m
+        var = self.cusum / self.cfg.alarm_nats * (2.0 * L) ** 2
+        return var + (L * L if self.state != 'tracking' and self.collapsed else 0.0)
 
     def apply(self, est):
         """Return the `Estimate` ``est`` with the inflated covariance, spread, state, converged."""
