@@ -6,6 +6,13 @@ heading with stamps up to a frame's stamp go in before that frame); a frame trig
 `Localizer.update` when `Localizer.should_update` says the robot moved enough (the first frame
 always updates). Ground truth is interpolated at each updated frame's stamp.
 
+Inputs (`rewag_ros.evaluation.bag_inputs`): the topics of the raw-style or the robot-style bag
+are found automatically, or named with ``topics`` (``--image-topic``, ...); compressed images
+are decoded and a distorted or yawed camera is resampled to the network's crop; the ground
+truth is a ``PoseStamped`` topic (``/ground_truth/pose``) or, with ``gt_topic`` naming a
+``NavSatFix`` topic (``--gt-topic /gps/fix``), GPS fixes placed in the map frame by the tile
+DB's geodetic origin. metrics.json names the source under ``inputs.ground_truth``.
+
 Initialisation (the seed's protocol): at the first update, particles are drawn from a Gaussian
 with isotropic ``init_std_m`` around a mean ``init_offset_m`` away from the true start in a
 direction drawn from the seed; ``init_offset_m < 0`` means uniform over the whole database.
@@ -27,9 +34,9 @@ import numpy as np
 
 from rewag_ros.base.config import dump_config, replace
 from rewag_ros.base.errors import BagError, ConfigError
-from rewag_ros.base.frames import bearing_deg_to_yaw
 from rewag_ros.evaluation.ideal_posterior import IdealPosterior, IdealPosteriorConfig
 from rewag_ros.evaluation.metrics import run_metrics, summarize_timings
+from rewag_ros.io.bag_reader import BagTopics
 from rewag_ros.localization.calibration import find_calibration
 from rewag_ros.localization.localizer import Localizer, LocalizerConfig
 
@@ -41,8 +48,8 @@ class EvalConfig:
     localizer: LocalizerConfig = field(default_factory=LocalizerConfig)
     init_offset_m: float = 1300.0         # < 0: uniform initialisation over the DB
     init_std_m: float = 900.0
-    heading_source: str = 'compass'       # compass | imu
-    declination_rad: float = 0.0
+    heading_source: str = 'compass'       # compass | imu | magnetometer
+    declination_rad: float = 0.0          # magnetic -> true (east of true north > 0)
     max_updates: int = 0                  # 0: all
     plots: bool = True
     diagnose_updates: tuple[int, ...] = ()  # 1-based updates to write likelihood maps for
@@ -50,24 +57,21 @@ class EvalConfig:
     diagnose_spacing_m: float = 10.0
     ideal_posterior: bool = False         # also compute the shifted-path posterior (slow)
     ideal: IdealPosteriorConfig = field(default_factory=IdealPosteriorConfig)
+    topics: BagTopics = field(default_factory=BagTopics, metadata={
+        'description': "input topics by role ('': the raw-style name, else the robot-style one)"})
+    gt_topic: str = field(default='', metadata={
+        'description': "ground truth: a PoseStamped or a NavSatFix topic ('': "
+                       "/ground_truth/pose, else the bag's NavSatFix topic)"})
+    camera_yaw_rad: float | None = field(default=None, metadata={
+        'description': 'camera yaw in base_link (rad; none: from /tf_static, else 0)'})
 
     def __post_init__(self):
-        if self.heading_source not in ('compass', 'imu'):
-            raise ConfigError(f'heading_source must be compass or imu, got '
+        if self.heading_source not in ('compass', 'imu', 'magnetometer'):
+            raise ConfigError(f'heading_source must be compass, imu or magnetometer, got '
                               f'{self.heading_source!r}')
         if self.ideal_posterior and self.init_offset_m < 0:
             raise ConfigError('ideal_posterior needs the Gaussian start (init_offset_m >= 0), '
                               'not the uniform one')
-
-
-def _heading_stream(bag, cfg: EvalConfig) -> tuple[np.ndarray, np.ndarray]:
-    if cfg.heading_source == 'imu':
-        if len(bag.imu_t) == 0:
-            raise BagError(f'{bag.path}: no /imu/data messages for heading_source=imu')
-        return bag.imu_t, bag.imu_yaw
-    if len(bag.compass_t) == 0:
-        raise BagError(f'{bag.path}: no /compass/bearing_deg messages')
-    return bag.compass_t, bearing_deg_to_yaw(bag.compass_bearing_deg, cfg.declination_rad)
 
 
 def init_mean(truth_xy: np.ndarray, offset_m: float, seed: int) -> np.ndarray:
@@ -124,9 +128,10 @@ def replay(loc: Localizer, bag_path: Path, cfg: EvalConfig, progress: bool = Tru
     """Feed a bag through ``loc``; return per-update arrays (estimates, truth, timings, ...)."""
     from tqdm import tqdm
 
-    from rewag_ros.io.bag_reader import iter_frames, read_drive
-    bag = read_drive(bag_path, load_images=False)
-    h_t, h_yaw = _heading_stream(bag, cfg)
+    from rewag_ros.evaluation.bag_inputs import BagInputs
+    inputs = BagInputs(bag_path, cfg, loc.db.geo_origin, loc.model.cfg)
+    bag = inputs.bag
+    h_t, h_yaw = inputs.heading_t, inputs.heading_yaw
     events = [(float(t), 0, i) for i, t in enumerate(bag.odom_t)]
     events += [(float(t), 1, i) for i, t in enumerate(h_t)]
     events.sort()
@@ -138,18 +143,18 @@ def replay(loc: Localizer, bag_path: Path, cfg: EvalConfig, progress: bool = Tru
     ideal: IdealPosterior | None = None
     bar = tqdm(total=len(bag.frame_t), desc=f'replay {bag_path.name}', unit='frame',
                disable=not progress)
-    for t_f, image, K in iter_frames(bag_path):
+    for t_f, image, K in inputs.frames():
         bar.update(1)
         while ev < len(events) and events[ev][0] <= t_f + 1e-9:
             t, kind, i = events[ev]
             if kind == 0:
-                loc.add_odometry(t, *bag.odom_pose[i])
+                loc.add_odometry(t, *inputs.odom_pose[i])   # yaw: + the camera's mount
             else:
                 loc.set_heading(t, float(h_yaw[i]))
             ev += 1
         if not loc.should_update():
             continue
-        truth = bag.gt_at([t_f])[0, :2]
+        truth = inputs.truth_at([t_f])[0]
         if not initialised:
             if cfg.init_offset_m < 0:
                 loc.initialize_uniform()
@@ -159,7 +164,6 @@ def replay(loc: Localizer, bag_path: Path, cfg: EvalConfig, progress: bool = Tru
                 if cfg.ideal_posterior:
                     ideal = IdealPosterior(cfg.ideal, loc, mean, cfg.init_std_m)
             initialised = True
-        K = K if K is not None else bag.K
         if ideal is not None:
             ideal.add(loc.ground_base(image, K), truth, loc.motion.heading())
         if len(rec['t']) + 1 in cfg.diagnose_updates:
@@ -181,7 +185,8 @@ def replay(loc: Localizer, bag_path: Path, cfg: EvalConfig, progress: bool = Tru
     diagnostics = rec.pop('diagnostics', [])
     out = {k: np.asarray(v) for k, v in rec.items()}
     out['diagnostics'] = diagnostics
-    out['gt_path'] = bag.gt_pose[:, :2]
+    out['gt_path'] = inputs.truth_xy
+    out['inputs'] = inputs.summary()
     out['particles'] = loc.particles.copy()
     out['weights'] = np.exp(loc.log_weights)
     if ideal is not None:
@@ -206,6 +211,7 @@ def evaluate(cfg: EvalConfig, model, db, bag: Path, out: Path, weights: str | No
         'seed': cfg.localizer.seed, 'init_offset_m': cfg.init_offset_m,
         'init_std_m': cfg.init_std_m, 'tile_size_m': db.tile_size_m,
         'converged_final': bool(rec['converged'][-1]),
+        'inputs': rec['inputs'],
         'sigma': loc.sigma, 'sigma_source': loc.sigma_source,
         'calibration': None if loc.calibration is None else loc.calibration.to_dict(),
         'lost_count': int(loc.lock.n_lost), 'state': [str(v) for v in rec['state']],
@@ -226,7 +232,8 @@ def evaluate(cfg: EvalConfig, model, db, bag: Path, out: Path, weights: str | No
     dump_config(cfg, out / 'eval_config.yaml')
     if cfg.plots:
         from rewag_ros.evaluation.plots import plot_run
-        plot_run(rec, db, out, title=f'{model.cfg.variant}: {Path(bag).name}')
+        plot_run(rec, db, out, title=f'{model.cfg.variant}: {Path(bag).name} (truth: '
+                 f'{rec["inputs"]["ground_truth"]["topic"]})')
         if 'ideal' in rec:
             from rewag_ros.evaluation.plots import plot_ideal
             plot_ideal(rec, out / 'ideal_posterior.png', title=f'{model.cfg.variant}: '
