@@ -26,7 +26,7 @@ ROBOT = ['--heading-source', 'magnetometer', '--declination-rad', str(DECLINATIO
 
 @pytest.fixture(scope='module')
 def scene(tmp_path_factory):
-    """A held-out world, its DB from the shipped weights, one drive recorded raw and robot."""
+    """Build a held-out world, its DB (shipped weights) and one drive recorded raw and robot."""
     root = tmp_path_factory.mktemp('eval_robot')
     weights = default_paths()['model']
     World.procedural(seed=7777, size_km=0.6).save(root / 'world')

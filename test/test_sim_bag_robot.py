@@ -25,7 +25,7 @@ from rewag_ros.sim.sensors import GpsConfig, simulate_gps_error
 
 @pytest.fixture(scope='module')
 def pair(tmp_path_factory):
-    """The same 600 m drive recorded raw and robot-style."""
+    """Record the same 600 m drive raw and robot-style."""
     root = tmp_path_factory.mktemp('robot')
     raw = write_test_drive(root / 'raw', seed=4, length_m=600.0)
     robot = write_test_drive(root / 'robot', seed=4, length_m=600.0, style='robot')

@@ -168,7 +168,7 @@ class BagInputs:
             yield t, crop, K
 
     def summary(self) -> dict:
-        """What was read, for metrics.json: topics, truth source, camera, rejections."""
+        """Return what was read, for metrics.json: topics, truth source, camera, rejections."""
         first = self.rejected_frames[0][1] if self.rejected_frames else None
         return {'topics': dict(self.bag.roles), 'ground_truth': self.truth_source,
                 'heading_source': self.cfg.heading_source,

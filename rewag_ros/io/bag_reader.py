@@ -53,6 +53,7 @@ import numpy as np
 import yaml
 from rosbags.rosbag2 import Reader
 
+from rewag_ros.base.config import param
 from rewag_ros.base.errors import BagError
 from rewag_ros.base.frames import quaternion_to_yaw, wrap_angle
 from rewag_ros.io.bag_writer import ROLES, typestore
@@ -76,15 +77,15 @@ ROLE_TYPES: dict[str, tuple[str, ...]] = {
 class BagTopics:
     """The topic of each input role; empty: auto (raw-style name if present, else robot-style)."""
 
-    image: str = ''          # sensor_msgs/Image or sensor_msgs/CompressedImage
-    camera_info: str = ''    # sensor_msgs/CameraInfo
-    odom: str = ''           # nav_msgs/Odometry (odom -> base_link)
-    imu: str = ''            # sensor_msgs/Imu (orientation = heading)
-    compass: str = ''        # std_msgs/Float64 bearing in degrees
-    magnetometer: str = ''   # sensor_msgs/MagneticField (T, base_link)
-    gt_pose: str = ''        # geometry_msgs/PoseStamped ground truth in the map frame
-    fix: str = ''            # sensor_msgs/NavSatFix
-    tf_static: str = ''      # tf2_msgs/TFMessage static transforms
+    image: str = param('', 'camera topic: sensor_msgs/Image or sensor_msgs/CompressedImage')
+    camera_info: str = param('', 'sensor_msgs/CameraInfo topic of the camera')
+    odom: str = param('', 'nav_msgs/Odometry topic (odom -> base_link)')
+    imu: str = param('', 'sensor_msgs/Imu topic (its orientation is a heading)')
+    compass: str = param('', 'std_msgs/Float64 compass bearing topic (deg, 0 = north)')
+    magnetometer: str = param('', 'sensor_msgs/MagneticField topic (T, base_link)')
+    gt_pose: str = param('', 'geometry_msgs/PoseStamped ground-truth topic (map frame)')
+    fix: str = param('', 'sensor_msgs/NavSatFix topic')
+    tf_static: str = param('', 'tf2_msgs/TFMessage topic of the static transforms')
 
     def resolve(self, stored: dict[str, str], where: object = 'bag') -> dict[str, str]:
         """``{role: topic}`` for the bag's ``{topic: msgtype}``; roles it lacks are left out."""
@@ -165,7 +166,7 @@ class DriveBag:
 
     @property
     def camera(self) -> CameraInfo:
-        """The first CameraInfo's calibration."""
+        """Return the first CameraInfo's calibration."""
         return CameraInfo(self.K, self.D, self.distortion_model, tuple(self.image_size))
 
     def camera_yaw(self, base_frame: str = 'base_link') -> float | None:

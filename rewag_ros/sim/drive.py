@@ -31,7 +31,7 @@ import numpy as np
 import yaml
 from tqdm import tqdm
 
-from rewag_ros.base.config import from_dict, to_dict
+from rewag_ros.base.config import from_dict, param, to_dict
 from rewag_ros.base.errors import ConfigError, SimError
 from rewag_ros.base.geodesy import LocalTangentPlane
 from rewag_ros.io.bag_reader import SIDECAR_NAME
@@ -64,8 +64,11 @@ class DriveConfig:
     sensors: SensorConfig = field(default_factory=SensorConfig)
     camera: dict[str, Any] = field(default_factory=dict)  # overrides of the World's camera
     contact_sheet: bool = True  # main() also writes contact_sheet.png into the bag directory
-    style: Literal['raw', 'robot'] = 'raw'  # raw: the simulator's topics; robot: a real robot's
-    robot: RobotStyleConfig = field(default_factory=RobotStyleConfig)  # used by style robot
+    style: Literal['raw', 'robot'] = param(
+        'raw', "recording: 'raw' (the simulator's topics) or 'robot' (a real robot's: JPEG, "
+        'distorted camera, magnetometer, /gps/fix, /tf_static)')
+    robot: RobotStyleConfig = field(default_factory=RobotStyleConfig, metadata={
+        'description': 'camera and sensors of style robot'})
 
     def __post_init__(self):
         """Reject impossible values early, with the offending key."""

@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from rewag_ros.base.config import check_ranges, param
 from rewag_ros.base.errors import ConfigError, SimError
 from rewag_ros.sim.sensors import GpsConfig, MagnetometerConfig
 
@@ -29,25 +30,27 @@ REPROJECTION_TOL_PX = 0.01
 class RobotStyleConfig:
     """Camera, compression and extra sensors of a robot-style bag (the topics: bag_writer)."""
 
-    width: int = 320                   # distorted image width (px)
-    height: int = 240                  # distorted image height (px)
-    hfov_deg: float = 100.0            # undistorted horizontal FOV through the principal point
-    distortion: tuple[float, float, float, float, float] = (-0.12, 0.02, 0.0005, -0.0003, 0.0)
-    principal_offset_px: tuple[float, float] = (1.5, -2.0)  # (cx, cy) off the image centre
-    camera_yaw_rad: float = 0.05       # front_camera's yaw in base_link (left of forward > 0)
-    camera_xyz_m: tuple[float, float] = (0.0, 0.0)  # camera (x, y) in base_link (z: height_m)
-    jpeg_quality: int = 90             # OpenCV JPEG quality (1-100)
-    magnetometer: MagnetometerConfig = field(default_factory=MagnetometerConfig)
-    gps: GpsConfig = field(default_factory=GpsConfig)
+    width: int = param(320, 'distorted image width (px)', (16, 8192))
+    height: int = param(240, 'distorted image height (px)', (16, 8192))
+    hfov_deg: float = param(100.0, 'undistorted horizontal FOV through the principal point '
+                            '(deg)', (30.0, 150.0))
+    distortion: tuple[float, float, float, float, float] = param(
+        (-0.12, 0.02, 0.0005, -0.0003, 0.0), 'plumb_bob coefficients k1, k2, p1, p2, k3')
+    principal_offset_px: tuple[float, float] = param(
+        (1.5, -2.0), 'principal point (cx, cy) off the image centre (px)')
+    camera_yaw_rad: float = param(0.05, "front_camera's yaw in base_link (left of forward > 0)",
+                                  (-3.2, 3.2))
+    camera_xyz_m: tuple[float, float] = param(
+        (0.0, 0.0), "camera (x, y) in base_link (m; z is the camera's height_m); only (0, 0)")
+    jpeg_quality: int = param(90, 'OpenCV JPEG quality', (1, 100))
+    magnetometer: MagnetometerConfig = field(default_factory=MagnetometerConfig,
+                                             metadata={'description': 'the field it measures'})
+    gps: GpsConfig = field(default_factory=GpsConfig,
+                           metadata={'description': 'the GPS receiver errors'})
 
     def __post_init__(self):
         """Reject sizes, FOVs and JPEG qualities that cannot describe a camera."""
-        if self.width < 16 or self.height < 16:
-            raise ConfigError(f'robot camera {self.width}x{self.height} is too small (>= 16)')
-        if not 30.0 <= self.hfov_deg <= 150.0:
-            raise ConfigError(f'robot hfov_deg must be in [30, 150], got {self.hfov_deg}')
-        if not 1 <= self.jpeg_quality <= 100:
-            raise ConfigError(f'robot jpeg_quality must be in [1, 100], got {self.jpeg_quality}')
+        check_ranges(self)
         if self.camera_xyz_m != (0.0, 0.0):
             raise ConfigError('robot camera_xyz_m other than (0, 0) is not simulated (the '
                               'ground truth and the render share the base_link position)')

@@ -42,6 +42,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from rewag_ros.base.config import param
 from rewag_ros.base.errors import ConfigError, ShapeError, SimError
 from rewag_ros.base.frames import rotation_2d, wrap_angle, yaw_to_bearing_deg
 
@@ -191,9 +192,9 @@ def simulate_heading(yaw_true, cfg: SensorConfig, rng: np.random.Generator) -> H
 class MagnetometerConfig:
     """Earth field seen by the robot-style bag's magnetometer (Tesla, base_link axes)."""
 
-    horizontal_t: float = 2.16e-5      # horizontal field strength, pointing to magnetic north
-    vertical_t: float = -4.29e-5       # vertical component along base_link z (up): < 0 = down
-    declination_rad: float = 0.05      # magnetic north this far east of true north
+    horizontal_t: float = param(2.16e-5, 'horizontal field (T), pointing to magnetic north')
+    vertical_t: float = param(-4.29e-5, 'vertical field along base_link z (T; up, < 0: down)')
+    declination_rad: float = param(0.05, 'magnetic north this far east of true north (rad)')
 
     def __post_init__(self):
         """Reject a field without a horizontal component (no heading) and absurd declinations."""
@@ -229,9 +230,9 @@ def simulate_magnetometer(yaw_measured, cfg: MagnetometerConfig,
 class GpsConfig:
     """GNSS fixes of the robot-style bag: first-order Gauss-Markov position errors."""
 
-    sigma_m: float = 1.5               # std of the east and of the north error (m)
-    vertical_sigma_m: float = 3.0      # std of the altitude error (m)
-    correlation_s: float = 30.0        # correlation time of the errors (s)
+    sigma_m: float = param(1.5, 'std of the east and of the north error (m)')
+    vertical_sigma_m: float = param(3.0, 'std of the altitude error (m)')
+    correlation_s: float = param(30.0, 'correlation time of the errors (s)')
 
     def __post_init__(self):
         """Reject negative errors and a non-positive correlation time."""
