@@ -3,27 +3,24 @@ Helpers for the multi-process ROS tests: per-test DDS domains, a listener node, 
 
 Every test gets its own ``ROS_DOMAIN_ID`` (a `DomainLease`: no two runs share one) and its own
 rclpy `Context`, so tests never see each other's traffic; node and bag player run as separate
-processes over loopback DDS (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``).
+processes over loopback DDS (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``). The processes and the
+listener are the live-run harness the demo and the fuzz benchmark use too
+(`rewag_ros.tools.live_run`), run from the repository.
 """
 
 from __future__ import annotations
 
 import math
-import os
-import signal
-import subprocess
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
-import rclpy
-from rclpy.executors import SingleThreadedExecutor
 
 from rewag_ros.nodes.dds_domain import DomainLease
+from rewag_ros.tools import live_run
+from rewag_ros.tools.live_run import console  # noqa: F401 - the tests import it from here
 
 REPO = Path(__file__).resolve().parents[1]
-BIN = Path(sys.executable).parent
 
 
 _LEASES: list[DomainLease] = []
@@ -44,128 +41,29 @@ def release_domains() -> None:
 
 def ros_env(domain: int) -> dict[str, str]:
     """Environment for a child process on ``domain``, loopback discovery only."""
-    env = dict(os.environ)
-    env['ROS_DOMAIN_ID'] = str(domain)
-    env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-    env['PYTHONUNBUFFERED'] = '1'
-    env['PYTHONPATH'] = os.pathsep.join(p for p in (str(REPO), env.get('PYTHONPATH', '')) if p)
-    return env
+    return live_run.ros_env(domain, REPO)
 
 
-def console(name: str) -> list[str]:
-    """Command prefix for a console script (``bag_player``, ``geolocalizer``) or its module."""
-    exe = BIN / name
-    if exe.exists():
-        return [str(exe)]
-    return [sys.executable, '-m', f'rewag_ros.nodes.{name}']
-
-
-class Proc:
-    """A child process with its output in a log file; ``stop()`` sends SIGINT, then kills."""
+class Proc(live_run.Proc):
+    """A child process on ``domain`` with its output in ``log`` (`live_run.Proc`)."""
 
     def __init__(self, cmd: list[str], domain: int, log: Path):
-        self.log = Path(log)
-        self._fh = open(self.log, 'w')  # noqa: SIM115 - closed in stop()
-        self.p = subprocess.Popen(cmd, env=ros_env(domain), stdout=self._fh,
-                                  stderr=subprocess.STDOUT, cwd=REPO)
-
-    def output(self) -> str:
-        """Everything the process printed so far."""
-        if not self._fh.closed:
-            self._fh.flush()
-        return self.log.read_text()
-
-    def wait(self, timeout: float) -> int:
-        """Wait for exit; return the code."""
-        return self.p.wait(timeout=timeout)
-
-    def stop(self, timeout: float = 10.0) -> int | None:
-        """SIGINT (clean ROS shutdown), then SIGKILL if it does not exit in ``timeout`` s."""
-        if self.p.poll() is None:
-            self.p.send_signal(signal.SIGINT)
-            try:
-                self.p.wait(timeout=timeout)
-            except subprocess.TimeoutExpired:
-                self.p.kill()
-                self.p.wait(timeout=5)
-        self._fh.close()
-        return self.p.returncode
+        super().__init__(cmd, ros_env(domain), log, cwd=REPO)
 
 
-class Listener:
-    """An rclpy node in its own Context on ``domain`` that records what arrives."""
+class Listener(live_run.Listener):
+    """The test's rclpy node on ``domain`` (`live_run.Listener`)."""
 
     def __init__(self, domain: int, name: str = 'test_listener'):
-        self.ctx = rclpy.Context()
-        rclpy.init(context=self.ctx, domain_id=domain)
-        self.node = rclpy.create_node(name, context=self.ctx)
-        self.executor = SingleThreadedExecutor(context=self.ctx)
-        self.executor.add_node(self.node)
-        self.got: dict[str, list] = {}
-
-    def subscribe(self, msg_type, topic: str, qos=10):
-        """Record every message on ``topic`` into ``self.got[topic]`` (with receipt time)."""
-        self.got.setdefault(topic, [])
-
-        def cb(msg, topic=topic):
-            self.got[topic].append((time.monotonic(), msg))
-        return self.node.create_subscription(msg_type, topic, cb, qos)
-
-    def publisher(self, msg_type, topic: str, qos=10):
-        """Create a publisher on this listener's node."""
-        return self.node.create_publisher(msg_type, topic, qos)
-
-    def call(self, srv_type, name: str, timeout: float = 10.0, request=None):
-        """Call a service (waiting for it to appear); return the response or None."""
-        client = self.node.create_client(srv_type, name)
-        if not self.spin_until(client.service_is_ready, timeout):
-            return None
-        future = client.call_async(request if request is not None else srv_type.Request())
-        self.spin_until(future.done, timeout)
-        return future.result() if future.done() else None
-
-    def spin_until(self, predicate, timeout: float) -> bool:
-        """Spin until ``predicate()`` is true or ``timeout`` s pass; return the predicate."""
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if predicate():
-                return True
-            self.executor.spin_once(timeout_sec=0.05)
-        return bool(predicate())
-
-    def spin_for(self, seconds: float) -> None:
-        """Spin for ``seconds``."""
-        self.spin_until(lambda: False, seconds)
-
-    def close(self) -> None:
-        """Destroy the node and shut the context down."""
-        self.executor.shutdown()
-        self.node.destroy_node()
-        rclpy.try_shutdown(context=self.ctx)
+        super().__init__(domain, name)
 
 
 def start_geolocalizer(domain: int, tmp: Path, params: dict, name: str = 'geo') -> Proc:
     """Start the geolocalizer process with ``params`` (dotted names) in a params file."""
-    import yaml
-
-    from rewag_ros.nodes.parameters import (
-        geolocalizer_specs,
-        localizer_config_class,
-        params_yaml_dict,
-    )
-
-    specs = geolocalizer_specs(localizer_config_class())
-    path = Path(tmp) / f'{name}_params.yaml'
-    path.write_text(yaml.safe_dump(params_yaml_dict(specs, params)))
-    return Proc(console('geolocalizer') + ['--ros-args', '--params-file', str(path)], domain,
-                Path(tmp) / f'{name}.log')
+    return live_run.start_geolocalizer(domain, tmp, params, name, cwd=REPO, pythonpath=REPO)
 
 
-def diag_values(listener: Listener, topic: str = '/diagnostics') -> dict[str, str]:
-    """Key/values of the newest geolocalizer DiagnosticArray received (empty if none)."""
-    from rewag_ros.nodes.diagnostics import values_of
-    msgs = listener.got.get(topic, [])
-    return values_of(msgs[-1][1]) if msgs else {}
+diag_values = live_run.latest_diagnostics
 
 
 def sensor_publishers(listener: Listener, node: Proc, depth: int = 10) -> tuple:

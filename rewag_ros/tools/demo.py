@@ -9,8 +9,9 @@ Steps (fixed seeds, everything cached so a second run skips straight to step 4):
 3. a held-out drive bag (seed `DemoConfig.drive_seed`, never used for training) in
    ``<out>/drive``,
 4. ``geolocalizer`` and ``bag_player`` started as two separate processes on a private
-   ``ROS_DOMAIN_ID`` (loopback discovery only); this process listens to ``~/pose`` and prints
-   the error against the bag's ground truth after every filter update,
+   ``ROS_DOMAIN_ID`` (loopback discovery only, `rewag_ros.tools.live_run`); this process
+   listens to ``~/pose`` and prints the error against the bag's ground truth after every
+   filter update,
 5. final error and convergence step (first update whose RMS spread is below one tile, the same
    definition as ``rewag eval``) -> ``<out>/metrics.json``, the plot ``<out>/demo.png``
    (trajectory over the satellite overview + error/spread curves) and ``demo_config.yaml``.
@@ -19,10 +20,6 @@ Steps (fixed seeds, everything cached so a second run skips straight to step 4):
 from __future__ import annotations
 
 import json
-import os
-import signal
-import subprocess
-import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -132,39 +129,22 @@ def localizer_overrides(path: str) -> dict:
             if v != eval_default['localizer'][k]}
 
 
-def _spawn(cmd: list[str], env: dict, log: Path) -> tuple[subprocess.Popen, object]:
-    fh = open(log, 'w')  # noqa: SIM115 - closed by the caller
-    return subprocess.Popen(cmd, env=env, stdout=fh, stderr=subprocess.STDOUT), fh
-
-
-def _stop(proc: subprocess.Popen) -> int:
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(timeout=20)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
-    return proc.returncode
-
-
 def run_live(cfg: DemoConfig, weights: Path, db_dir: Path, drive: Path, out: Path) -> dict:
-    """Step 4: node + player as separate processes; returns the per-update records."""
-    import rclpy
-    import yaml
+    """Step 4: node + player as separate processes (`live_run`); returns the per-update records."""
     from diagnostic_msgs.msg import DiagnosticArray
     from geometry_msgs.msg import PoseWithCovarianceStamped
-    from rclpy.executors import SingleThreadedExecutor
 
     from rewag_ros.io.bag_reader import read_drive
-    from rewag_ros.nodes import spinning
     from rewag_ros.nodes.conversions import pose_covariance_from_msg, stamp_to_sec
-    from rewag_ros.nodes.diagnostics import values_of
+    from rewag_ros.nodes.dds_domain import DomainLease
     from rewag_ros.nodes.geolocalizer import POSE_QOS
-    from rewag_ros.nodes.parameters import (
-        geolocalizer_specs,
-        localizer_config_class,
-        params_yaml_dict,
+    from rewag_ros.tools.live_run import (
+        Listener,
+        Proc,
+        console,
+        latest_diagnostics,
+        ros_env,
+        start_geolocalizer,
     )
 
     bag = read_drive(drive, load_images=False)
@@ -180,24 +160,7 @@ def run_live(cfg: DemoConfig, weights: Path, db_dir: Path, drive: Path, out: Pat
         overrides.update({'localizer.init_mode': 'gaussian',
                           'localizer.init_mean': [float(v) for v in start],
                           'localizer.init_std_m': float(cfg.init_std_m)})
-    params = out / 'geolocalizer_params.yaml'
-    params.write_text(yaml.safe_dump(params_yaml_dict(
-        geolocalizer_specs(localizer_config_class()), overrides), sort_keys=False))
-    from rewag_ros.nodes.dds_domain import DomainLease
-    domain = DomainLease().domain   # held until this process exits
-    env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
-               PYTHONUNBUFFERED='1')
-    geo_cmd = [sys.executable, '-m', 'rewag_ros.nodes.geolocalizer', '--ros-args',
-               '--params-file', str(params)]
-    play_cmd = [sys.executable, '-m', 'rewag_ros.nodes.bag_player', str(drive), '--rate',
-                str(cfg.rate), '--wait-for', '/camera/image_raw', '--wait-for', '/odom']
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx, domain_id=domain)
-    node = rclpy.create_node('demo_monitor', context=ctx)
-    ex = SingleThreadedExecutor(context=ctx)
-    ex.add_node(node)
     rec: dict[str, list] = {'t': [], 'est': [], 'truth': [], 'spread': [], 'wall': []}
-    diag: list = []
 
     def on_pose(msg):
         t = stamp_to_sec(msg.header.stamp)
@@ -214,35 +177,36 @@ def run_live(cfg: DemoConfig, weights: Path, db_dir: Path, drive: Path, out: Pat
               f'{mean[1]:8.1f})  truth=({truth[0]:8.1f}, {truth[1]:8.1f})  '
               f'error={err:7.1f} m  spread={spread:7.1f} m', flush=True)
 
-    node.create_subscription(PoseWithCovarianceStamped, '/geolocalizer/pose', on_pose, POSE_QOS)
-    node.create_subscription(DiagnosticArray, '/diagnostics', lambda m: diag.append(m), 10)
-
-    def spin_until(pred, timeout):
-        return spinning.spin_until(ex, pred, timeout)
-
-    geo, geo_fh = _spawn(geo_cmd, env, out / 'geolocalizer.log')
-    player = player_fh = None
-    try:
-        _log('started: ' + ' '.join(geo_cmd[1:]) + f'  (ROS_DOMAIN_ID={domain})')
-        if not spin_until(lambda: geo.poll() is not None or (
-                diag and values_of(diag[-1]).get('state') in ('active', 'error')),
-                cfg.startup_timeout_s) or values_of(diag[-1]).get('state') != 'active':
-            raise RewagError(f'geolocalizer did not become active; see {out}/geolocalizer.log')
-        player, player_fh = _spawn(play_cmd, env, out / 'bag_player.log')
-        _log('started: ' + ' '.join(play_cmd[1:]))
-        spin_until(lambda: player.poll() is not None, 3600.0)
-        # the last frame's update may still be running
-        spin_until(lambda: rec['wall'] and time.monotonic() - rec['wall'][-1] > 3.0, 30.0)
-        final_diag = values_of(diag[-1]) if diag else {}
-    finally:
-        for p in (player, geo):
-            if p is not None:
-                _stop(p)
-        for fh in (player_fh, geo_fh):
-            if fh is not None:
-                fh.close()
-        node.destroy_node()
-        rclpy.try_shutdown(context=ctx)
+    with DomainLease() as lease:
+        lis = Listener(lease.domain, 'demo_monitor')
+        lis.subscribe(PoseWithCovarianceStamped, '/geolocalizer/pose', POSE_QOS, on_pose)
+        lis.subscribe(DiagnosticArray, '/diagnostics')
+        geo = start_geolocalizer(lease.domain, out, overrides)
+        player = None
+        try:
+            _log(f'started: {" ".join(geo.cmd)}  (ROS_DOMAIN_ID={lease.domain})')
+            state = ''
+            if lis.spin_until(lambda: geo.p.poll() is not None or latest_diagnostics(lis).get(
+                    'state') in ('active', 'error'), cfg.startup_timeout_s):
+                state = latest_diagnostics(lis).get('state', '')
+            if state != 'active':
+                raise RewagError(f'geolocalizer did not become active; see '
+                                 f'{out}/geolocalizer.log')
+            player = Proc(console('bag_player') + [str(drive), '--rate', str(cfg.rate),
+                                                   '--wait-for', '/camera/image_raw',
+                                                   '--wait-for', '/odom'],
+                          ros_env(lease.domain), out / 'bag_player.log')
+            _log(f'started: {" ".join(player.cmd)}')
+            lis.spin_until(lambda: player.p.poll() is not None, 3600.0)
+            # the last frame's update may still be running
+            lis.spin_until(lambda: rec['wall'] and time.monotonic() - rec['wall'][-1] > 3.0,
+                           30.0)
+            final_diag = latest_diagnostics(lis)
+        finally:
+            for p in (player, geo):
+                if p is not None:
+                    p.stop(timeout=20)
+            lis.close()
     out_rec = {k: np.asarray(v) for k, v in rec.items()}
     out_rec['gt_path'] = bag.gt_pose[:, :2]
     out_rec['diagnostics'] = final_diag

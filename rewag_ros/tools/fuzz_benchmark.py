@@ -19,9 +19,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import signal
-import subprocess
 import sys
 import tempfile
 import time
@@ -103,44 +100,28 @@ def _tiny_assets(out: Path) -> tuple[Path, Path]:
 
 def _run_profile(ns, profile: str, count: int, weights: Path, db: Path, out: Path) -> dict:
     """Start one node listening with ``profile``, flood it with ``count`` messages, report."""
-    import rclpy
-    import yaml
     from diagnostic_msgs.msg import DiagnosticArray
-    from rclpy.executors import SingleThreadedExecutor
 
     from rewag_ros.nodes.dds_domain import DomainLease
     from rewag_ros.nodes.diagnostics import values_of
-    from rewag_ros.nodes.parameters import (
-        geolocalizer_specs,
-        localizer_config_class,
-        params_yaml_dict,
-    )
+    from rewag_ros.tools.live_run import Listener, start_geolocalizer
 
-    params = out / f'params_{profile}.yaml'
-    params.write_text(yaml.safe_dump(params_yaml_dict(
-        geolocalizer_specs(localizer_config_class()),
-        {'weights_path': str(weights), 'db_path': str(db), 'localizer.particles': 2000,
-         'diagnostics_period_s': 0.25, **PROFILES[profile][1]})))
-    domain = DomainLease().domain   # held until this process exits
-    env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
-    log = open(out / f'geolocalizer_{profile}.log', 'w')  # noqa: SIM115 - closed below
-    proc = subprocess.Popen([sys.executable, '-m', 'rewag_ros.nodes.geolocalizer', '--ros-args',
-                             '--params-file', str(params)], env=env, stdout=log,
-                            stderr=subprocess.STDOUT)
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx, domain_id=domain)
-    node = rclpy.create_node('fuzz_benchmark', context=ctx)
-    ex = SingleThreadedExecutor(context=ctx)
-    ex.add_node(node)
+    lease = DomainLease()
+    lis = Listener(lease.domain, 'fuzz_benchmark')
+    node, ex = lis.node, lis.executor
     diag: list = []
-    node.create_subscription(DiagnosticArray, '/diagnostics', lambda m: diag.append(m), 10)
+    lis.subscribe(DiagnosticArray, '/diagnostics', on_msg=diag.append)
+    proc = start_geolocalizer(lease.domain, out, {
+        'weights_path': str(weights), 'db_path': str(db), 'localizer.particles': 2000,
+        'diagnostics_period_s': 0.25, **PROFILES[profile][1]}, name=f'geolocalizer_{profile}')
+    log = proc.log
 
     def spin_until(pred, timeout):
         return spinning.spin_until(ex, pred, timeout)
 
     try:
         if not spin_until(lambda: diag and values_of(diag[-1]).get('state') == 'active', 60):
-            return {'profile': profile, 'error': f'not active; see {log.name}'}
+            return {'profile': profile, 'error': f'not active; see {log}'}
         t0 = time.monotonic()
         sent = publish_fuzz(node, count, ns.seed, pace_s=0.0005,
                             spin=lambda: ex.spin_once(timeout_sec=0.05), profile=profile)
@@ -158,16 +139,11 @@ def _run_profile(ns, profile: str, count: int, weights: Path, db: Path, out: Pat
         t_all = time.monotonic() - t0
         spin_until(lambda: False, 0.6)
         vals = values_of(diag[-1])
-        alive = proc.poll() is None
+        alive = proc.p.poll() is None
     finally:
-        proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(timeout=15)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-        log.close()
-        node.destroy_node()
-        rclpy.try_shutdown(context=ctx)
+        exit_code = proc.stop(timeout=15)
+        lis.close()
+        lease.release()
     total = sum(sent.values())
     outcome = {k: int(vals.get(f'{k}_total', 0))
                for k in ('received', 'used', 'superseded', 'rejected', 'skipped')}
@@ -178,7 +154,7 @@ def _run_profile(ns, profile: str, count: int, weights: Path, db: Path, out: Pat
                                    if k.startswith('rejected.')},
             'publish_s': t_pub, 'publish_rate_hz': total / max(t_pub, 1e-9),
             'until_all_counted_s': t_all, 'node_alive': alive,
-            'node_exit_code': proc.returncode}
+            'node_exit_code': exit_code}
 
 
 def run(ns: argparse.Namespace) -> int:
