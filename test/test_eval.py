@@ -82,6 +82,29 @@ def test_variant_all_table(scene):
     assert json.loads((out / 'bag_wag' / 'metrics.json').read_text())['steps'] == 3
 
 
+def test_the_saved_config_is_the_one_that_ran(scene):
+    """eval_config.yaml holds the starts given on the command line (600/300, not 1300/900)."""
+    import yaml
+    root, weights = scene
+    out = root / 'provenance'
+    assert rewag(['eval', '--db', str(root / 'db'), '--weights', str(weights), '--bag',
+                  str(root / 'bag'), '--particles', '500', '--init-offset-m', '600',
+                  '--init-std-m', '300', '--max-updates', '2', '--no-plots',
+                  '--out', str(out)]) == 0
+    saved = yaml.safe_load((out / 'eval_config.yaml').read_text())
+    m = json.loads((out / 'metrics.json').read_text())
+    assert (saved['init_offset_m'], saved['init_std_m']) == (600.0, 300.0)
+    assert (m['init_offset_m'], m['init_std_m']) == (600.0, 300.0)
+    assert saved['localizer']['particles'] == 500 and saved['max_updates'] == 2
+    # --init uniform replaces the old negative-offset spelling: the first spread is the map's
+    assert rewag(['eval', '--db', str(root / 'db'), '--weights', str(weights), '--bag',
+                  str(root / 'bag'), '--particles', '500', '--init', 'uniform',
+                  '--max-updates', '1', '--no-plots', '--out', str(root / 'uniform')]) == 0
+    assert 'init: uniform' in (root / 'uniform' / 'eval_config.yaml').read_text()
+    first = json.loads((root / 'uniform' / 'metrics.json').read_text())['std_m'][0]
+    assert first > 60.0       # spread over the map (a pose start would be ~0)
+
+
 def test_eval_refuses_db_of_other_weights(scene, capsys):
     root, _ = scene
     other = save_model(build_model(ModelConfig(backbone='tiny'), seed=1),

@@ -87,8 +87,8 @@ def test_config_errors():
         IdealPosteriorConfig(grid_phase='lattice')
     with pytest.raises(ConfigError, match='subgrid'):
         IdealPosteriorConfig(subgrid=0)
-    with pytest.raises(ConfigError, match='Gaussian start'):
-        EvalConfig(ideal_posterior=True, init_offset_m=-1.0)
+    with pytest.raises(ConfigError, match="needs the 'offset' start"):
+        EvalConfig(ideal_posterior=True, init='uniform')
     with pytest.raises(ConfigError, match='Gaussian start'):
         IdealPosterior(IdealPosteriorConfig(), _FlatLocalizer(), (0.0, 0.0), 0.0)
 

@@ -10,7 +10,9 @@ VARIANT_CHOICES = ('rewag', 'heading_only', 'wag', 'all', 'auto')
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """Register the evaluation options."""
+    """Register the evaluation options (config flags: `EvalConfig` fields, only when given)."""
+    from rewag_ros.cli.options import add_config, option
+    from rewag_ros.evaluation.bag_eval import EvalConfig as C
     parser.add_argument('--db', nargs='+', required=True, metavar='[VARIANT=]DB',
                         help='tile database(s); one per variant as VARIANT=DB for --variant all')
     parser.add_argument('--weights', nargs='+', required=True, metavar='[VARIANT=]W',
@@ -18,27 +20,45 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              'file is then run with each variant\'s pose mask applied)')
     parser.add_argument('--bag', nargs='+', required=True, type=Path, help='drive bag(s)')
     parser.add_argument('--variant', default='auto', choices=VARIANT_CHOICES)
-    parser.add_argument('--particles', type=int, default=30000)
-    parser.add_argument('--init-offset-m', type=float, nargs='+', default=[1300.0],
-                        help='initial mean offset from the true start, per bag (< 0: uniform)')
-    parser.add_argument('--init-std-m', type=float, nargs='+', default=[900.0],
-                        help='initial isotropic std, per bag')
-    parser.add_argument('--seed', type=int, default=0)
-    parser.add_argument('--measurement-sigma', type=float, default=None)
-    parser.add_argument('--heading-source', choices=('compass', 'imu'), default='compass')
-    parser.add_argument('--max-updates', type=int, default=0)
+    add_config(parser, C)
+    option(parser, '--particles', C, 'localizer.particles')
+    option(parser, '--seed', C, 'localizer.seed')
+    option(parser, '--measurement-sigma', C, 'localizer.measurement_sigma')
+    option(parser, '--init', C, 'init')
+    parser.add_argument('--init-offset-m', type=float, nargs='+', default=argparse.SUPPRESS,
+                        help='init_offset_m: one value, or one per bag (default: '
+                             f'{C().init_offset_m})')
+    parser.add_argument('--init-std-m', type=float, nargs='+', default=argparse.SUPPRESS,
+                        help=f'init_std_m: one value, or one per bag (default: {C().init_std_m})')
+    option(parser, '--heading-source', C, 'heading_source')
+    topics = parser.add_argument_group(
+        'bag topics', 'input topics (default: the raw-style names if the bag has them, else '
+        'the robot-style ones, e.g. /front_camera/image_raw/compressed, /wheel/odometry, '
+        '/imu/mag, /gps/fix)')
+    option(topics, '--gt-topic', C, 'gt_topic',
+           help='ground truth: a PoseStamped topic, or a NavSatFix topic (GPS, placed by the '
+                'tile DB\'s geodetic origin), e.g. /gps/fix')
+    for role, what in (('image', 'Image or CompressedImage'), ('camera-info', 'CameraInfo'),
+                       ('odom', 'Odometry')):
+        option(topics, f'--{role}-topic', C, f'topics.{role.replace("-", "_")}',
+               help=f'{what} topic')
+    topics.add_argument('--heading-topic', default=None,
+                        help='topic of the --heading-source (Float64 bearing, Imu, MagneticField)')
+    option(topics, '--declination-rad', C, 'declination_rad',
+           help='magnetic declination (east > 0) for compass/magnetometer headings')
+    option(topics, '--camera-yaw-rad', C, 'camera_yaw_rad',
+           help='camera yaw in base_link (default: from /tf_static, else 0)')
+    option(parser, '--max-updates', C, 'max_updates')
     parser.add_argument('--world', type=Path, default=None,
                         help='world dir: build a missing --db from it with the given weights')
-    parser.add_argument('--config', type=Path, help='YAML with EvalConfig overrides')
-    parser.add_argument('--no-plots', action='store_true')
-    parser.add_argument('--diagnose', type=int, nargs='*', default=[], metavar='K',
-                        help='write similarity/likelihood maps around the truth at updates K')
-    parser.add_argument('--ideal-posterior', action='store_true',
-                        help='also compute the exact posterior over shifted copies of the true '
-                             'path (ideal.* in --config; about 2.5 s per update on a city)')
+    option(parser, '--no-plots', C, 'plots', action='store_false', help='write no plots')
+    option(parser, '--diagnose', C, 'diagnose_updates', metavar='K')
+    option(parser, '--ideal-posterior', C, 'ideal_posterior', action='store_true',
+           help='also compute the exact posterior over shifted copies of the true path (ideal.* '
+                'in --config; about 2.5 s per update on a city)')
     parser.add_argument('--threads', type=int, default=1,
-                        help='torch threads (default 1: on a shared 2-core CPU, 2 OpenMP threads '
-                             'are up to 50x slower under contention; 0: torch default)')
+                        help='torch threads (default 1: with other work on a small CPU, several '
+                             'OpenMP threads can be up to 50x slower; 0: torch default)')
     parser.add_argument('--out', type=Path, required=True, help='report directory')
 
 
@@ -69,23 +89,39 @@ def _broadcast(values: list[float], n: int, what: str) -> list[float]:
     return values
 
 
+def resolve_config(ns: argparse.Namespace, n_bags: int):
+    """
+    Return ``(EvalConfig, per-bag starts or None)``: defaults < ``--config`` < flags given.
+
+    One ``--init-offset-m`` / ``--init-std-m`` value is the config's; several (one per bag) are
+    returned as per-bag ``(offset, std)`` pairs for `evaluate_all`.
+    """
+    from rewag_ros.base.config import replace
+    from rewag_ros.cli.options import resolve
+    from rewag_ros.evaluation.bag_eval import EvalConfig
+    per_bag = {k: getattr(ns, k) for k in ('init_offset_m', 'init_std_m') if hasattr(ns, k)}
+    for flag, values in per_bag.items():
+        _broadcast(values, n_bags, '--' + flag.replace('_', '-'))
+    cfg = resolve(EvalConfig, ns, {k: v[0] for k, v in per_bag.items() if len(set(v)) == 1})
+    if ns.heading_topic is not None:
+        cfg = replace(cfg, topics=replace(cfg.topics, **{cfg.heading_source: ns.heading_topic}))
+    if all(len(set(v)) == 1 for v in per_bag.values()):
+        return cfg, None
+    offsets = _broadcast(per_bag.get('init_offset_m', [cfg.init_offset_m]), n_bags,
+                         '--init-offset-m')
+    stds = _broadcast(per_bag.get('init_std_m', [cfg.init_std_m]), n_bags, '--init-std-m')
+    return cfg, list(zip(offsets, stds))
+
+
 def run(ns: argparse.Namespace) -> int:
     """Load models and DBs per variant, evaluate every bag, print the table."""
-    from rewag_ros.base.config import load_config, replace
-    from rewag_ros.evaluation.bag_eval import EvalConfig, evaluate_all
+    from rewag_ros.evaluation.bag_eval import evaluate_all
     from rewag_ros.maps import tile_db
     from rewag_ros.model import load_model
     if ns.threads:
         import torch
         torch.set_num_threads(ns.threads)
-    cfg = load_config(EvalConfig, ns.config)
-    loc_changes = {'particles': ns.particles, 'seed': ns.seed}
-    if ns.measurement_sigma is not None:
-        loc_changes['measurement_sigma'] = ns.measurement_sigma
-    cfg = replace(cfg, localizer=replace(cfg.localizer, **loc_changes),
-                  heading_source=ns.heading_source, max_updates=ns.max_updates,
-                  plots=not ns.no_plots, diagnose_updates=list(ns.diagnose),
-                  ideal_posterior=cfg.ideal_posterior or ns.ideal_posterior)
+    cfg, inits = resolve_config(ns, len(ns.bag))
     if ns.variant == 'all':
         variants = ['rewag', 'heading_only', 'wag']
     elif ns.variant == 'auto':
@@ -108,13 +144,11 @@ def run(ns: argparse.Namespace) -> int:
             from rewag_ros.maps.tile_db_builder import DbBuildConfig
             from rewag_ros.maps.tile_db_builder import main as build_db
             from rewag_ros.sim.map_sources import WorldSource
-            build_db(DbBuildConfig(tile_size_m=stored.cfg.tile_size_m), weights[v],
+            build_db(DbBuildConfig(), weights[v],
                      db_path, WorldSource(ns.world), model=stored)
         db = tile_db.TileDatabase.open(db_path, model=model, model_identity=identity)
         runs.append((model.cfg.variant, model, db, weights[v]))
-    offsets = _broadcast(ns.init_offset_m, len(ns.bag), '--init-offset-m')
-    stds = _broadcast(ns.init_std_m, len(ns.bag), '--init-std-m')
-    results = evaluate_all(cfg, runs, list(ns.bag), ns.out, list(zip(offsets, stds)))
+    results = evaluate_all(cfg, runs, list(ns.bag), ns.out, inits)
     from rewag_ros.evaluation.bag_eval import table_markdown
     print(table_markdown(results))
     print(f'wrote {ns.out}')

@@ -13,9 +13,10 @@ truth is a ``PoseStamped`` topic (``/ground_truth/pose``) or, with ``gt_topic`` 
 ``NavSatFix`` topic (``--gt-topic /gps/fix``), GPS fixes placed in the map frame by the tile
 DB's geodetic origin. metrics.json names the source under ``inputs.ground_truth``.
 
-Initialisation (the seed's protocol): at the first update, particles are drawn from a Gaussian
-with isotropic ``init_std_m`` around a mean ``init_offset_m`` away from the true start in a
-direction drawn from the seed; ``init_offset_m < 0`` means uniform over the whole database.
+Initialisation (``init``, at the first update): ``offset`` (the paper's protocol, default) draws
+the particles from a Gaussian with isotropic ``init_std_m`` around a mean ``init_offset_m`` away
+from the true start in a direction drawn from the seed; ``uniform`` spreads them over the whole
+database; ``pose`` puts them all on the true start (tracking only).
 
 Outputs in the report directory: ``metrics.json`` (`RunMetrics` fields + timings + provenance),
 ``eval_config.yaml``, ``trajectory.png`` (truth vs estimate with 2-sigma ellipses over the
@@ -26,13 +27,15 @@ particle cloud). `evaluate_all` runs several variants x bags and writes ``table.
 from __future__ import annotations
 
 import json
+import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 
-from rewag_ros.base.config import dump_config, replace
+from rewag_ros.base.config import check_ranges, dump_config, param, replace
 from rewag_ros.base.errors import BagError, ConfigError
 from rewag_ros.evaluation.ideal_posterior import IdealPosterior, IdealPosteriorConfig
 from rewag_ros.evaluation.metrics import run_metrics, summarize_timings
@@ -43,20 +46,32 @@ from rewag_ros.localization.localizer import Localizer, LocalizerConfig
 
 @dataclass(frozen=True)
 class EvalConfig:
-    """One offline run: localizer settings + the seed's initialisation protocol."""
+    """One offline run: localizer settings + the initialisation protocol."""
 
-    localizer: LocalizerConfig = field(default_factory=LocalizerConfig)
-    init_offset_m: float = 1300.0         # < 0: uniform initialisation over the DB
-    init_std_m: float = 900.0
-    heading_source: str = 'compass'       # compass | imu | magnetometer
-    declination_rad: float = 0.0          # magnetic -> true (east of true north > 0)
-    max_updates: int = 0                  # 0: all
-    plots: bool = True
-    diagnose_updates: tuple[int, ...] = ()  # 1-based updates to write likelihood maps for
-    diagnose_radius_m: float = 600.0
-    diagnose_spacing_m: float = 10.0
-    ideal_posterior: bool = False         # also compute the shifted-path posterior (slow)
-    ideal: IdealPosteriorConfig = field(default_factory=IdealPosteriorConfig)
+    localizer: LocalizerConfig = param(factory=LocalizerConfig, description='the filter')
+    init: Literal['uniform', 'offset', 'pose'] = param(
+        'offset', "start: 'uniform' over the whole DB, 'offset' (a Gaussian of init_std_m around "
+        "a mean init_offset_m from the true start, in a seeded direction) or 'pose' (every "
+        'particle on the true start: tracking only)')
+    init_offset_m: float = param(1300.0, "distance of the 'offset' start's mean from the true "
+                                 'start (m)', (0.0, 1e6))
+    init_std_m: float = param(900.0, "isotropic std of the 'offset' start (m)", (0.0, 1e6))
+    heading_source: Literal['compass', 'imu', 'magnetometer'] = param(
+        'compass', 'heading input of the filter')
+    declination_rad: float = param(
+        0.0, 'magnetic -> true north (east of true north > 0, rad)', (-math.pi, math.pi))
+    max_updates: int = param(0, 'stop after this many filter updates (0: all)', (0, None))
+    plots: bool = param(True, 'write the plots')
+    diagnose_updates: tuple[int, ...] = param(
+        (), 'updates (1-based) to write similarity/likelihood maps around the truth at')
+    diagnose_radius_m: float = param(600.0, 'radius of the diagnostic maps (m)', (0.0, None))
+    diagnose_spacing_m: float = param(10.0, 'grid spacing of the diagnostic maps (m)',
+                                      (0.1, None))
+    ideal_posterior: bool = param(
+        False, "also compute the exact posterior over shifted copies of the true path (ideal.*; "
+        "slow; needs the 'offset' start)")
+    ideal: IdealPosteriorConfig = param(factory=IdealPosteriorConfig,
+                                        description='the ideal posterior')
     topics: BagTopics = field(default_factory=BagTopics, metadata={
         'description': "input topics by role ('': the raw-style name, else the robot-style one)"})
     gt_topic: str = field(default='', metadata={
@@ -69,9 +84,10 @@ class EvalConfig:
         if self.heading_source not in ('compass', 'imu', 'magnetometer'):
             raise ConfigError(f'heading_source must be compass, imu or magnetometer, got '
                               f'{self.heading_source!r}')
-        if self.ideal_posterior and self.init_offset_m < 0:
-            raise ConfigError('ideal_posterior needs the Gaussian start (init_offset_m >= 0), '
-                              'not the uniform one')
+        check_ranges(self)
+        if self.ideal_posterior and self.init != 'offset':
+            raise ConfigError(f"ideal_posterior needs the 'offset' start (init: offset), not "
+                              f'{self.init!r}')
 
 
 def init_mean(truth_xy: np.ndarray, offset_m: float, seed: int) -> np.ndarray:
@@ -156,8 +172,10 @@ def replay(loc: Localizer, bag_path: Path, cfg: EvalConfig, progress: bool = Tru
             continue
         truth = inputs.truth_at([t_f])[0]
         if not initialised:
-            if cfg.init_offset_m < 0:
+            if cfg.init == 'uniform':
                 loc.initialize_uniform()
+            elif cfg.init == 'pose':
+                loc.initialize_pose(truth)
             else:
                 mean = init_mean(truth, cfg.init_offset_m, loc.cfg.seed)
                 loc.initialize_gaussian(mean, np.eye(2) * cfg.init_std_m ** 2)
@@ -265,7 +283,12 @@ def table_markdown(results: list[dict]) -> str:
 def evaluate_all(cfg: EvalConfig, runs: list[tuple[str, object, object, str | None]],
                  bags: list[Path], out: Path, inits: list[tuple[float, float]] | None = None,
                  progress: bool = True) -> list[dict]:
-    """Evaluate every ``(variant, model, db, weights)`` on every bag; write table.md."""
+    """
+    Evaluate every ``(variant, model, db, weights)`` on every bag; write table.md.
+
+    ``inits`` gives each bag its own ``(init_offset_m, init_std_m)``; every run's folder holds
+    the ``eval_config.yaml`` it ran with, and the report folder one only when all runs shared it.
+    """
     out = Path(out)
     results = []
     for bi, bag in enumerate(bags):
@@ -282,7 +305,8 @@ def evaluate_all(cfg: EvalConfig, runs: list[tuple[str, object, object, str | No
                             'wrong_lock_updates', 'steps', 'sigma', 'sigma_source',
                             'init_offset_m', 'seed', 'weights', 'db')} for r in results],
         indent=1))
-    dump_config(cfg, out / 'eval_config.yaml')
+    if inits is None:   # every run ran cfg; per-bag starts: each run's own file is in its folder
+        dump_config(cfg, out / 'eval_config.yaml')
     return results
 
 
