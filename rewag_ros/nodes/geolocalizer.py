@@ -187,6 +187,7 @@ class Geolocalizer(InputSubscriptions, LifecycleNode):
         for kind, ent in self._entities:
             getattr(self, f'destroy_{kind}')(ent)
         self._entities, self._worker, self._mail, self.localizer = [], None, None, None
+        self._held = None
 
     def _make_interfaces(self, cfg: GeolocalizerConfig) -> None:
         from rewag_ros.model.preprocess import canonical_intrinsics
