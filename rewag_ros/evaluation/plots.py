@@ -83,6 +83,7 @@ def plot_run(rec: dict, db, out: Path, title: str = '') -> list[Path]:
         ax.semilogy(steps, np.maximum(ys, 1e-2), '-', color='C0' if name == 'error' else 'C1')
         ax.axhline(db.tile_size_m, color='gray', ls='--', lw=1,
                    label=f'tile size {db.tile_size_m:.0f} m')
+        _shade_states(ax, rec.get('state'))
         ax.set_xlabel('update')
         ax.set_ylabel(label)
         ax.set_title(f'{title} — {label}')
@@ -107,6 +108,17 @@ def plot_run(rec: dict, db, out: Path, title: str = '') -> list[Path]:
     fig.savefig(paths[-1], dpi=110)
     plt.close(fig)
     return paths
+
+
+def _shade_states(ax, states) -> None:
+    """Shade the updates whose lock state was ``tracking`` (green) or ``lost`` (orange)."""
+    if states is None:
+        return
+    for name, colour in (('tracking', 'tab:green'), ('lost', 'tab:orange')):
+        hit = np.flatnonzero(np.asarray(states) == name)
+        for i, k in enumerate(hit):
+            ax.axvspan(k + 0.5, k + 1.5, color=colour, alpha=0.12, lw=0,
+                       label=f'state {name}' if i == 0 else None)
 
 
 def plot_ideal(rec: dict, path: Path, title: str = '') -> Path:
