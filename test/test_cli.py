@@ -1,9 +1,22 @@
-"""The ``rewag`` command: registry, help, errors."""
+"""The ``rewag`` command: registry, help, errors; one config path (defaults < YAML < flags)."""
 
+import dataclasses
+import math
 import subprocess
 import sys
+import types
+import typing
 
-from rewag_ros.cli.main import COMMANDS
+import pytest
+import yaml
+
+from rewag_ros.base.config import field_range, from_dict, to_dict
+from rewag_ros.cli import db as db_cli
+from rewag_ros.cli import demo as demo_cli
+from rewag_ros.cli import eval as eval_cli
+from rewag_ros.cli import sim as sim_cli
+from rewag_ros.cli import train as train_cli
+from rewag_ros.cli.main import COMMANDS, build_parser
 
 
 def test_help_lists_every_registered_command():
@@ -30,24 +43,6 @@ def test_unknown_command_fails():
                          capture_output=True, text=True, timeout=120, check=False)
     assert out.returncode == 2 and 'invalid choice' in out.stderr
 
-
-# --- one config path: dataclass defaults < --config YAML < the flags given -------------------
-
-import dataclasses  # noqa: E402
-import math  # noqa: E402
-import types  # noqa: E402
-import typing  # noqa: E402
-
-import pytest  # noqa: E402
-import yaml  # noqa: E402
-
-from rewag_ros.base.config import field_range, from_dict, to_dict  # noqa: E402
-from rewag_ros.cli import db as db_cli  # noqa: E402
-from rewag_ros.cli import demo as demo_cli  # noqa: E402
-from rewag_ros.cli import eval as eval_cli  # noqa: E402
-from rewag_ros.cli import sim as sim_cli  # noqa: E402
-from rewag_ros.cli import train as train_cli  # noqa: E402
-from rewag_ros.cli.main import build_parser  # noqa: E402
 
 # subcommand -> (its required arguments, the function resolving its config from the namespace)
 SUBCOMMANDS = {
@@ -86,7 +81,7 @@ def _unwrap(tp):
 
 
 def _other(value, tp, rng):
-    """A valid value of type ``tp`` different from ``value`` (within ``rng`` if given)."""
+    """Return a valid value of type ``tp`` other than ``value`` (within ``rng`` if given)."""
     tp = _unwrap(tp)
     origin, args = typing.get_origin(tp), typing.get_args(tp)
     if origin is typing.Literal:
@@ -114,7 +109,7 @@ def _other(value, tp, rng):
 
 
 def non_default(cls, obj=None) -> dict:
-    """A mapping with a changed, valid value for every leaf field of ``obj`` (a ``cls``)."""
+    """Return a mapping with a changed, valid value for every leaf field of ``obj`` (a ``cls``)."""
     hints, obj, out = typing.get_type_hints(cls), cls() if obj is None else obj, {}
     for f in dataclasses.fields(cls):
         tp = _unwrap(hints[f.name])

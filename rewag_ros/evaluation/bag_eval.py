@@ -48,7 +48,8 @@ from rewag_ros.localization.localizer import Localizer, LocalizerConfig
 class EvalConfig:
     """One offline run: localizer settings + the initialisation protocol."""
 
-    localizer: LocalizerConfig = param(factory=LocalizerConfig, description='the filter')
+    localizer: LocalizerConfig = field(default_factory=LocalizerConfig,
+                                       metadata={'description': 'the filter'})
     init: Literal['uniform', 'offset', 'pose'] = param(
         'offset', "start: 'uniform' over the whole DB, 'offset' (a Gaussian of init_std_m around "
         "a mean init_offset_m from the true start, in a seeded direction) or 'pose' (every "
@@ -70,8 +71,8 @@ class EvalConfig:
     ideal_posterior: bool = param(
         False, "also compute the exact posterior over shifted copies of the true path (ideal.*; "
         "slow; needs the 'offset' start)")
-    ideal: IdealPosteriorConfig = param(factory=IdealPosteriorConfig,
-                                        description='the ideal posterior')
+    ideal: IdealPosteriorConfig = field(default_factory=IdealPosteriorConfig,
+                                        metadata={'description': 'the ideal posterior'})
     topics: BagTopics = field(default_factory=BagTopics, metadata={
         'description': "input topics by role ('': the raw-style name, else the robot-style one)"})
     gt_topic: str = field(default='', metadata={
