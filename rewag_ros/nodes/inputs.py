@@ -41,7 +41,7 @@ from rewag_ros.nodes.scheduler import (
     ResetBaseline,
 )
 
-INPUT_QOS = QoSProfile(depth=100)
+INPUT_QOS = QoSProfile(depth=1000)   # reliable inputs: a burst waits here instead of being lost
 TF_STATIC_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
                            durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
