@@ -207,3 +207,22 @@ def test_map_to_odom_composes_back_to_the_estimate():
     msg = cv.map_to_odom_msg(np.array([1.0, 2.0]), 0.5, (0.0, 0.0, 0.0), cv.sec_to_stamp(1.0))
     assert (msg.header.frame_id, msg.child_frame_id) == ('map', 'odom')
     assert msg.transform.rotation.z == pytest.approx(np.sin(0.25))
+
+
+def test_mounting_yaw_of_body_and_optical_camera_frames():
+    """A camera frame looks along x, an ``*optical*`` frame along z; both give the mount yaw."""
+    from types import SimpleNamespace
+
+    from rewag_ros.nodes.inputs import mounting_yaw
+
+    def quat(R):
+        w = math.sqrt(max(0.0, 1.0 + R[0, 0] + R[1, 1] + R[2, 2])) / 2.0
+        return SimpleNamespace(x=(R[2, 1] - R[1, 2]) / (4 * w), y=(R[0, 2] - R[2, 0]) / (4 * w),
+                               z=(R[1, 0] - R[0, 1]) / (4 * w), w=w)
+
+    c, s = math.cos(0.3), math.sin(0.3)
+    yawed = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    optical = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])  # z fwd, x right
+    assert mounting_yaw(quat(yawed), 'front_camera') == pytest.approx(0.3)
+    assert mounting_yaw(quat(yawed @ optical), 'front_camera_optical_frame') == pytest.approx(0.3)
+    assert mounting_yaw(quat(yawed @ optical), 'front_camera') != pytest.approx(0.3)
