@@ -52,7 +52,7 @@ geolocalizer:
     diagnostics_period_s: 1.0
     # minimum time between two warnings of one kind (s)
     warn_throttle_s: 5.0
-    # torch CPU threads for the network (1 measured fastest on a loaded 2-core CPU)
+    # torch CPU threads for the network (1 is fastest on a small, busy CPU)
     torch_threads: 1
     # a stamp this much older than the previous one is a time jump (reset baseline)
     time_jump_tolerance_s: 0.5
@@ -91,6 +91,9 @@ geolocalizer:
       # sigma of the Gaussian measurement model on (1 - cosine similarity), per update; unset: the
       #   weights' calibration (`rewag calibrate`), else 0.3 (empty/NaN: unset)
       measurement_sigma: .nan
+      # calibrated sigma: exponent t of the calibration's looks per update in sigma / sqrt(looks^t)
+      #   (0: single-frame sigma, 1: fully tempered for correlated frames)
+      measurement_tempering: 0.0
       # outlier mixture weight z: p = (1 - z) N(1 - s; sigma) + z bounds what one bad frame costs
       #   (0: off)
       measurement_outlier: 0.0
@@ -128,6 +131,9 @@ geolocalizer:
       # evidence against a lock (calibrated nats, CUSUM) at which it is declared lost and the
       #   particles are re-spread (0: no lock monitoring)
       lock_alarm_nats: 6.0
+      # evidence for a collapsed cloud (calibrated nats) before it is reported as a lock
+      #   ('tracking', converged)
+      lock_confirm_nats: 2.0
       # fraction of the particles re-spread over the map when a lock is lost
       lock_respread_fraction: 0.9
       # random seed of the filter (same seed -> same particles)
