@@ -1,4 +1,11 @@
-"""End to end: bag_player plays a simulated drive into a running geolocalizer (2 processes)."""
+"""
+End to end: bag_player plays a simulated drive into a running geolocalizer (2 processes).
+
+The node runs the shipped weights on the bundled demo tile DB and starts 150 m from the truth
+(a Gaussian of 100 m std): odometry alone keeps the estimate about that far off (134-148 m in
+`rewag eval` with a flat likelihood, ``--measurement-sigma 10``), so the bound below holds only
+if the satellite measurement localises the robot (3-5 m offline).
+"""
 
 from __future__ import annotations
 
@@ -19,32 +26,30 @@ from ros_helpers import (
 )
 from sensor_msgs.msg import NavSatFix
 
+from rewag_ros.evaluation.bag_eval import init_mean
 from rewag_ros.nodes import conversions as cv
 from rewag_ros.nodes.geolocalizer import POSE_QOS
 
-FINAL_ERROR_M = 40.0   # stated bound: Gaussian init (std 15 m, 10 m off), 200 m of 2 % odometry
+FINAL_ERROR_M = 40.0   # stated bound after 300 m; the start is 150 m off (see the docstring)
+START_OFFSET_M, START_STD_M = 150.0, 100.0
 
 
 @pytest.fixture(scope='module')
 def drive_assets(tmp_path_factory):
-    """Build a 0.3 km procedural world, its tile DB (random-init tiny model), a 200 m drive."""
-    from rewag_ros.maps.tile_db_builder import DbBuildConfig
-    from rewag_ros.maps.tile_db_builder import build as build_db
-    from rewag_ros.model import build_model, save_model
+    """The shipped weights, the demo DB they embedded, a 300 m drive in the demo world."""
+    from rewag_ros.base.paths import default_paths
+    from rewag_ros.maps.tile_db import TileDatabase
+    from rewag_ros.model import load_model
     from rewag_ros.sim.drive import DriveConfig
     from rewag_ros.sim.drive import main as drive_main
-    from rewag_ros.sim.world import World
 
+    paths = default_paths()
+    weights, db = paths['model'], paths['demo_db']
+    TileDatabase.open(db, model=load_model(weights))      # the DB matches the weights
     root = tmp_path_factory.mktemp('e2e')
-    world = World.procedural(seed=3, size_km=0.3)
-    world.save(root / 'world')
-    model = build_model({'backbone': 'tiny'}, seed=0)
-    weights = save_model(model, root / 'tiny.safetensors')
-    build_db(world, model, root / 'db', DbBuildConfig(show_progress=False),
-             weights_path=weights)
-    bag = drive_main(DriveConfig(seed=5, length_m=200.0, contact_sheet=False), root / 'world',
-                     root / 'drive')
-    return weights, root / 'db', Path(bag)
+    bag = drive_main(DriveConfig(seed=5, length_m=300.0, contact_sheet=False),
+                     paths['demo_world'], root / 'drive')
+    return weights, db, Path(bag)
 
 
 # Multi-process DDS timing on a shared 2-core CPU: one rerun absorbs a scheduling hiccup.
@@ -55,13 +60,13 @@ def test_bag_player_into_geolocalizer(tmp_path, request, drive_assets):
 
     weights, db, bag_dir = drive_assets
     bag = read_drive(bag_dir, load_images=False)
-    start = bag.gt_pose[0, :2] + np.array([10.0, 0.0])
+    start = init_mean(bag.gt_pose[0, :2], START_OFFSET_M, seed=0)
     domain = private_domain()
     lis = Listener(domain)
     node = start_geolocalizer(domain, tmp_path, {
         'weights_path': str(weights), 'db_path': str(db), 'localizer.particles': 3000,
         'localizer.init_mode': 'gaussian', 'localizer.init_mean': [float(v) for v in start],
-        'localizer.init_std_m': 15.0, 'max_published_particles': 200,
+        'localizer.init_std_m': START_STD_M, 'max_published_particles': 200,
         'particle_cloud_type': 'pose_array',   # test_node_tf checks the nav2 ParticleCloud
         'heading_source': 'imu',           # the other node tests use the compass
         'diagnostics_period_s': 0.5})
