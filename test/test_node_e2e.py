@@ -36,7 +36,7 @@ START_OFFSET_M, START_STD_M = 150.0, 100.0
 
 @pytest.fixture(scope='module')
 def drive_assets(tmp_path_factory):
-    """The shipped weights, the demo DB they embedded, a 300 m drive in the demo world."""
+    """Return the shipped weights, the demo DB they embedded, a 300 m drive in the demo world."""
     from rewag_ros.base.paths import default_paths
     from rewag_ros.maps.tile_db import TileDatabase
     from rewag_ros.model import load_model
