@@ -9,7 +9,8 @@ or whose first message the installed type cannot deserialize, are skipped with a
 Features: real or scaled rate (``--rate``), ``/clock`` (rosgraph_msgs/Clock, bag time, at
 ``--clock-hz``), ``--loop``, ``--start-offset`` (seconds after the bag start), topic remapping
 ``--remap /a:=/b``, topic selection ``--topics``, waiting until chosen topics have a subscriber
-(``--wait-for /topic``). Run ``bag_player --help``.
+(``--wait-for /topic``). ``/tf_static`` is published transient-local (latched), as tf2's static
+broadcaster does, so a node that subscribes later still gets it. Run ``bag_player --help``.
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ from pathlib import Path
 import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
-from rclpy.qos import QoSProfile
+from rclpy.qos import DurabilityPolicy, QoSProfile
 from rclpy.serialization import deserialize_message
 from rosbags.rosbag2 import Reader
 from rosgraph_msgs.msg import Clock
@@ -34,6 +35,8 @@ from rosgraph_msgs.msg import Clock
 from rewag_ros.base.config import from_dict
 from rewag_ros.base.errors import BagError, ConfigError, RewagError
 from rewag_ros.nodes.conversions import sec_to_stamp
+
+STATIC_QOS = QoSProfile(depth=100, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 HELP = 'play a rosbag2 (mcap/sqlite3) into live topics, publishing /clock (ros2 bag play stand-in)'
 
@@ -144,8 +147,9 @@ class BagPlayer:
                 continue
             out = self.remap.get(conn.topic, conn.topic)
             key = (out, conn.msgtype)
-            if key not in by_topic:
-                by_topic[key] = self.node.create_publisher(cls, out, qos)
+            if key not in by_topic:   # static transforms are latched, as tf2 publishes them
+                by_topic[key] = self.node.create_publisher(
+                    cls, out, STATIC_QOS if out == '/tf_static' else qos)
             self._pubs[conn.id] = by_topic[key]
             self._out_topic[conn.id] = out
             conns.append(conn)
