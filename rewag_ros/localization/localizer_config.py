@@ -1,0 +1,106 @@
+"""
+`LocalizerConfig`: every setting of a `rewag_ros.localization.localizer.Localizer`.
+
+The node's ``localizer.*`` parameters, the generated ``config/geolocalizer.yaml`` and the
+parameter tables are generated from these fields (default, range and description live here).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Literal
+
+from rewag_ros.base.config import check_ranges, param
+from rewag_ros.base.errors import ConfigError
+from rewag_ros.localization.particle_filter import check_init_sampler
+
+INIT_MODES = ('uniform', 'gaussian', 'pose')
+MEASUREMENT_TILES = (1, 4)
+
+
+@dataclass(frozen=True)
+class LocalizerConfig:
+    """Everything that configures a `Localizer` (the node's parameters map onto these)."""
+
+    particles: int = param(30000, 'number of particles (30,000 in the paper)', (1, 10_000_000))
+    init_mode: Literal['uniform', 'gaussian', 'pose'] = param(
+        'uniform', "initial particles: 'uniform' over the tile DB, 'gaussian' around init_mean "
+        "with init_std_m, or 'pose' (all at init_mean)")
+    init_mean: tuple[float, float] | None = param(
+        None, 'initial (x, y) in the map frame, metres (gaussian / pose init)')
+    init_std_m: float = param(900.0, 'isotropic std of the gaussian initialisation (m)',
+                              (0.0, 1e6))
+    dist_noise_frac: float = param(
+        0.02, 'odometry translation noise as a fraction of distance', (0.0, 1.0))
+    heading_noise_frac: float = param(
+        0.01, 'heading noise per update as a fraction of a full turn', (0.0, 1.0))
+    measurement_sigma: float | None = param(
+        None, 'sigma of the Gaussian measurement model on (1 - cosine similarity), per update; '
+        "unset: the weights' calibration (`rewag calibrate`), else 0.3", (1e-6, 10.0))
+    measurement_tempering: float = param(
+        0.0, "calibrated sigma: exponent t of the calibration's looks per update in sigma / "
+        'sqrt(looks^t) (0: single-frame sigma, 1: fully tempered for correlated frames)',
+        (0.0, 1.0))
+    measurement_outlier: float = param(
+        0.0, 'outlier mixture weight z: p = (1 - z) N(1 - s; sigma) + z bounds what one bad '
+        'frame costs (0: off)', (0.0, 0.999))
+    measurement_tiles: int = param(
+        1, 'tiles compared per particle: 1 (its own tile) or 4 (+ the 3 neighbours whose '
+        'footprint holds it, similarities averaged)', (1, 4))
+    update_min_d: float = param(5.0, 'filter update after this much translation (m)',
+                                (0.0, 1000.0))
+    update_min_a: float = param(0.35, 'filter update after this much rotation (rad)',
+                                (0.0, 2 * math.pi))
+    # 0.1, not the textbook 0.5: rarer resampling keeps more hypotheses alive while consecutive,
+    # correlated frames favour one place (doc/city.md: it fixed the one city wrong lock)
+    resample_threshold: float = param(0.1, 'resample when ESS < threshold * N', (0.0, 1.0))
+    resampler: Literal['systematic', 'stratified', 'multinomial'] = param(
+        'systematic', 'resampling scheme')
+    alpha_slow: float = param(
+        0.0, 'AMCL-style slow likelihood average rate (0 disables injection)', (0.0, 1.0))
+    alpha_fast: float = param(0.0, 'AMCL-style fast likelihood average rate', (0.0, 1.0))
+    roughening_m: float = param(
+        0.0, 'std of the jitter added to every particle after resampling (m, 0: off)',
+        (0.0, 1000.0))
+    drivable_penalty: float = param(
+        0.0, "log-weight (nats) a particle off the DB's drivable-area map loses per update "
+        '(0: off; needs `rewag db drivable`)', (0.0, 100.0))
+    init_on_drivable: bool = param(
+        False, "draw initial, re-initialised and injected particles on the DB's drivable-area "
+        'map only (needs `rewag db drivable`)')
+    init_heading_tolerance_deg: float = param(
+        0.0, '> 0: with init_on_drivable, start particles only on roads running within this '
+        'angle of the compass heading (deg)', (0.0, 90.0))
+    init_sampler: Literal['random', 'sobol'] = param(
+        'random', "initial, re-initialised and injected particles: 'random' (i.i.d.) or "
+        "'sobol' (scrambled Sobol, quasi-random: even coverage, same distribution)")
+    converged_spread_m: float | None = param(
+        None, 'converged when the RMS spread is below this (m); unset: the tile size')
+    lock_alarm_nats: float = param(
+        6.0, 'evidence against a lock (calibrated nats, CUSUM) at which it is declared lost and '
+        'the particles are re-spread (0: no lock monitoring)', (0.0, 1000.0))
+    lock_confirm_nats: float = param(
+        2.0, 'evidence for a collapsed cloud (calibrated nats) before it is reported as a lock '
+        "('tracking', converged)", (0.0, 1000.0))
+    lock_respread_fraction: float = param(
+        0.9, 'fraction of the particles re-spread over the map when a lock is lost',
+        (0.01, 1.0))
+    seed: int = param(0, 'random seed of the filter (same seed -> same particles)',
+                      (0, 2**31 - 1))
+    variant: Literal['auto', 'rewag', 'heading_only', 'wag'] = param(
+        'auto', "network variant the weights must be ('auto': whatever they are)")
+
+    def __post_init__(self):
+        check_ranges(self)
+        if self.init_mode not in INIT_MODES:
+            raise ConfigError(f'init_mode {self.init_mode!r} unknown; valid: {list(INIT_MODES)}')
+        if self.init_mode in ('gaussian', 'pose') and self.init_mean is None:
+            raise ConfigError(f'init_mode {self.init_mode!r} needs init_mean (x, y)')
+        if self.init_heading_tolerance_deg > 0 and not self.init_on_drivable:
+            raise ConfigError('init_heading_tolerance_deg > 0 restricts where particles start on '
+                              'the roads; it needs init_on_drivable: true')
+        check_init_sampler(self.init_sampler)   # early: the node validates parameters with it
+        if self.measurement_tiles not in MEASUREMENT_TILES:
+            raise ConfigError(f'measurement_tiles must be one of {list(MEASUREMENT_TILES)}, '
+                              f'got {self.measurement_tiles}')
