@@ -28,8 +28,8 @@ def test_every_field_is_documented_once_from_its_metadata():
         rows = [r for r in table.splitlines() if r.startswith(f'| `{name}` |')]
         assert len(rows) == 1, name
         assert f.metadata['description'] and f.metadata['description'] in rows[0], name
-    sigma = next(r for r in table.splitlines() if '`localizer.measurement_sigma`' in r)
-    assert '`0.3`' in sigma and '[1e-06, 10]' in sigma
+    row = next(r for r in table.splitlines() if '`localizer.resample_threshold`' in r)
+    assert '| double | `0.1` | [0, 1] |' in row
     params = yaml.safe_load(docs.yaml_text(docs.node_specs()))['geolocalizer']['ros__parameters']
     assert params['localizer']['resample_threshold'] == LocalizerConfig().resample_threshold
 
