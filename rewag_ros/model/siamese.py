@@ -190,7 +190,12 @@ class RewagModel(nn.Module):
         ``cos = (a + p.b) / sqrt(|e0|^2 + 2 p.g + p G p^T)``: a few numbers per particle.
         """
         e0, jac = self.ground_safa.affine(pre)                          # (D,), (4, D)
-        used, inv = torch.unique(tile_idx, return_inverse=True)
+        mark = torch.zeros(tile_emb.shape[0], dtype=torch.bool)     # O(P + T) dedup, no sort
+        mark[tile_idx] = True
+        used = mark.nonzero().squeeze(1)
+        remap = torch.empty(tile_emb.shape[0], dtype=torch.long)
+        remap[used] = torch.arange(used.numel())
+        inv = remap[tile_idx]
         t = tile_emb.index_select(0, used).float()                       # (U, D)
         t = t / torch.linalg.vector_norm(t, dim=1, keepdim=True).clamp_min(1e-12)
         ab = t @ torch.cat([e0[:, None], jac.T], 1)                      # (U, 5)

@@ -68,3 +68,39 @@ def tilt(img: np.ndarray, hfov_deg: float, rng: np.random.Generator,
     m[1, 2] += f * math.tan(math.radians(pitch))
     return cv2.warpAffine(img, m, (w, h), flags=cv2.INTER_LINEAR,
                           borderMode=cv2.BORDER_REFLECT)
+
+
+def contact_sheet(sim: list[tuple[np.ndarray, np.ndarray]],
+                  real: list[tuple[np.ndarray, np.ndarray]], path, cfg: RandomizationConfig,
+                  seed: int = 0):
+    """
+    PNG: rows of (simulated crop, randomized crop, its tile, randomized tile) + real pairs.
+
+    ``sim`` / ``real``: ``(ground crop (h, w, 3), tile (s, s, 3))`` uint8 RGB pairs at the
+    model's input sizes; the real ones are shown as they are (top: simulator, bottom: real).
+    """
+    from pathlib import Path
+    rows = []
+    for i, (g, t) in enumerate(sim):
+        rng = np.random.default_rng([seed, i])
+        hfov = float(rng.uniform(*cfg.hfov_deg))
+        rg = photometric(tilt(g, hfov, rng, cfg), rng, cfg)
+        rows.append([g, rg, t, photometric(t, rng, cfg)])
+    for g, t in real:
+        rows.append([g, g, t, t])
+    h = max(g.shape[0] for g, _ in sim + real)
+
+    def fit(img):
+        return cv2.resize(img, (round(img.shape[1] * h / img.shape[0]), h))
+    sheet = np.concatenate([np.concatenate([fit(x) for x in r], 1) for r in rows], 0)
+    labels = ('sim', 'randomized', 'sim tile', 'randomized tile')
+    x = 0
+    for lab, img in zip(labels, rows[0]):
+        cv2.putText(sheet, lab, (x + 3, 12), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (255, 255, 0), 1)
+        x += fit(img).shape[1]
+    cv2.putText(sheet, 'real (CVUSA / Dayton, as is)', (3, len(sim) * h + 12),
+                cv2.FONT_HERSHEY_SIMPLEX, 0.4, (255, 255, 0), 1)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    cv2.imwrite(str(path), cv2.cvtColor(sheet, cv2.COLOR_RGB2BGR))
+    return path

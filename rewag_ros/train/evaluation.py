@@ -62,12 +62,17 @@ def query_list(data: VigorPairs, n: int, headings=None) -> tuple[np.ndarray, np.
 
 @torch.no_grad()
 def retrieval(model: RewagModel, data: VigorPairs, seed: int = 0, max_queries: int = 0,
-              batch: int = 64, headings=None) -> tuple[dict, dict]:
-    """Run the protocol of the module docstring; return (metrics, similarity samples)."""
+              batch: int = 64, headings=None,
+              tiles: torch.Tensor | None = None) -> tuple[dict, dict]:
+    """
+    Run the protocol of the module docstring; return (metrics, similarity samples).
+
+    ``tiles (T, D)``: the gallery's embeddings when already known (default: `embed_tiles`).
+    """
     was_training = model.training
     model.eval()
     try:
-        tiles = embed_tiles(model, data, batch)
+        tiles = embed_tiles(model, data, batch) if tiles is None else tiles
         n_pano = len(data) if not max_queries else min(max_queries, len(data))
         qpano, qbear = query_list(data, n_pano, headings)
         n = len(qpano)

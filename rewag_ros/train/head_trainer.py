@@ -39,6 +39,9 @@ from rewag_ros.train.augment import photometric, tilt
 from rewag_ros.train.dataset import PairBatch, VigorPairs, images_to_tensor
 from rewag_ros.train.evaluation import retrieval
 
+# Model settings that do not change the backbone features (the variants share one cache).
+_HEAD_ONLY = ('variant', 'head', 'heads', 'channels', 'head_chunk', 'tile_size_m')
+
 
 class HeadStep(nn.Module):
     """`trainer.TrainStep` on cached backbone features: only reduce convs + SAFA run."""
@@ -76,7 +79,8 @@ def features(model: RewagModel, data: VigorPairs, cfg: T.TrainConfig, cache_dir=
     bearings = crop_bearings(m, hn, cfg.seed)
     cb = model.ground_backbone.out_channels
     gshape, sshape = (m * hn, cb, *mc.ground_feat_hw), (t, cb, *mc.sat_feat_hw)
-    key = content_key([str(r) for r in data.roots], [len(data), t], to_dict(mc), to_dict(rc),
+    inputs = {k: v for k, v in to_dict(mc).items() if k not in _HEAD_ONLY}
+    key = content_key([str(r) for r in data.roots], [len(data), t], inputs, to_dict(rc),
                       hn, cfg.seed, cfg.pano_width, cfg.train_split, cfg.max_train_pairs)
     model.eval()
 
@@ -145,6 +149,10 @@ def main(cfg: T.TrainConfig, data, out: str | Path, resume: bool = False, progre
     for bb in (model.ground_backbone, model.sat_backbone):
         bb.requires_grad_(False)
     ground, bearings, sats = features(model, train, cfg, cache_dir, progress)
+    with torch.no_grad():            # validation tiles: backbone once, heads every epoch
+        val_sats = torch.cat([model.sat_backbone(images_to_tensor(val.sats[s:s + 64],
+                                                                  cfg.model))
+                              for s in range(0, len(val.sats), 64)])
     params = [p for p in model.parameters() if p.requires_grad]
     opt = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
     history: list[dict] = []
@@ -193,7 +201,11 @@ def main(cfg: T.TrainConfig, data, out: str | Path, resume: bool = False, progre
             opt.step()
             logs.append(log)
             bar.set_postfix(loss=f'{log["loss"]:.3f}', pose=f'{log["pose"]:.3f}')
-        metrics, _ = retrieval(model, val, seed=cfg.seed + 12345, max_queries=cfg.max_val_pairs)
+        model.eval()
+        with torch.no_grad():
+            tiles = model.sat_safa(model.sat_reduce(val_sats))
+        metrics, _ = retrieval(model, val, seed=cfg.seed + 12345, max_queries=cfg.max_val_pairs,
+                               tiles=tiles)
         history.append({'epoch': epoch, 'stage': stage, 'lr': T._lr_at(cfg, epoch),
                         'train_loss': float(np.mean([x['loss'] for x in logs])),
                         'train_pose_loss': float(np.mean([x['pose'] for x in logs])),
