@@ -41,10 +41,9 @@ def embed_tiles(model: RewagModel, data: VigorPairs, batch: int = 64) -> torch.T
     return torch.cat(out)
 
 
-@torch.no_grad()
 def query_list(data: VigorPairs, n: int, headings=None) -> tuple[np.ndarray, np.ndarray | None]:
     """
-    Queries of the first ``n`` panoramas: ``(panorama index (Q,), bearing deg (Q,) | None)``.
+    Return the queries of the first ``n`` panoramas: ``(panorama (Q,), bearing deg (Q,) | None)``.
 
     Without ``headings`` one query per panorama at a seeded random bearing (None); with them,
     one per panorama and heading, except one at its given bearing for perspective-only data.
