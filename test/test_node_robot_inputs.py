@@ -7,8 +7,9 @@ import math
 import numpy as np
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray
-from geometry_msgs.msg import PoseWithCovarianceStamped
+from geometry_msgs.msg import PoseArray, PoseWithCovarianceStamped
 from nav_msgs.msg import Odometry
+from rclpy.qos import qos_profile_sensor_data
 from ros_helpers import (
     Listener,
     diag_values,
@@ -91,11 +92,12 @@ def test_compressed_distorted_magnetometer_mounted_camera(tmp_path, assets, moun
         'diagnostics_period_s': 0.2, 'image_transport': 'compressed',
         'heading_source': 'magnetometer', 'magnetic_declination_rad': DECL,
         'camera_yaw_rad': MOUNT if mount_from == 'parameter' else -0.5,
-        'localizer.update_min_d': 2.0})
+        'localizer.update_min_d': 2.0, 'particle_cloud_type': 'pose_array'})
     yaw = 0.7
     try:
         lis.subscribe(DiagnosticArray, '/diagnostics')
         lis.subscribe(PoseWithCovarianceStamped, '/geolocalizer/pose', POSE_QOS)
+        lis.subscribe(PoseArray, '/geolocalizer/particles', qos_profile_sensor_data)
         img = lis.publisher(CompressedImage, '/camera/image_raw/compressed', 100)
         info = lis.publisher(CameraInfo, '/camera/camera_info', 10)
         odom = lis.publisher(Odometry, '/odom', 100)
@@ -148,6 +150,9 @@ def test_compressed_distorted_magnetometer_mounted_camera(tmp_path, assets, moun
     mean, cov = cv.pose_covariance_from_msg(lis.got['/geolocalizer/pose'][-1][1])
     assert mean[2] == pytest.approx(yaw, abs=0.06), (mean, d)   # not yaw + MOUNT, not tilted
     assert 0.0 < cov[2, 2] < 0.05
+    cloud = lis.got['/geolocalizer/particles'][-1][1].poses
+    cloud_yaw = np.angle(np.mean([complex(p.orientation.w, p.orientation.z) ** 2 for p in cloud]))
+    assert cloud_yaw == pytest.approx(yaw, abs=0.06)     # the particles show the base's heading
     assert int(d['rejected.image.decode']) >= 5 and int(d['used.image']) >= 3, d
     assert int(d['used.magnetometer']) >= 25 and int(d['used.imu']) >= 25, d
     assert not [k for k in d if k.startswith('rejected.') and k != 'rejected.image.decode'], d

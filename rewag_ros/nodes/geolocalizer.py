@@ -323,8 +323,9 @@ class Geolocalizer(InputSubscriptions, LifecycleNode):
         if self.localizer is None or not self._active or self.cfg.max_published_particles <= 0:
             return
         loc = self.localizer
+        # the filter tracks the camera's heading; the cloud shows the base's, like ~/pose
         self._cloud_pub.publish(transforms.particle_cloud_msg(
-            self._cloud_type, loc.particles, loc.headings, loc.log_weights, stamp,
+            self._cloud_type, loc.particles, loc.headings - self._cam_yaw, loc.log_weights, stamp,
             self.cfg.max_published_particles, self.cfg.global_frame_id))
 
     def _publish_diagnostics(self) -> None:
