@@ -18,7 +18,7 @@ IFACE_STAMP := $(VENV)/.rewag-interfaces
 IFACE_PKGS := $(patsubst %/package.xml,%,$(wildcard interfaces/*/package.xml))
 IFACE_SRC := $(wildcard interfaces/*/package.xml interfaces/*/CMakeLists.txt interfaces/*/msg/*.msg)
 
-.PHONY: setup demo test test-py test-colcon build lint bench clean
+.PHONY: setup demo test test-fast test-py test-colcon build lint bench params clean
 
 setup: $(STAMP) $(IFACE_STAMP)
 
@@ -57,6 +57,11 @@ test: build test-py test-colcon
 test-py: setup
 	$(BIN)/python -m pytest test -q -p no:cacheprovider
 
+# Unit tests only (< 2 min): no live node processes, simulated drives, training or linters
+# (the `full` marker, test/conftest.py FULL_ONLY).
+test-fast: setup
+	$(BIN)/python -m pytest test -q -p no:cacheprovider -m "not full and not linter and not install"
+
 # colcon test runs the linters and the install checks through ament's pytest runner and its
 # result files, so `colcon test-result` counts real tests.
 test-colcon: build
@@ -75,6 +80,10 @@ bench: setup
 	$(BIN)/rewag bench sim
 	$(BIN)/rewag bench model
 	$(BIN)/rewag bench filter
+
+# Regenerate config/geolocalizer.yaml and the doc/node.md parameter table from the config fields.
+params: setup
+	$(BIN)/rewag params --write
 
 clean:
 	rm -rf build install log

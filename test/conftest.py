@@ -16,6 +16,20 @@ if _prefix not in os.environ.get('AMENT_PREFIX_PATH', '').split(os.pathsep):
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 
+# Tests of the full suite only (`make test`): live multi-process node runs, simulated worlds and
+# drives, training, end-to-end evaluations. `make test-fast` runs every other test (the unit
+# tests, well under 2 min) with -m "not full and not linter and not install".
+FULL_ONLY = frozenset({
+    'test_bag_player.py', 'test_calibrate_cli.py', 'test_dds_loopback.py',
+    'test_drivable_osm.py', 'test_eval.py', 'test_eval_robot.py', 'test_filter_benchmark.py',
+    'test_model_shipped.py', 'test_model_sim_geometry.py', 'test_node.py', 'test_node_burst.py',
+    'test_node_e2e.py', 'test_node_fuzz.py', 'test_node_robot_inputs.py', 'test_node_tf.py',
+    'test_train.py', 'test_train_ddp.py',
+    'test_ideal_posterior.py::test_eval_ideal_posterior_with_the_shipped_model',
+    'test_train_heads.py::test_frozen_backbone_training_resume_and_cache',
+})
+FULL_ONLY_PREFIXES = ('test_sim_',)
+
 
 def pytest_configure(config):
     """Register the markers colcon test selects on."""
@@ -24,6 +38,18 @@ def pytest_configure(config):
     config.addinivalue_line('markers', 'flake8: ament flake8')
     config.addinivalue_line('markers', 'pep257: ament pep257')
     config.addinivalue_line('markers', 'flaky: rerun a timing-sensitive multi-process test')
+    config.addinivalue_line('markers', 'full: in the full suite only (`make test`, not '
+                                       '`make test-fast`)')
+
+
+def pytest_collection_modifyitems(config, items):
+    """Mark the tests of `FULL_ONLY` (files, ``file::test``) and ``test_sim_*`` files full."""
+    del config
+    for item in items:
+        name = item.path.name
+        if name in FULL_ONLY or name.startswith(FULL_ONLY_PREFIXES) or \
+                f'{name}::{item.originalname}' in FULL_ONLY:
+            item.add_marker(pytest.mark.full)
 
 
 @pytest.fixture(autouse=True)

@@ -17,6 +17,7 @@ from rewag_ros.cli import eval as eval_cli
 from rewag_ros.cli import sim as sim_cli
 from rewag_ros.cli import train as train_cli
 from rewag_ros.cli.main import COMMANDS, build_parser
+from rewag_ros.cli.main import main as rewag
 
 
 def test_help_lists_every_registered_command():
@@ -29,19 +30,17 @@ def test_help_lists_every_registered_command():
     assert 'unavailable' not in out.stdout, out.stdout
 
 
-def test_info_prints_share_dir():
+def test_info_prints_share_dir(capsys):
     """``rewag info`` reports the share dir holding the node config."""
-    out = subprocess.run([sys.executable, '-m', 'rewag_ros.cli.main', 'info'],
-                         capture_output=True, text=True, timeout=120, check=False)
-    assert out.returncode == 0, out.stderr
-    assert 'geolocalizer.yaml (present)' in out.stdout
+    assert rewag(['info']) == 0
+    assert 'geolocalizer.yaml (present)' in capsys.readouterr().out
 
 
-def test_unknown_command_fails():
+def test_unknown_command_fails(capsys):
     """An unknown subcommand exits non-zero with argparse's message."""
-    out = subprocess.run([sys.executable, '-m', 'rewag_ros.cli.main', 'frobnicate'],
-                         capture_output=True, text=True, timeout=120, check=False)
-    assert out.returncode == 2 and 'invalid choice' in out.stderr
+    with pytest.raises(SystemExit) as exc:
+        rewag(['frobnicate'])
+    assert exc.value.code == 2 and 'invalid choice' in capsys.readouterr().err
 
 
 # subcommand -> (its required arguments, the function resolving its config from the namespace)
@@ -188,10 +187,10 @@ def test_demo_and_train_flags_set_only_what_is_given():
     assert (cfg.epochs_triplet, cfg.epochs_trinomial, cfg.model.variant) == (2, 1, 'wag')
 
 
-def test_help_shows_the_field_defaults_and_descriptions():
+def test_help_shows_the_field_defaults_and_descriptions(capsys):
     """Flag help comes from the config field: its description and its default."""
-    out = subprocess.run([sys.executable, '-m', 'rewag_ros.cli.main', 'eval', '--help'],
-                         capture_output=True, text=True, timeout=120, check=False).stdout
-    flat = ' '.join(out.split())
+    with pytest.raises(SystemExit):
+        rewag(['eval', '--help'])
+    flat = ' '.join(capsys.readouterr().out.split())
     assert 'number of particles (30,000 in the paper) (default: 30000)' in flat
     assert '--init {uniform,offset,pose}' in flat and '(default: offset)' in flat
