@@ -28,6 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
+from rewag_ros.localization.localizer import LocalizerConfig
 from rewag_ros.maps.tile_grid import TileGrid
 
 
@@ -38,7 +39,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              'random-init network with --backbone)')
     parser.add_argument('--backbone', default='efficientnet_lite0',
                         help='backbone of the random-init network when no weights are used')
-    parser.add_argument('--particles', type=int, default=30000)
+    parser.add_argument('--particles', type=int, default=LocalizerConfig.particles,
+                        help='particles (default: localizer.particles, %(default)s)')
     parser.add_argument('--grid', type=int, default=256, help='synthetic DB is GRID x GRID tiles')
     parser.add_argument('--repeats', type=int, default=15)
     parser.add_argument('--subset-head', type=int, default=300)

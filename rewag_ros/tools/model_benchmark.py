@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from rewag_ros.localization.localizer import LocalizerConfig
 from rewag_ros.model.backbone import BACKBONES
 from rewag_ros.model.weights import build_model
 
@@ -44,7 +45,7 @@ def _median_ms(fn, repeats: int, key: str = '') -> float:
 
 
 @torch.no_grad()
-def bench_backbone(name: str, particles: int = 30000, repeats: int = 7,
+def bench_backbone(name: str, particles: int = LocalizerConfig.particles, repeats: int = 7,
                    db_tiles: int = 65536) -> dict:
     """Measure one backbone (see module docstring); returns a dict of medians."""
     model = build_model({'backbone': name}, seed=0)
@@ -82,7 +83,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``rewag bench model``."""
     parser.add_argument('--backbones', nargs='+', default=list(BACKBONES),
                         choices=list(BACKBONES))
-    parser.add_argument('--particles', type=int, default=30000)
+    parser.add_argument('--particles', type=int, default=LocalizerConfig.particles,
+                        help='particles (default: localizer.particles, %(default)s)')
     parser.add_argument('--repeats', type=int, default=7)
     parser.add_argument('--threads', type=int, default=0, help='torch threads (0 = default)')
     parser.add_argument('--out', default='bench_model.json', help='result JSON path')
