@@ -32,14 +32,14 @@ import multiprocessing
 import shutil
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import cv2
 import numpy as np
 
-from rewag_ros.base.config import dump_config, replace, to_dict
+from rewag_ros.base.config import dump_config, param, replace, to_dict
 from rewag_ros.base.errors import ConfigError, DatabaseError
 from rewag_ros.maps.db_staging import BUILD_CONFIG_NAME, check_target, commit, staging
 from rewag_ros.maps.tile_db import (
@@ -54,9 +54,7 @@ from rewag_ros.maps.tile_db import (
 )
 from rewag_ros.maps.tile_grid import TileGrid
 
-
-def _f(default, description: str, rng: tuple | None = None):
-    return field(default=default, metadata={'description': description, 'range': rng})
+_f = param   # a field with its description and range (`rewag_ros.base.config.param`)
 
 
 @dataclass(frozen=True)
