@@ -11,6 +11,7 @@ import pytest
 import yaml
 
 from rewag_ros.base.config import field_range, from_dict, to_dict
+from rewag_ros.base.errors import ConfigError
 from rewag_ros.cli import db as db_cli
 from rewag_ros.cli import demo as demo_cli
 from rewag_ros.cli import eval as eval_cli
@@ -168,6 +169,8 @@ def test_a_given_flag_wins_and_a_flag_not_given_keeps_the_yaml(tmp_path):
     assert (cfg.init_offset_m, cfg.init_std_m, inits) == (600.0, 300.0, None)
     _, inits = eval_cli.resolve_config(_parse(argv + ['--init-offset-m', '600', '700']), 2)
     assert inits == [(600.0, 900.0), (700.0, 900.0)]
+    with pytest.raises(ConfigError, match='init: uniform'):
+        eval_cli.resolve_config(_parse(argv + ['--init-offset-m', '-1']), 1)
     db_yaml = tmp_path / 'db.yaml'
     db_yaml.write_text('batch_size: 8\nbounds: [0, 0, 100, 100]\ntile_size_m: 60.0\n')
     db_argv = SUBCOMMANDS['db build'][0] + ['--config', str(db_yaml)]

@@ -85,6 +85,9 @@ class EvalConfig:
         if self.heading_source not in ('compass', 'imu', 'magnetometer'):
             raise ConfigError(f'heading_source must be compass, imu or magnetometer, got '
                               f'{self.heading_source!r}')
+        if self.init_offset_m < 0:
+            raise ConfigError(f'init_offset_m must be >= 0, got {self.init_offset_m}; a start '
+                              'uniform over the map is init: uniform (rewag eval --init uniform)')
         check_ranges(self)
         if self.ideal_posterior and self.init != 'offset':
             raise ConfigError(f"ideal_posterior needs the 'offset' start (init: offset), not "
