@@ -93,11 +93,17 @@ def doc_text(current: str, specs: list[ParamSpec], where: str = str(DOC_FILE)) -
 
 
 def generated(root: str | Path) -> dict[Path, str]:
-    """``{path: text}`` of every generated file under the source tree ``root``."""
+    """
+    Return ``{path: text}`` of every generated file under the source tree ``root``.
+
+    An installed share directory has no ``doc/``: there only the YAML is generated.
+    """
     root, specs = Path(root), node_specs()
+    out = {root / YAML_FILE: yaml_text(specs)}
     doc = root / DOC_FILE
-    return {root / YAML_FILE: yaml_text(specs),
-            doc: doc_text(doc.read_text(), specs, str(doc))}
+    if doc.is_file():
+        out[doc] = doc_text(doc.read_text(), specs, str(doc))
+    return out
 
 
 def stale(root: str | Path) -> list[Path]:
