@@ -19,7 +19,8 @@ when it sees what a wrong place sees. While tracking, a CUSUM test accumulates t
 against the lock, ``S_k = max(0, S_{k-1} - e_k)``; a lock that stays right keeps ``S`` near 0,
 a contradicted one (kidnapping, a wrong lock) makes it grow by ``|e_k|`` per update. The same
 test runs on a collapsed cloud before it is confirmed (the sum of its evidence since it
-collapsed must reach ``lock_confirm_nats``), so a wrong lock is caught before it is claimed.
+collapsed must reach ``lock_confirm_nats``), so a wrong lock can be caught before it is
+claimed.
 
 What it changes:
 
@@ -28,7 +29,7 @@ What it changes:
   the wider the pose published on ``~/pose``; a collapsed cloud not yet confirmed gets
   ``converged_spread_m^2 I`` more. ``converged`` also needs ``tracking`` and the inflated spread
   below ``converged_spread_m``, so neither an unconfirmed nor a contradicted lock (from
-  ``S > alarm / 4`` on) is reported converged;
+  ``S > alarm / 8`` on) is reported converged;
 * at ``S >= alarm`` (``lock_alarm_nats``) the state becomes ``lost`` and the filter re-spreads
   ``lock_respread_fraction`` of its particles over the map (`ParticleFilter.respread`), keeping
   the rest where they were: a right lock wrongly doubted re-collapses from the kept particles,
