@@ -5,9 +5,11 @@ What `rewag eval` reads from a bag: frames in the network's view, heading, groun
 or robot-style names found automatically, or named explicitly) and gives the replay:
 
 * ``frames()``: ``(t, image (H, W, 3) uint8 RGB, K (3, 3))`` per decodable frame. A camera with
-  distortion (CameraInfo ``D``) is resampled into the network's canonical pinhole crop by
-  `rewag_ros.io.camera_model.CameraModel`, exactly as the geolocalizer node does, so ``K`` is
-  then the crop's; an undistorted camera's frames are passed on untouched with their own ``K``.
+  distortion (CameraInfo ``D``, OpenCV's convention: pixel centres at integer coordinates) is
+  resampled into the network's canonical pinhole crop by `rewag_ros.io.camera_model.CameraModel`,
+  with the crop's principal point expressed in that convention (`PIXEL_CENTRE_SHIFT`), so ``K``
+  is then the crop's; an undistorted camera's frames are passed on untouched with their own
+  ``K``.
   Frames that do not decode (corrupt JPEG/PNG) are skipped and listed in ``rejected_frames`` as
   ``(t, reason)``.
 * ``heading_t (M,)``, ``heading_yaw (M,)``: true ENU yaw from the compass (``Float64``
@@ -36,6 +38,10 @@ from rewag_ros.base.frames import bearing_deg_to_yaw
 from rewag_ros.io.bag_reader import BagTopics, iter_frames, read_drive, stored_topics
 
 POSE_TYPE = 'geometry_msgs/msg/PoseStamped'
+# The network's crop pixel u looks along (u + 0.5 - w / 2) / f (how it was trained, see
+# model.preprocess); OpenCV's maps (CameraModel.render) put pixel centres at integers, so the
+# same rays need the principal point half a pixel lower: K_cv = K_crop - this.
+PIXEL_CENTRE_SHIFT = np.array([[0.0, 0.0, 0.5], [0.0, 0.0, 0.5], [0.0, 0.0, 0.0]])
 FIX_TYPE = 'sensor_msgs/msg/NavSatFix'
 
 
@@ -141,7 +147,7 @@ class BagInputs:
 
     # ---- frames ---------------------------------------------------------------------------
     def _to_crop(self, image: np.ndarray, cam) -> tuple[np.ndarray, np.ndarray]:
-        """Distorted frame -> (canonical crop ``(h, w, 3)``, its K), as the node resamples it."""
+        """Distorted frame -> (canonical crop ``(h, w, 3)``, its K) (module docstring)."""
         from rewag_ros.io.camera_model import CameraModel
         from rewag_ros.model.preprocess import canonical_intrinsics
 
@@ -150,7 +156,7 @@ class BagInputs:
             self._camera = (key, CameraModel(cam.K, cam.D, cam.distortion_model, cam.size))
         K_out = canonical_intrinsics(self.model_cfg)
         size_out = (self.model_cfg.ground_w, self.model_cfg.ground_h)
-        return self._camera[1].render(image, K_out, size_out), K_out
+        return self._camera[1].render(image, K_out - PIXEL_CENTRE_SHIFT, size_out), K_out
 
     def frames(self):
         """Yield ``(t, image (H, W, 3) uint8, K (3, 3))`` per decodable frame (module doc)."""
