@@ -70,6 +70,19 @@ def tilt(img: np.ndarray, hfov_deg: float, rng: np.random.Generator,
                           borderMode=cv2.BORDER_REFLECT)
 
 
+def sample_pairs(root, n: int, model_cfg, seed: int = 0) -> list[tuple[np.ndarray, ...]]:
+    """First ``n`` test-split pairs of a VIGOR root: (90 deg crop, positive tile) uint8 RGB."""
+    from rewag_ros.model.preprocess import panorama_crop
+    from rewag_ros.train.dataset import VigorPairs
+    d = VigorPairs(root, 'same_area_balanced_test.txt', model_cfg, max_pairs=n, progress=False)
+    rng = np.random.default_rng(seed)
+    out = []
+    for i in range(len(d)):
+        b = rng.uniform(0.0, 360.0) if np.isnan(d.given_bearing[i]) else d.given_bearing[i]
+        out.append((panorama_crop(d.panos[i], b, model_cfg), d.sats[d.tile_ids[i, 0]]))
+    return out
+
+
 def contact_sheet(sim: list[tuple[np.ndarray, np.ndarray]],
                   real: list[tuple[np.ndarray, np.ndarray]], path, cfg: RandomizationConfig,
                   seed: int = 0):
@@ -77,7 +90,7 @@ def contact_sheet(sim: list[tuple[np.ndarray, np.ndarray]],
     PNG: rows of (simulated crop, randomized crop, its tile, randomized tile) + real pairs.
 
     ``sim`` / ``real``: ``(ground crop (h, w, 3), tile (s, s, 3))`` uint8 RGB pairs at the
-    model's input sizes; the real ones are shown as they are (top: simulator, bottom: real).
+    model's input sizes (`sample_pairs`); the real ones are shown as they are, below.
     """
     from pathlib import Path
     rows = []
