@@ -43,10 +43,14 @@ def test_robot_bag_has_the_real_robot_topics(pair):
                    if t['topic_metadata']['name'] == '/tf_static')
     assert tf_meta['offered_qos_profiles'][0]['durability'] == 'transient_local'
     ts = typestore()
-    first = {}
+    first, order = {}, []
     with Reader(robot.path) as reader:
         for conn, _, raw in reader.messages():
             first.setdefault(conn.topic, ts.deserialize_cdr(raw, conn.msgtype))
+            order.append(conn.topic)
+    # A frame follows the odometry and heading of its stamp (a camera's latency).
+    assert order.index('/imu/mag') < order.index('/front_camera/image_raw/compressed')
+    assert order.index('/wheel/odometry') < order.index('/front_camera/camera_info')
     img = first['/front_camera/image_raw/compressed']
     assert img.format == JPEG_FORMAT and bytes(img.data[:2]) == b'\xff\xd8'
     assert img.header.frame_id == 'front_camera'

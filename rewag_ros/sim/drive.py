@@ -16,7 +16,8 @@ Float64 compass, exact /ground_truth/fix); ``style: robot`` writes a real robot'
 the *same* drive (same route, odometry and heading noise for the same seed): a distorted,
 wider, JPEG-compressed camera yawed by ``robot.camera_yaw_rad`` in base_link (announced on
 /tf_static), a magnetometer, and /gps/fix with Gauss-Markov GPS errors at the ``rate_hz``
-samples (`rewag_ros.sim.robot_style`, topics in `rewag_ros.io.bag_writer`).
+samples (`rewag_ros.sim.robot_style`, topics in `rewag_ros.io.bag_writer`); there a frame is
+written after the odometry/IMU/magnetometer samples of its stamp (raw: before them).
 """
 
 from __future__ import annotations
@@ -179,19 +180,24 @@ def simulate_drive(cfg: DriveConfig, network, render: RenderFn, K: np.ndarray,
             bag.write_tf_static(stamps[0], bag.camera_frame,
                                 (*cfg.robot.camera_xyz_m, camera_height_m), cam_yaw)
         i_gps = 0
+
+        def write_frame(i: int, t_ns: int) -> None:
+            x, y, yaw = samples.pose[i]
+            image = render(float(x), float(y), float(yaw + cam_yaw))
+            if image.shape[:2] != (image_size[1], image_size[0]):
+                raise SimError(f'renderer returned {image.shape[:2]} (H, W), expected '
+                               f'{(image_size[1], image_size[0])}')
+            bag.write_camera_info(t_ns, K, image_size[0], image_size[1], D)  # K first
+            if robot:
+                bag.write_compressed_image(t_ns, image, cfg.robot.jpeg_quality)
+            else:
+                bag.write_image(t_ns, image)
+            bar.update(1)
+
         for i, t_ns in enumerate(stamps):
             x, y, yaw = samples.pose[i]
-            if samples.is_frame[i]:
-                image = render(float(x), float(y), float(yaw + cam_yaw))
-                if image.shape[:2] != (image_size[1], image_size[0]):
-                    raise SimError(f'renderer returned {image.shape[:2]} (H, W), expected '
-                                   f'{(image_size[1], image_size[0])}')
-                bag.write_camera_info(t_ns, K, image_size[0], image_size[1], D)  # K first
-                if robot:
-                    bag.write_compressed_image(t_ns, image, cfg.robot.jpeg_quality)
-                else:
-                    bag.write_image(t_ns, image)
-                bar.update(1)
+            if samples.is_frame[i] and not robot:
+                write_frame(i, t_ns)
             bag.write_odom(t_ns, odom.pose[i], odom.pose_cov[i], odom.twist[i],
                            odom.twist_cov[i])
             bag.write_imu(t_ns, heading.yaw[i], heading.variance_rad2)
@@ -205,6 +211,8 @@ def simulate_drive(cfg: DriveConfig, network, render: RenderFn, K: np.ndarray,
                 i_gps += 1
             elif geo is not None and not robot:
                 bag.write_fix(t_ns, *geo[i])
+            if samples.is_frame[i] and robot:   # after the samples of its stamp, as a camera's
+                write_frame(i, t_ns)            # latency delivers it
     bar.close()
     (out / SIDECAR_NAME).write_text(text)
     return out
