@@ -65,3 +65,21 @@ def test_randomization_is_seeded_and_bounded():
     assert not np.array_equal(a, img)
     off = RandomizationConfig(enabled=False)
     assert np.array_equal(photometric(img, np.random.default_rng(1), off), img)
+
+
+def test_trainable_last_blocks(tmp_path):
+    """trainable_blocks: 3 trains stage 5 on cached stage-4 features; earlier blocks stay."""
+    make_vigor_fixture(tmp_path / 'data')
+    (tmp_path / 'cfg.yaml').write_text(YAML.replace('epochs_trinomial: 1', 'epochs_trinomial: 0')
+                                       + 'trainable_blocks: 3\n')
+    cfg = load_train_config(tmp_path / 'cfg.yaml')
+    model = load_model(train_main(cfg, tmp_path / 'data', tmp_path / 'run', progress=False))
+    ref = build_model(cfg.model)
+    blocks = len(ref.ground_backbone._blocks)
+    for i in range(blocks):
+        same = all(torch.equal(v, model.ground_backbone._blocks[i].state_dict()[k])
+                   for k, v in ref.ground_backbone._blocks[i].state_dict().items())
+        assert same == (i < blocks - 3), i
+    bad = load_train_config(tmp_path / 'cfg.yaml', {'model': {'backbone': 'vgg16'}})
+    with pytest.raises(ConfigError, match='trainable_blocks: 3 needs backbone efficientnet_lite0'):
+        train_main(bad, tmp_path / 'data', tmp_path / 'x', progress=False)

@@ -12,6 +12,10 @@ treated as the model's HFOV), tilted by a random pitch/roll and photometrically 
 randomized once. Everything is seeded per image by ``(seed, index)``. The features
 ``(N, C, h, w)`` are float16, in ``cache_dir`` when given (shared by the three variants).
 
+With ``trainable_blocks: k`` (EfficientNet-Lite0 only) the features are cached before the
+backbone's last k blocks (k <= 3: inside stage 5, still stride 16) and those blocks train too,
+their batch-norm statistics kept as pretrained.
+
 The epochs, losses, pose draws, validation, checkpoints and ``--resume`` are those of
 `rewag_ros.train.trainer` (the validation runs the whole model on un-randomized crops).
 """
@@ -43,21 +47,48 @@ from rewag_ros.train.evaluation import retrieval
 _HEAD_ONLY = ('variant', 'head', 'heads', 'channels', 'head_chunk', 'tile_size_m')
 
 
-class HeadStep(nn.Module):
-    """`trainer.TrainStep` on cached backbone features: only reduce convs + SAFA run."""
+def backbone_head(bb: nn.Module, x: torch.Tensor, k: int) -> torch.Tensor:
+    """Run all but the last ``k`` blocks (the cached part): ``(B, 3, H, W) -> (B, c, h, w)``."""
+    if not k:
+        return bb(x)
+    x = torch.nn.functional.relu6(bb._bn0(bb._conv_stem(x)))
+    for b in bb._blocks[:len(bb._blocks) - k]:
+        x = b(x)
+    return x
 
-    def __init__(self, model: RewagModel):
+
+def backbone_tail(bb: nn.Module, x: torch.Tensor, k: int) -> torch.Tensor:
+    """Run the last ``k`` (trained) blocks on cached features."""
+    for b in (bb._blocks[len(bb._blocks) - k:] if k else []):
+        x = b(x)
+    return x
+
+
+def cut_channels(bb: nn.Module, k: int) -> int:
+    """Channels of the cached features when the last ``k`` blocks are trained."""
+    if not k:
+        return bb.out_channels
+    first = bb._blocks[len(bb._blocks) - k]
+    conv = first._expand_conv if first.has_expand else first._depthwise_conv
+    return conv.in_channels
+
+
+class HeadStep(nn.Module):
+    """`trainer.TrainStep` on cached features: the trained backbone tail, reduce convs, SAFA."""
+
+    def __init__(self, model: RewagModel, k: int = 0):
         super().__init__()
-        self.model = model
+        self.model, self.k = model, k
 
     def forward(self, ground, sats, pose_pos, pose_wrong, pose_semi=None):
-        """Embeddings from features ``ground (B, Cb, h, w)`` and ``sats (S, Cb, h', w')``."""
+        """Embeddings from features ``ground (B, c, h, w)`` and ``sats (S, c, h', w')``."""
         m = self.model
-        base = m.ground_reduce(ground)
+        base = m.ground_reduce(backbone_tail(m.ground_backbone, ground, self.k))
         g_pos = m.ground_head_reference(base, pose_pos)
         g_wrong = m.ground_head_reference(base, pose_wrong)
         g_semi = None if pose_semi is None else m.ground_head_reference(base, pose_semi)
-        return g_pos, g_wrong, g_semi, m.sat_safa(m.sat_reduce(sats))
+        sat = m.sat_safa(m.sat_reduce(backbone_tail(m.sat_backbone, sats, self.k)))
+        return g_pos, g_wrong, g_semi, sat
 
 
 def crop_bearings(n: int, headings: int, seed: int) -> np.ndarray:
@@ -77,11 +108,12 @@ def features(model: RewagModel, data: VigorPairs, cfg: T.TrainConfig, cache_dir=
     mc, rc, hn = cfg.model, cfg.randomization, cfg.feature_headings
     m, t = len(data), len(data.sats)
     bearings = crop_bearings(m, hn, cfg.seed)
-    cb = model.ground_backbone.out_channels
+    k = cfg.trainable_blocks
+    cb = cut_channels(model.ground_backbone, k)
     gshape, sshape = (m * hn, cb, *mc.ground_feat_hw), (t, cb, *mc.sat_feat_hw)
     inputs = {k: v for k, v in to_dict(mc).items() if k not in _HEAD_ONLY}
     key = content_key([str(r) for r in data.roots], [len(data), t], inputs, to_dict(rc),
-                      hn, cfg.seed, cfg.pano_width, cfg.train_split, cfg.max_train_pairs)
+                      hn, cfg.seed, cfg.pano_width, cfg.train_split, cfg.max_train_pairs, k)
     model.eval()
 
     def fill_ground(out: np.ndarray) -> None:
@@ -97,15 +129,15 @@ def features(model: RewagModel, data: VigorPairs, cfg: T.TrainConfig, cache_dir=
                                         replace(mc, ground_hfov_deg=hfov))
                     crops.append(photometric(tilt(img, hfov, rng, rc), rng, rc))
             x = images_to_tensor(np.stack(crops), mc)
-            out[s * hn:s * hn + len(crops)] = model.ground_backbone(x).numpy()
+            out[s * hn:s * hn + len(crops)] = backbone_head(model.ground_backbone, x, k).numpy()
 
     def fill_sats(out: np.ndarray) -> None:
         for s in tqdm(range(0, t, 32), desc='tile features', disable=not progress,
                       mininterval=5):
             tiles = [photometric(data.sats[j], np.random.default_rng([cfg.seed, j, 2]), rc)
                      for j in range(s, min(t, s + 32))]
-            out[s:s + len(tiles)] = model.sat_backbone(
-                images_to_tensor(np.stack(tiles), mc)).numpy()
+            out[s:s + len(tiles)] = backbone_head(
+                model.sat_backbone, images_to_tensor(np.stack(tiles), mc), k).numpy()
 
     ground = cached_array(cache_dir, 'feat_ground', key, gshape, fill_ground, np.float16)
     sats = cached_array(cache_dir, 'feat_sats', key, sshape, fill_sats, np.float16)
@@ -146,12 +178,18 @@ def main(cfg: T.TrainConfig, data, out: str | Path, resume: bool = False, progre
     except DataError:
         val = train
     model = build_model(cfg.model, seed=cfg.seed)
+    k = cfg.trainable_blocks
+    if k and not hasattr(model.ground_backbone, '_blocks'):
+        raise ConfigError(f'trainable_blocks: {k} needs backbone efficientnet_lite0, not '
+                          f'{cfg.model.backbone}')
     for bb in (model.ground_backbone, model.sat_backbone):
         bb.requires_grad_(False)
+        for b in (bb._blocks[len(bb._blocks) - k:] if k else []):
+            b.requires_grad_(True)
     ground, bearings, sats = features(model, train, cfg, cache_dir, progress)
     with torch.no_grad():            # validation tiles: backbone once, heads every epoch
-        val_sats = torch.cat([model.sat_backbone(images_to_tensor(val.sats[s:s + 64],
-                                                                  cfg.model))
+        val_sats = torch.cat([backbone_head(model.sat_backbone,
+                                            images_to_tensor(val.sats[s:s + 64], cfg.model), k)
                               for s in range(0, len(val.sats), 64)])
     params = [p for p in model.parameters() if p.requires_grad]
     opt = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
@@ -170,7 +208,7 @@ def main(cfg: T.TrainConfig, data, out: str | Path, resume: bool = False, progre
     out.mkdir(parents=True, exist_ok=True)
     ckpt.mkdir(exist_ok=True)
     dump_config(cfg, out / 'config.yaml')
-    step_mod = HeadStep(model)
+    step_mod = HeadStep(model, k)
     n = len(ground)
     steps = n // cfg.batch_size
     if cfg.steps_per_epoch:
@@ -186,6 +224,8 @@ def main(cfg: T.TrainConfig, data, out: str | Path, resume: bool = False, progre
         perm = np.random.default_rng([cfg.seed, epoch]).permutation(n)
         brng = np.random.default_rng([cfg.seed, epoch, 0, 1])
         model.train()
+        model.ground_backbone.eval()        # batch-norm statistics stay the pretrained ones
+        model.sat_backbone.eval()
         t0 = time.perf_counter()
         logs = []
         bar = tqdm(range(steps), desc=f'epoch {epoch + 1}/{total} {stage}',
@@ -203,7 +243,8 @@ def main(cfg: T.TrainConfig, data, out: str | Path, resume: bool = False, progre
             bar.set_postfix(loss=f'{log["loss"]:.3f}', pose=f'{log["pose"]:.3f}')
         model.eval()
         with torch.no_grad():
-            tiles = model.sat_safa(model.sat_reduce(val_sats))
+            tiles = model.sat_safa(model.sat_reduce(backbone_tail(model.sat_backbone,
+                                                                  val_sats, k)))
         metrics, _ = retrieval(model, val, seed=cfg.seed + 12345, max_queries=cfg.max_val_pairs,
                                tiles=tiles)
         history.append({'epoch': epoch, 'stage': stage, 'lr': T._lr_at(cfg, epoch),

@@ -86,6 +86,9 @@ class TrainConfig:
                                   'features are computed once and only the heads train')
     feature_headings: int = param(4, 'freeze_backbone: crops per panorama (evenly spaced '
                                   'bearings)', (1, 64))
+    trainable_blocks: int = param(0, 'freeze_backbone: last backbone blocks still trained '
+                                  '(efficientnet_lite0: its stage-5 blocks, 0-3); features are '
+                                  'cached before them', (0, 3))
     randomization: RandomizationConfig = field(default_factory=RandomizationConfig)
 
     def __post_init__(self):
