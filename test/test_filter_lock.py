@@ -18,7 +18,7 @@ CAL = C.Calibration(sigma=0.2, looks_per_update=0.5, true_mean=0.8, true_std=0.1
 
 
 def _sim(xy, truth, rng):
-    """A network's view: 0.8 at the truth, falling to 0.2 one tile (60 m) away, + noise."""
+    """Return a network-like view: 0.8 at the truth, 0.2 one tile (60 m) away, + noise."""
     d = np.hypot(*(xy - truth).T)
     return 0.8 - 0.6 * np.minimum(d / 60.0, 1.0) + rng.normal(0.0, 0.05, len(d))
 
