@@ -7,7 +7,7 @@ or robot-style names found automatically, or named explicitly) and gives the rep
 * ``frames()``: ``(t, image (H, W, 3) uint8 RGB, K (3, 3))`` per decodable frame. A camera with
   distortion (CameraInfo ``D``, OpenCV's convention: pixel centres at integer coordinates) is
   resampled into the network's canonical pinhole crop by `rewag_ros.io.camera_model.CameraModel`,
-  with the crop's principal point expressed in that convention (`PIXEL_CENTRE_SHIFT`), so ``K``
+  with the crop's principal point expressed in that convention (`opencv_intrinsics`), so ``K``
   is then the crop's; an undistorted camera's frames are passed on untouched with their own
   ``K``.
   Frames that do not decode (corrupt JPEG/PNG) are skipped and listed in ``rejected_frames`` as
@@ -38,10 +38,6 @@ from rewag_ros.base.frames import bearing_deg_to_yaw
 from rewag_ros.io.bag_reader import BagTopics, iter_frames, read_drive, stored_topics
 
 POSE_TYPE = 'geometry_msgs/msg/PoseStamped'
-# The network's crop pixel u looks along (u + 0.5 - w / 2) / f (how it was trained, see
-# model.preprocess); OpenCV's maps (CameraModel.render) put pixel centres at integers, so the
-# same rays need the principal point half a pixel lower: K_cv = K_crop - this.
-PIXEL_CENTRE_SHIFT = np.array([[0.0, 0.0, 0.5], [0.0, 0.0, 0.5], [0.0, 0.0, 0.0]])
 FIX_TYPE = 'sensor_msgs/msg/NavSatFix'
 
 
@@ -148,7 +144,7 @@ class BagInputs:
     # ---- frames ---------------------------------------------------------------------------
     def _to_crop(self, image: np.ndarray, cam) -> tuple[np.ndarray, np.ndarray]:
         """Distorted frame -> (canonical crop ``(h, w, 3)``, its K) (module docstring)."""
-        from rewag_ros.io.camera_model import CameraModel
+        from rewag_ros.io.camera_model import CameraModel, opencv_intrinsics
         from rewag_ros.model.preprocess import canonical_intrinsics
 
         key = (cam.K.tobytes(), cam.D.tobytes(), cam.distortion_model, tuple(cam.size))
@@ -156,7 +152,7 @@ class BagInputs:
             self._camera = (key, CameraModel(cam.K, cam.D, cam.distortion_model, cam.size))
         K_out = canonical_intrinsics(self.model_cfg)
         size_out = (self.model_cfg.ground_w, self.model_cfg.ground_h)
-        return self._camera[1].render(image, K_out - PIXEL_CENTRE_SHIFT, size_out), K_out
+        return self._camera[1].render(image, opencv_intrinsics(K_out), size_out), K_out
 
     def frames(self):
         """Yield ``(t, image (H, W, 3) uint8, K (3, 3))`` per decodable frame (module doc)."""

@@ -45,6 +45,15 @@ MAX_COEFF = 1e3            # |D_i| beyond this is not a real lens
 _JPEG_SOF = {0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD, 0xCE, 0xCF}
 _PNG_MAGIC = b'\x89PNG\r\n\x1a\n'
 _ITER = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-10)
+# The network's crop pixel u looks along (u + 0.5 - w / 2) / f (how it was trained, see
+# model.preprocess); OpenCV's maps (`CameraModel.render`) put pixel centres at integers, so the
+# same rays need the principal point half a pixel lower.
+PIXEL_CENTRE_SHIFT = np.array([[0.0, 0.0, 0.5], [0.0, 0.0, 0.5], [0.0, 0.0, 0.0]])
+
+
+def opencv_intrinsics(K_crop: np.ndarray) -> np.ndarray:
+    """``K (3, 3)`` of the network's crop -> the same rays in OpenCV's pixel convention."""
+    return np.asarray(K_crop, dtype=np.float64) - PIXEL_CENTRE_SHIFT
 
 
 class ImageDecodeError(RewagError, ValueError):

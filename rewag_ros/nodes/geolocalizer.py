@@ -190,9 +190,11 @@ class Geolocalizer(InputSubscriptions, LifecycleNode):
         self._held = None
 
     def _make_interfaces(self, cfg: GeolocalizerConfig) -> None:
+        from rewag_ros.io.camera_model import opencv_intrinsics
         from rewag_ros.model.preprocess import canonical_intrinsics
         mc = self.localizer.model.cfg
-        self._crop = (canonical_intrinsics(mc), (mc.ground_w, mc.ground_h))
+        # rendered with OpenCV: the crop's K in OpenCV's pixel-centre convention, as rewag eval
+        self._crop = (opencv_intrinsics(canonical_intrinsics(mc)), (mc.ground_w, mc.ground_h))
         self._subscribe_inputs(cfg)
         self._pose_pub = self.create_lifecycle_publisher(PoseWithCovarianceStamped, '~/pose',
                                                          POSE_QOS)
