@@ -88,7 +88,7 @@ class GeolocalizerConfig:
     warn_throttle_s: float = _f(5.0, 'minimum time between two warnings of one kind (s)',
                                 (0.0, 3600.0))
     torch_threads: int = _f(
-        1, 'torch CPU threads for the network (1 measured fastest on a loaded 2-core CPU)',
+        1, 'torch CPU threads for the network (1 is fastest on a small, busy CPU)',
         (1, 256))
     time_jump_tolerance_s: float = _f(
         0.5, 'a stamp this much older than the previous one is a time jump (reset baseline)',
