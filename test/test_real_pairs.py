@@ -138,7 +138,7 @@ def test_eval_pairs_headings_and_2to1_refusal(tmp_path):
                       str(tmp_path / f'ev_{name}')]) == 0
         m = json.loads((tmp_path / f'ev_{name}' / 'metrics.json').read_text())
         assert m['queries'] == queries and m['tiles'] == 3 and m['panoramas'] == 3
-        assert {'r@1', 'r@5', 'pose_acc', 'median_rank'} <= set(m)
+        assert {'r@1', 'r@5', 'pose_acc', 'pose_acc_other_tile', 'median_rank'} <= set(m)
         assert (tmp_path / f'ev_{name}' / 'similarity_histogram.png').is_file()
     pano = next((tmp_path / 'cv' / 'CVUSA' / 'panorama').iterdir())
     cv2.imwrite(str(pano), np.zeros((100, 308, 3), np.uint8))

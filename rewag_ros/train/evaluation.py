@@ -14,7 +14,10 @@ per listed compass bearing instead (a perspective-only panorama, e.g. Dayton: it
 Metrics: R@1, R@5, R@1% (positive tile ranked within the top 1 / 5 / 1 % of the gallery),
 ``hit_rate`` (top-1 tile is the positive or a semi-positive: its footprint contains the
 panorama) and ``pose_acc`` (fraction of queries whose true pose scores higher on the positive
-tile than the pose shifted 30 m in a random direction; ties count 1/2, so 0.5 = pose-blind).
+tile than the pose shifted 30 m in a random direction; ties count 1/2, so 0.5 = pose-blind);
+``pose_acc_other_tile`` is the same test on a random *other* tile, where the true pose has no
+advantage: a value near ``pose_acc`` means a pose prior (e.g. "near the tile centre"), not
+image evidence.
 """
 
 from __future__ import annotations
@@ -77,7 +80,8 @@ def retrieval(model: RewagModel, data: VigorPairs, seed: int = 0, max_queries: i
         n = len(qpano)
         qidx = np.arange(n)
         rng = np.random.default_rng(seed)
-        ranks, hits, pose_ok = [], [], []
+        other_rng = np.random.default_rng([seed, 1])      # own stream: rng's draws unchanged
+        ranks, hits, pose_ok, prior_ok = [], [], [], []
         pos_s, semi_s, neg_s = [], [], []
         t = tiles.shape[0]
         for s in range(0, n, batch):
@@ -107,6 +111,11 @@ def retrieval(model: RewagModel, data: VigorPairs, seed: int = 0, max_queries: i
             tp = tiles[b.tile_pos]
             diff = (q * tp).sum(1) - (qw * tp).sum(1)
             pose_ok.append((diff > 1e-6).float() + 0.5 * (diff.abs() <= 1e-6).float())
+            if t > 1:                    # the same test on another tile: a pose prior passes it
+                other = (b.tile_pos + torch.from_numpy(other_rng.integers(1, t, len(idx)))) % t
+                to = tiles[other]
+                dw = (q * to).sum(1) - (qw * to).sum(1)
+                prior_ok.append((dw > 1e-6).float() + 0.5 * (dw.abs() <= 1e-6).float())
         rank = torch.cat(ranks)
         k1 = max(1, round(t * 0.01))
         metrics = {
@@ -117,6 +126,7 @@ def retrieval(model: RewagModel, data: VigorPairs, seed: int = 0, max_queries: i
             'r@1%': float((rank < k1).float().mean()),
             'hit_rate': float(torch.cat(hits).float().mean()),
             'pose_acc': float(torch.cat(pose_ok).mean()),
+            'pose_acc_other_tile': float(torch.cat(prior_ok).mean()) if prior_ok else 0.5,
             'median_rank': float(rank.float().median()),
         }
         sims = {'positive': torch.cat(pos_s).numpy(), 'semi_positive': torch.cat(semi_s).numpy(),
