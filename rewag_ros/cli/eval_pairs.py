@@ -27,9 +27,9 @@ def _headings(text: str) -> tuple[float, ...]:
     try:
         out = tuple(float(h) for h in text.split(',') if h.strip())
     except ValueError:
-        raise argparse.ArgumentTypeError(f'--headings: expected e.g. 0,90,180,270, got {text!r}')
+        raise argparse.ArgumentTypeError(f'expected e.g. 0,90,180,270, got {text!r}')
     if not out:
-        raise argparse.ArgumentTypeError('--headings: give at least one bearing')
+        raise argparse.ArgumentTypeError('give at least one bearing')
     return out
 
 
