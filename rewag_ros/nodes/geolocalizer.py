@@ -338,7 +338,7 @@ class Geolocalizer(InputSubscriptions, LifecycleNode):
 def main(args: list[str] | None = None) -> None:
     """Console entry point: ``geolocalizer [--ros-args --params-file FILE ...]``."""
     rclpy.init(args=args)
-    node, code = None, 0
+    node, executor, code = None, None, 0
     try:
         node = Geolocalizer()
         executor = MultiThreadedExecutor(num_threads=3)
@@ -352,6 +352,10 @@ def main(args: list[str] | None = None) -> None:
         if node is not None:
             node._teardown()
             node.destroy_node()
+        if executor is not None:
+            # joins the executor's worker threads: one left waiting for work kept the
+            # interpreter from exiting after Ctrl-C
+            executor.shutdown()
         rclpy.try_shutdown()
     if code:
         sys.exit(code)
