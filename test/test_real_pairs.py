@@ -32,7 +32,7 @@ def _cvusa(root, n=3, band=(56, 308), aerial=96, seed=0):
 
 
 def _dayton(root, n=3, side=64, seed=0):
-    """Strips with a street panel of smooth gradients (so a crop can be compared)."""
+    """Write strips with a street panel of smooth gradients (so a crop can be compared)."""
     root.mkdir(parents=True)
     yy, xx = np.mgrid[0:side, 0:side]
     streets = []

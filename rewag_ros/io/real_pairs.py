@@ -65,7 +65,7 @@ def _write_rgb(path: Path, rgb: np.ndarray, what: str) -> None:
 
 
 def pad_band_to_panorama(band: np.ndarray, path: Path) -> np.ndarray:
-    """A band ``(h, W, 3)`` of a 2:1 panorama centred on the horizon -> ``(W/2, W, 3)``."""
+    """Pad a band ``(h, W, 3)`` of a 2:1 panorama centred on the horizon to ``(W/2, W, 3)``."""
     h, w = band.shape[:2]
     if w % 2 or h > w // 2:
         raise DataError(f'{path}: a CVUSA ground image must be a horizontal band of a 2:1 '
