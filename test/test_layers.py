@@ -87,8 +87,9 @@ def test_planted_upward_import_is_caught(tmp_path):
     target.write_text(target.read_text() + '\n\ndef _planted():\n'
                       '    from rewag_ros.nodes import conversions  # noqa\n')
     line = len(target.read_text().splitlines())
-    assert violations(copy) == [f"localization/measurement.py:{line}: localization imports "
-                                f"rewag_ros.nodes (layer 'nodes' is above)"]
+    want = (f"localization/measurement.py:{line}: localization imports rewag_ros.nodes "
+            f"(layer 'nodes' is above)")
+    assert violations(copy) == [want]
 
 
 def test_argparse_only_in_cli():
