@@ -247,17 +247,7 @@ def main(cfg: T.TrainConfig, data, out: str | Path, resume: bool = False, progre
                                                                   val_sats, k)))
         metrics, _ = retrieval(model, val, seed=cfg.seed + 12345, max_queries=cfg.max_val_pairs,
                                tiles=tiles)
-        history.append({'epoch': epoch, 'stage': stage, 'lr': T._lr_at(cfg, epoch),
-                        'train_loss': float(np.mean([x['loss'] for x in logs])),
-                        'train_pose_loss': float(np.mean([x['pose'] for x in logs])),
-                        'seconds': time.perf_counter() - t0, 'val': metrics})
-        if progress:
-            tqdm.write(f'epoch {epoch + 1}: loss {history[-1]["train_loss"]:.4f} '
-                       f'R@1 {metrics["r@1"]:.3f} R@5 {metrics["r@5"]:.3f} '
-                       f'pose_acc {metrics["pose_acc"]:.3f}')
-        save_model(model, ckpt / 'model.safetensors')
-        T._save_optimizer(opt, ckpt / 'optim.safetensors')
-        (ckpt / 'state.json').write_text(json.dumps({'epoch': epoch, 'history': history}))
+        T.end_epoch(cfg, epoch, stage, logs, metrics, t0, history, model, opt, ckpt, progress)
     if end < total:
         return ckpt / 'model.safetensors'
     weights = out / 'model.safetensors'

@@ -178,6 +178,24 @@ def _lr_at(cfg: TrainConfig, epoch: int) -> float:
     return cfg.lr * 0.5 * (1.0 + math.cos(math.pi * epoch / total))
 
 
+def end_epoch(cfg: TrainConfig, epoch: int, stage: str, logs: list[dict], metrics: dict,
+              t0: float, history: list[dict], model, opt, ckpt: Path, show: bool) -> None:
+    """Record the epoch in ``history``, print it, checkpoint model + optimizer + state."""
+    history.append({'epoch': epoch, 'stage': stage, 'lr': _lr_at(cfg, epoch),
+                    'train_loss': float(np.mean([x['loss'] for x in logs])),
+                    'train_pose_loss': float(np.mean([x['pose'] for x in logs])),
+                    'seconds': time.perf_counter() - t0, 'val': metrics})
+    if show:
+        extra = ''.join(f' {label} {metrics[k]:.3f}'
+                        for k, label in (('r@1%', 'R@1%'), ('hit_rate', 'hit')) if k in metrics)
+        tqdm.write(f'epoch {epoch + 1}: loss {history[-1]["train_loss"]:.4f} '
+                   f'R@1 {metrics["r@1"]:.3f} R@5 {metrics["r@5"]:.3f}{extra} '
+                   f'pose_acc {metrics["pose_acc"]:.3f}')
+    save_model(model, ckpt / 'model.safetensors')
+    _save_optimizer(opt, ckpt / 'optim.safetensors')
+    (ckpt / 'state.json').write_text(json.dumps({'epoch': epoch, 'history': history}))
+
+
 def _save_optimizer(opt: torch.optim.Optimizer, path: Path) -> None:
     flat = {}
     for i, st in opt.state_dict()['state'].items():
@@ -319,19 +337,7 @@ def main(cfg: TrainConfig, data: str | Path | list, out: str | Path, resume: boo
         if rank == 0:
             metrics, _ = retrieval(model, val, seed=cfg.seed + 12345,
                                    max_queries=cfg.max_val_pairs)
-            history.append({
-                'epoch': epoch, 'stage': stage, 'lr': _lr_at(cfg, epoch),
-                'train_loss': float(np.mean([x['loss'] for x in logs])),
-                'train_pose_loss': float(np.mean([x['pose'] for x in logs])),
-                'seconds': time.perf_counter() - t0, 'val': metrics})
-            if show:
-                tqdm.write(f'epoch {epoch + 1}: loss {history[-1]["train_loss"]:.4f} '
-                           f'R@1 {metrics["r@1"]:.3f} R@5 {metrics["r@5"]:.3f} '
-                           f'R@1% {metrics["r@1%"]:.3f} hit {metrics["hit_rate"]:.3f} '
-                           f'pose_acc {metrics["pose_acc"]:.3f}')
-            save_model(model, ckpt / 'model.safetensors')
-            _save_optimizer(opt, ckpt / 'optim.safetensors')
-            (ckpt / 'state.json').write_text(json.dumps({'epoch': epoch, 'history': history}))
+            end_epoch(cfg, epoch, stage, logs, metrics, t0, history, model, opt, ckpt, show)
         if world > 1:
             dist.barrier()
     weights = out / 'model.safetensors'
