@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from rewag_ros.base.config import param
+from rewag_ros.base.config import check_ranges, param
 from rewag_ros.base.errors import ConfigError
 
 VARIANTS = ('rewag', 'heading_only', 'wag')
@@ -30,24 +30,31 @@ class ModelConfig:
     ``ground_w`` x ``ground_h`` pixels. Pose offsets are normalised by ``tile_size_m / 2``.
     """
 
-    backbone: str = 'tiny'
-    pretrained: bool = False
-    variant: str = 'rewag'
-    tile_size_m: float = 60.0
-    sat_footprint_m: float = 120.0
-    sat_px: int = 128
-    ground_w: int = 128
-    ground_h: int = 96
-    ground_hfov_deg: float = 90.0
-    heads: int = 8
-    channels: int = 16
-    mean: tuple[float, float, float] = (0.485, 0.456, 0.406)
-    std: tuple[float, float, float] = (0.229, 0.224, 0.225)
-    head_chunk: int = 2048
+    backbone: str = param('tiny', 'backbone of both branches (registry in model.backbone)')
+    pretrained: bool = param(False, 'start the backbone from its ImageNet / HED weights')
+    variant: str = param('rewag', "pose input: 'rewag' (dx, dy, heading), 'heading_only' or "
+                         "'wag' (none)")
+    tile_size_m: float = param(60.0, 'tile DB cell side (m); pose offsets are normalised by '
+                               'half of it', (1e-3, None))
+    sat_footprint_m: float = param(120.0, 'side of the satellite image around a tile centre (m)',
+                                   (1e-3, None))
+    sat_px: int = param(128, 'satellite image side (px; multiple of 16)', (32, None))
+    ground_w: int = param(128, 'ground crop width (px; multiple of 16)', (32, None))
+    ground_h: int = param(96, 'ground crop height (px; multiple of 16)', (32, None))
+    ground_hfov_deg: float = param(90.0, 'horizontal FOV of the ground crop (deg)', (10.0, 170.0))
+    heads: int = param(8, 'SAFA spatial-aware heads', (1, None))
+    channels: int = param(16, 'channels per head (embedding D = heads x channels)', (1, None))
+    mean: tuple[float, float, float] = param((0.485, 0.456, 0.406),
+                                             'per-channel input normalisation mean (RGB)')
+    std: tuple[float, float, float] = param((0.229, 0.224, 0.225),
+                                            'per-channel input normalisation std (RGB)')
+    head_chunk: int = param(2048, 'particles per batch of the pose head (memory bound)',
+                            (1, None))
     head: str = param('relu', "SAFA head activation between its two layers: 'relu' or "
                       "'linear' (embedding affine in the pose: a few numbers per particle)")
 
     def __post_init__(self):
+        check_ranges(self)
         if self.variant not in VARIANTS:
             raise ConfigError(f'variant {self.variant!r} unknown; valid: {list(VARIANTS)}')
         if self.head not in HEAD_ACTIVATIONS:
@@ -56,12 +63,8 @@ class ModelConfig:
             if getattr(self, name) % 16 or getattr(self, name) < 32:
                 raise ConfigError(f'{name} must be a multiple of 16 and >= 32 '
                                   f'(got {getattr(self, name)})')
-        if not 10.0 <= self.ground_hfov_deg < 170.0:
-            raise ConfigError(f'ground_hfov_deg must be in [10, 170), got {self.ground_hfov_deg}')
-        if self.tile_size_m <= 0 or self.sat_footprint_m <= 0:
-            raise ConfigError('tile_size_m and sat_footprint_m must be positive')
-        if self.heads < 1 or self.channels < 1 or self.head_chunk < 1:
-            raise ConfigError('heads, channels and head_chunk must be >= 1')
+        if self.ground_hfov_deg >= 170.0:
+            raise ConfigError(f'ground_hfov_deg must be below 170, got {self.ground_hfov_deg}')
 
     @property
     def ground_feat_hw(self) -> tuple[int, int]:
