@@ -10,6 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Literal
 
+from rewag_ros.base.config import param
 from rewag_ros.base.errors import ConfigError
 
 
@@ -148,20 +149,22 @@ def panorama_camera(width: int = 512, height: int = 256) -> CameraConfig:
 class PairsConfig:
     """VIGOR-layout training pairs written from a world."""
 
-    count: int = 1000
-    seed: int = 0
-    city: str | None = None          # default 'Sim<seed of the world>'
-    # Side of a satellite image, on a half-side stride grid: the shipped model's satellite
-    # footprint (120 m around its 60 m DB tiles), at twice its resolution (0.47 m/px).
-    tile_size_m: float = 120.0
-    sat_px: int = 256
-    pano_width: int = 512
-    pano_height: int = 256
-    on_road_fraction: float = 0.8
-    test_fraction: float = 0.2
-    jpeg_quality: int = 92
-    margin_m: float = 30.0              # keep panoramas this far inside the world bounds
-    region: tuple[float, float, float, float] | None = None  # sample only in (xmin, ymin, ...)
+    count: int = param(1000, 'number of panoramas', (1, None))
+    seed: int = param(0, 'sampling seed')
+    city: str | None = param(None, "city name in the VIGOR layout (none: 'Sim<world seed>')")
+    # On a half-side stride grid: the shipped model's satellite footprint (120 m around its
+    # 60 m DB tiles), at twice its resolution (0.47 m/px).
+    tile_size_m: float = param(120.0, 'side of a satellite image (m)', (1e-3, None))
+    sat_px: int = param(256, 'side of a satellite image (px)', (16, None))
+    pano_width: int = param(512, 'panorama width (px; 2:1 equirectangular)', (16, None))
+    pano_height: int = param(256, 'panorama height (px)', (8, None))
+    on_road_fraction: float = param(0.8, 'fraction of panoramas taken on roads', (0.0, 1.0))
+    test_fraction: float = param(0.2, 'fraction of panoramas in the test split', (0.0, 0.999))
+    jpeg_quality: int = param(92, 'JPEG quality of the written images', (1, 100))
+    margin_m: float = param(30.0, 'keep panoramas this far inside the world bounds (m)',
+                            (0.0, None))
+    region: tuple[float, float, float, float] | None = param(
+        None, 'sample only in (xmin, ymin, xmax, ymax) of the map frame (m)')
     satellite: SatelliteConfig = field(default_factory=SatelliteConfig)
     camera: CameraConfig = field(default_factory=panorama_camera)
 

@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from rewag_ros.base.config import check_ranges, param
 from rewag_ros.base.errors import BagError, ShapeError
 from rewag_ros.base.frames import rotation_2d
 from rewag_ros.io.bag_reader import DriveBag, read_drive
@@ -31,13 +32,19 @@ SatelliteFn = Callable[[float, float, float, float, int], np.ndarray]
 class ContactSheetConfig:
     """Layout of a contact sheet."""
 
-    n_frames: int = 4
-    tile_size_m: float = 60.0
-    map_px: int = 768
-    tile_px: int = 256
-    margin_m: float = 40.0
-    wedge_radius_m: float = 25.0
-    dpi: int = 100
+    n_frames: int = param(4, 'camera frames shown with their satellite tiles', (1, None))
+    tile_size_m: float = param(60.0, 'side of the satellite tile shown per frame (m)',
+                               (1e-3, None))
+    map_px: int = param(768, 'side of the route map (px)', (16, None))
+    tile_px: int = param(256, 'side of a satellite tile (px)', (16, None))
+    margin_m: float = param(40.0, 'map margin around the route (m)', (0.0, None))
+    wedge_radius_m: float = param(25.0, 'length of the camera field-of-view wedges (m)',
+                                  (0.0, None))
+    dpi: int = param(100, 'figure resolution', (10, None))
+
+    def __post_init__(self):
+        """Reject sizes outside the fields' ranges."""
+        check_ranges(self)
 
 
 def camera_wedge(x: float, y: float, yaw: float, hfov_deg: float, radius_m: float,

@@ -51,11 +51,15 @@ from rewag_ros.base.frames import rotation_2d, wrap_angle, yaw_to_bearing_deg
 class SensorConfig:
     """Noise levels of the simulated odometry and heading sensors (see module docstring)."""
 
-    odom_noise_frac: float = 0.02
-    odom_rot_noise_frac: float = 0.02
-    odom_noise_segment_m: float = 10.0
-    heading_noise_frac: float = 0.01
-    heading_bias_deg: float = 0.0
+    odom_noise_frac: float = param(0.02, 'odometry position error per metre travelled (std)',
+                                   (0.0, None))
+    odom_rot_noise_frac: float = param(0.02, 'odometry relative yaw-rate error (std)', (0.0, None))
+    odom_noise_segment_m: float = param(10.0, 'travel over which one odometry error is drawn (m)',
+                                        (1e-6, None))
+    heading_noise_frac: float = param(0.01, 'heading noise std as a fraction of a full turn',
+                                      (0.0, None))
+    heading_bias_deg: float = param(0.0, 'std of a constant heading bias drawn per drive (deg)',
+                                    (0.0, None))
 
     def __post_init__(self):
         """Reject negative noise levels and a non-positive segment length."""

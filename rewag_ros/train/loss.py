@@ -28,6 +28,7 @@ from dataclasses import dataclass
 import torch
 import torch.nn.functional as F
 
+from rewag_ros.base.config import param
 from rewag_ros.base.errors import ShapeError
 
 
@@ -35,14 +36,15 @@ from rewag_ros.base.errors import ShapeError
 class LossConfig:
     """Loss hyper-parameters (trinomial margins are on cosine similarity)."""
 
-    alpha: float = 10.0          # soft-margin triplet scale (SAFA / ReWAG)
-    alpha_p: float = 10.0
-    alpha_n: float = 40.0
-    alpha_semi: float = 10.0
-    m_p: float = 0.8
-    m_n: float = 0.4
-    m_semi: float = 0.6
-    pose_weight: float = 1.0     # weight of the pose-negative ranking term
+    alpha: float = param(10.0, 'soft-margin triplet scale (SAFA / ReWAG)', (0.0, None))
+    alpha_p: float = param(10.0, 'trinomial loss scale of the positive term', (0.0, None))
+    alpha_n: float = param(40.0, 'trinomial loss scale of the negative term', (0.0, None))
+    alpha_semi: float = param(10.0, 'trinomial loss scale of the semi-positive term',
+                              (0.0, None))
+    m_p: float = param(0.8, 'positive margin (cosine similarity)', (-1.0, 1.0))
+    m_n: float = param(0.4, 'negative margin (cosine similarity)', (-1.0, 1.0))
+    m_semi: float = param(0.6, 'semi-positive margin (cosine similarity)', (-1.0, 1.0))
+    pose_weight: float = param(1.0, 'weight of the pose-negative ranking term', (0.0, None))
 
 
 def soft_margin_triplet(sim: torch.Tensor, neg_mask: torch.Tensor,
