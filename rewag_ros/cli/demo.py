@@ -16,6 +16,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--out', type=Path, default=Path('runs/demo'), help='output directory')
     option(parser, '--weights', C, 'weights')
     option(parser, '--length-m', C, 'drive_length_m')
+    option(parser, '--style', C, 'style')
     option(parser, '--particles', C, 'particles')
     option(parser, '--rate', C, 'rate')
     option(parser, '--init-std-m', C, 'init_std_m')

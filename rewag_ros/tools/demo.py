@@ -23,12 +23,14 @@ import json
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 
 from rewag_ros.base.config import check_ranges, dump_config, param
 from rewag_ros.base.errors import ConfigError, DatabaseError, ModelError, RewagError
 from rewag_ros.base.paths import default_paths
+from rewag_ros.io.bag_writer import ROLES
 from rewag_ros.localization.localizer import LocalizerConfig
 
 
@@ -40,6 +42,10 @@ class DemoConfig:
     world_size_km: float = param(1.0, 'side of the procedural world (km)', (0.2, 40.0))
     drive_seed: int = param(9001, 'seed of the held-out drive (training drives use others)')
     drive_length_m: float = param(1000.0, 'drive length (m)', (10.0, None))
+    style: Literal['raw', 'robot'] = param(
+        'raw', "the drive's bag: 'raw' (the simulator's topics) or 'robot' (a real robot's: "
+        'JPEG CompressedImage of a distorted camera, mounting yaw on /tf_static, magnetometer, '
+        'GPS; the node is configured for them)')
     particles: int = param(LocalizerConfig.particles, 'localizer.particles', (1, 10_000_000))
     init_std_m: float | None = param(
         None, 'Gaussian start around the true start with this std (m); unset: uniform over the '
@@ -99,14 +105,29 @@ def prepare(cfg: DemoConfig, out: Path) -> tuple[Path, Path, Path]:
     sidecar = drive / 'rewag_drive.yaml'
     want = f'seed: {cfg.drive_seed}'
     if not (sidecar.is_file() and want in sidecar.read_text()
-            and f'length_m: {cfg.drive_length_m}' in sidecar.read_text()):
+            and f'length_m: {cfg.drive_length_m}' in sidecar.read_text()
+            and f'style: {cfg.style}' in sidecar.read_text()):
         if drive.exists():
             import shutil
             shutil.rmtree(drive)
         _log(f'simulating the held-out drive (seed {cfg.drive_seed}, {cfg.drive_length_m} m)')
-        drive_main(DriveConfig(seed=cfg.drive_seed, length_m=cfg.drive_length_m), world_dir,
-                   drive)
+        drive_main(DriveConfig(seed=cfg.drive_seed, length_m=cfg.drive_length_m,
+                               style=cfg.style), world_dir, drive)
     return weights, db_dir, drive
+
+
+def style_overrides(style: str) -> dict:
+    """Node parameters for the topics and sensors of a ``raw`` or ``robot`` style drive."""
+    if style == 'raw':
+        return {'heading_source': 'compass'}
+    from rewag_ros.sim.sensors import MagnetometerConfig
+    roles = ROLES['robot']
+    return {'image_transport': 'compressed',
+            'image_topic': roles['image'].removesuffix('/compressed'),
+            'camera_info_topic': roles['camera_info'], 'odom_topic': roles['odom'],
+            'imu_topic': roles['imu'], 'magnetometer_topic': roles['magnetometer'],
+            'tf_static_topic': roles['tf_static'], 'heading_source': 'magnetometer',
+            'magnetic_declination_rad': MagnetometerConfig().declination_rad}
 
 
 def localizer_overrides(path: str) -> dict:
@@ -151,7 +172,7 @@ def run_live(cfg: DemoConfig, weights: Path, db_dir: Path, drive: Path, out: Pat
     overrides = localizer_overrides(cfg.localizer_config)
     overrides.update({'weights_path': str(weights), 'db_path': str(db_dir),
                       'localizer.particles': cfg.particles, 'localizer.seed': cfg.filter_seed,
-                      'heading_source': 'compass', 'diagnostics_period_s': 1.0})
+                      'diagnostics_period_s': 1.0, **style_overrides(cfg.style)})
     if cfg.measurement_sigma is not None:
         overrides['localizer.measurement_sigma'] = float(cfg.measurement_sigma)
     if cfg.init_std_m is not None:
@@ -192,9 +213,10 @@ def run_live(cfg: DemoConfig, weights: Path, db_dir: Path, drive: Path, out: Pat
             if state != 'active':
                 raise RewagError(f'geolocalizer did not become active; see '
                                  f'{out}/geolocalizer.log')
+            roles = ROLES[cfg.style]
             player = Proc(console('bag_player') + [str(drive), '--rate', str(cfg.rate),
-                                                   '--wait-for', '/camera/image_raw',
-                                                   '--wait-for', '/odom'],
+                                                   '--wait-for', roles['image'],
+                                                   '--wait-for', roles['odom']],
                           ros_env(lease.domain), out / 'bag_player.log')
             _log(f'started: {" ".join(player.cmd)}')
             lis.spin_until(lambda: player.p.poll() is not None, 3600.0)
