@@ -52,7 +52,10 @@ build: setup
 		--cmake-args -DPYTHON_EXECUTABLE=$(CURDIR)/$(BIN)/python
 	@test -x install/rewag_ros/lib/rewag_ros/rewag && echo "build: install/rewag_ros/lib/rewag_ros/rewag"
 
-test: build test-py test-colcon
+# The linters and install checks run once, through colcon test (test-py alone runs them too).
+test: build
+	$(BIN)/python -m pytest test -q -p no:cacheprovider -m "not linter and not install"
+	$(MAKE) --no-print-directory test-colcon
 
 test-py: setup
 	$(BIN)/python -m pytest test -q -p no:cacheprovider

@@ -274,7 +274,9 @@ class Geolocalizer(InputSubscriptions, LifecycleNode):
         """Update with the newest frame, or count it skipped (each frame ends counted once)."""
         if work.frame is not None:
             self._held = (work.frame, '')
-        if self._held is None:
+        # a frame is measured when it arrives (or again on a no-motion request), never later
+        # with newer odometry: that would count one image twice under a stale stamp
+        if self._held is None or (work.frame is None and not work.nomotion):
             return
         frame, outcome = self._held
         loc = self.localizer
