@@ -66,6 +66,15 @@ def start_geolocalizer(domain: int, tmp: Path, params: dict, name: str = 'geo') 
 diag_values = live_run.latest_diagnostics
 
 
+def assert_accounted(d: dict, kinds) -> None:
+    """received.<kind> == used + superseded + rejected.* + skipped.* in /diagnostics values."""
+    for kind in kinds:
+        parts = [int(d.get(f'used.{kind}', 0)), int(d.get(f'superseded.{kind}', 0))]
+        parts += [int(v) for k, v in d.items()
+                  if k.startswith((f'rejected.{kind}.', f'skipped.{kind}.'))]
+        assert int(d[f'received.{kind}']) == sum(parts), (kind, d)
+
+
 def sensor_publishers(listener: Listener, node: Proc, depth: int = 10) -> tuple:
     """
     Return publishers of the node's inputs ``(image, odom, compass)`` once it is active.

@@ -11,6 +11,7 @@ from lifecycle_msgs.srv import ChangeState
 from nav_msgs.msg import Odometry
 from ros_helpers import (
     Listener,
+    assert_accounted,
     diag_values,
     make_tiny_assets,
     private_domain,
@@ -159,11 +160,7 @@ def _assert_accounted(d: dict) -> None:
     """received.<kind> == used + superseded + rejected.* + skipped.* for every kind, and totals."""
     kinds = {k.split('.')[1] for k in d if k.startswith('received.')}
     assert {'image', 'odom', 'compass', 'initialpose', 'camera_info'} <= kinds, d
-    for kind in kinds:
-        parts = [int(d.get(f'used.{kind}', 0)), int(d.get(f'superseded.{kind}', 0))]
-        parts += [int(v) for k, v in d.items()
-                  if k.startswith((f'rejected.{kind}.', f'skipped.{kind}.'))]
-        assert int(d[f'received.{kind}']) == sum(parts), (kind, d)
+    assert_accounted(d, kinds)
     assert int(d['received_total']) == sum(int(d[f'{k}_total']) for k in (
         'used', 'superseded', 'rejected', 'skipped')), d
     assert int(d['used.image']) >= 2 and int(d['used.odom']) >= 60, d

@@ -12,6 +12,7 @@ from nav_msgs.msg import Odometry
 from rclpy.qos import qos_profile_sensor_data
 from ros_helpers import (
     Listener,
+    assert_accounted,
     diag_values,
     make_tiny_assets,
     private_domain,
@@ -160,8 +161,5 @@ def test_compressed_distorted_magnetometer_mounted_camera(tmp_path, assets, moun
     if mount_from == 'tf_static':
         assert f'camera mounting yaw {MOUNT:.4f} rad from /tf_static' in out, out
         assert d['used.tf_static'] == '1', d
-    for kind in ('image', 'camera_info', 'odom', 'imu', 'magnetometer', 'initialpose'):
-        parts = [int(d.get(f'used.{kind}', 0)), int(d.get(f'superseded.{kind}', 0))]
-        parts += [int(v) for k, v in d.items()
-                  if k.startswith((f'rejected.{kind}.', f'skipped.{kind}.'))]
-        assert int(d[f'received.{kind}']) == sum(parts), (kind, d)
+    assert_accounted(d, ('image', 'camera_info', 'odom', 'imu', 'magnetometer',
+                         'initialpose'))
