@@ -1,11 +1,12 @@
-"""``rewag sim world|pairs|drive``: make a world, VIGOR training pairs from it, or a drive bag."""
+"""``rewag sim world|pairs|drive|kidnap-bag``: a world, VIGOR pairs, a drive or kidnap bag."""
 
 from __future__ import annotations
 
 import argparse
 from pathlib import Path
 
-HELP = 'simulator: make a world (procedural or OSM), VIGOR pairs from it, or a drive rosbag2'
+HELP = ('simulator: make a world (procedural or OSM), VIGOR pairs from it, a drive rosbag2, '
+        'or a kidnap rosbag2 spliced from two drives')
 
 
 def resolve_config(ns: argparse.Namespace):
@@ -35,7 +36,7 @@ def _drive_config():
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """Register ``world``, ``pairs`` and ``drive`` (config flags only when given)."""
+    """Register ``world``, ``pairs``, ``drive`` and ``kidnap-bag`` (config flags when given)."""
     from rewag_ros.cli.options import add_config, option
     W, P, D = _world_config(), _pairs_config(), _drive_config()
     sub = parser.add_subparsers(dest='sim_command', metavar='WHAT', required=True)
@@ -70,6 +71,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_config(d, D)
     d.add_argument('--out', required=True, help='bag directory to write')
     d.set_defaults(_sim=_run_drive)
+    k = sub.add_parser('kidnap-bag', help="splice drive A's start and drive B into one bag "
+                       '(B re-timed to continue; odometry continues, ground truth jumps)')
+    k.add_argument('--bag', nargs=2, required=True, metavar=('A', 'B'),
+                   help='the two drive bags (same topics), e.g. of two places of one world')
+    cut = k.add_mutually_exclusive_group(required=True)
+    cut.add_argument('--switch-s', type=float, default=None, metavar='SEC',
+                     help="keep A's messages up to this many seconds after its start")
+    cut.add_argument('--switch-frames', type=int, default=None, metavar='N',
+                     help="keep A's messages up to its N-th image")
+    k.add_argument('--odom-topic', default='', help='odometry topic (default: auto)')
+    k.add_argument('--out', required=True, help='bag directory to write')
+    k.set_defaults(_sim=_run_kidnap_bag)
 
 
 def _run_world(ns: argparse.Namespace) -> int:
@@ -99,6 +112,17 @@ def _run_drive(ns: argparse.Namespace) -> int:
     from rewag_ros.sim.drive import main
     cfg = resolve_config(ns)
     print(f'bag: {main(cfg, Path(ns.world), Path(ns.out))}')
+    return 0
+
+
+def _run_kidnap_bag(ns: argparse.Namespace) -> int:
+    from rewag_ros.io.bag_splice import splice_kidnap
+    info = splice_kidnap(ns.bag[0], ns.bag[1], ns.out, switch_s=ns.switch_s,
+                         switch_frames=ns.switch_frames, odom_topic=ns.odom_topic)
+    n_a = sum(a for a, _ in info.counts.values())
+    n_b = sum(b for _, b in info.counts.values())
+    print(f'bag: {info.path} ({n_a} messages of A, then {n_b} of B from t={info.switch_t:.3f} s; '
+          f'odometry of B moved by {tuple(round(v, 3) for v in info.odom_transform)})')
     return 0
 
 
