@@ -114,18 +114,20 @@ geolocalizer:
       alpha_fast: 0.0
       # std of the jitter added to every particle after resampling (m, 0: off)
       roughening_m: 0.0
-      # log-weight (nats) a particle off the DB's drivable-area map loses per update (0: off; needs
-      #   `rewag db drivable`)
-      drivable_penalty: 0.0
-      # draw initial, re-initialised and injected particles on the DB's drivable-area map only
-      #   (needs `rewag db drivable`)
-      init_on_drivable: false
-      # > 0: with init_on_drivable, start particles only on roads running within this angle of the
-      #   compass heading (deg)
-      init_heading_tolerance_deg: 0.0
+      # use the tile DB's drivable-area map (`rewag db drivable`) as a prior: particles start, re-
+      #   start and are injected on roads only, and lose drivable_penalty nats per update off them;
+      #   'auto': when the DB has the map, 'always': require it, 'never' (one of auto, always,
+      #   never)
+      road_prior: auto
+      # with the road prior: log-weight (nats) a particle off the roads loses per update (0: start
+      #   on roads only)
+      drivable_penalty: 1.0
+      # with the road prior: start particles only on roads running within this angle of the compass
+      #   heading (deg; 0: any road)
+      init_heading_tolerance_deg: 22.5
       # initial, re-initialised and injected particles: 'random' (i.i.d.) or 'sobol' (scrambled
       #   Sobol, quasi-random: even coverage, same distribution) (one of random, sobol)
-      init_sampler: random
+      init_sampler: sobol
       # converged when the RMS spread is below this (m); unset: the tile size (empty/NaN: unset)
       converged_spread_m: .nan
       # evidence against a lock (calibrated nats, CUSUM) at which it is declared lost and the

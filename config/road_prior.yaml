@@ -1,11 +1,7 @@
-# `rewag eval --config config/road_prior.yaml` (or `rewag demo --config ...`): the recommended
-# city setting (doc/city.md). Particles start on roads running within 22.5 deg of the compass
-# heading, drawn from a scrambled Sobol sequence; a particle off the roads loses 1 nat per update.
-# The measurement model is the weights' calibration, as in the defaults (a hand-set sigma 0.2,
-# which the city results of doc/results.md used, locked onto wrong places on a real street
-# layout). Needs the tile DB's drivable map (`rewag db drivable`).
+# `rewag eval --config config/road_prior.yaml` (or `rewag demo --config ...`, or the node's
+# `localizer.road_prior: always`): require the tile DB's drivable map (`rewag db drivable`) and
+# refuse to start without it. The road prior itself is the default wherever the DB has that map
+# (`road_prior: auto`): particles start on roads running within 22.5 deg of the compass heading,
+# drawn from a scrambled Sobol sequence, and a particle off the roads loses 1 nat per update.
 localizer:
-  init_on_drivable: true
-  init_heading_tolerance_deg: 22.5
-  init_sampler: sobol
-  drivable_penalty: 1.0
+  road_prior: always

@@ -97,10 +97,9 @@ def setup(tmp_path_factory):
 
 def test_localizer_road_prior_is_an_exact_log_penalty(setup, tmp_path):
     model, db = setup
-    with pytest.raises(ConfigError, match='rewag db drivable'):
-        Localizer(LocalizerConfig(particles=10, drivable_penalty=2.0), model, db)
-    with pytest.raises(ConfigError, match='init_on_drivable'):
-        Localizer(LocalizerConfig(particles=10, init_on_drivable=True), model, db)
+    with pytest.raises(ConfigError, match='road_prior: always needs .* `rewag db drivable'):
+        Localizer(LocalizerConfig(particles=10, road_prior='always'), model, db)
+    assert not Localizer(LocalizerConfig(particles=10), model, db).road_prior   # auto, no map
     road = from_segments(np.array([[0.0, 90.0]]), np.array([[240.0, 90.0]]), np.array([6.0]),
                          db.bounds, DrivableConfig(mpp=1.0, margin_m=0.0))
     road.save(db.path)
@@ -108,45 +107,48 @@ def test_localizer_road_prior_is_an_exact_log_penalty(setup, tmp_path):
     assert with_map.drivable is not None
     frame = np.random.default_rng(0).integers(0, 255, (96, 128, 3), dtype=np.uint8)
     lls = []
-    for pen in (0.0, 2.5):
-        loc = Localizer(LocalizerConfig(particles=6, drivable_penalty=pen), model, with_map)
+    for pen, prior in ((0.0, 'auto'), (2.5, 'auto'), (2.5, 'never')):
+        loc = Localizer(LocalizerConfig(particles=6, drivable_penalty=pen, road_prior=prior),
+                        model, with_map)
+        assert loc.road_prior == (prior == 'auto')
         loc.filter.xy = np.array([[10.0, 90.0], [100.0, 93.0], [200.0, 20.0], [50.0, 150.0],
                                   [120.0, 110.0], [-5.0, 90.0]])
         loc.filter.yaw = np.zeros(6)
         lls.append(loc.log_likelihood(loc.ground_base(frame, None)))
     diff = lls[1][:5] - lls[0][:5]
     np.testing.assert_allclose(diff, [0.0, 0.0, -2.5, -2.5, -2.5], atol=1e-12)
+    np.testing.assert_allclose(lls[2][:5], lls[0][:5], atol=1e-12)   # never: no penalty
     assert np.isneginf(lls[0][5]) and np.isneginf(lls[1][5])   # outside the DB: zero weight
 
 
-def test_localizer_init_on_drivable_draws_particles_on_roads_only(setup, tmp_path):
+def test_localizer_road_prior_draws_particles_on_roads_only(setup, tmp_path):
     model, db = setup
     road = from_segments(np.array([[0.0, 90.0]]), np.array([[240.0, 90.0]]), np.array([6.0]),
                          db.bounds, DrivableConfig(mpp=1.0, margin_m=0.0))
     road.save(db.path)
     with_map = TileDatabase.open(db.path)
-    cfg = LocalizerConfig(particles=3000, init_on_drivable=True, seed=2)
+    cfg = LocalizerConfig(particles=3000, seed=2)     # the default: auto, the DB has a map
     loc = Localizer(cfg, model, with_map)
     assert with_map.drivable.contains(loc.filter.xy).all()          # uniform init
     loc.initialize_gaussian([120.0, 100.0], np.eye(2) * 50.0 ** 2)
     assert with_map.drivable.contains(loc.filter.xy).all()
     assert np.abs(loc.filter.xy[:, 1] - 90.0).max() <= 6.0 + 1.0   # half width + one cell
-    plain = Localizer(LocalizerConfig(particles=3000, seed=2), model, with_map)
+    plain = Localizer(LocalizerConfig(particles=3000, seed=2, road_prior='never'), model, with_map)
     assert with_map.drivable.contains(plain.filter.xy).mean() < 0.2
 
 
 def test_localizer_start_on_roads_along_the_compass_heading(setup):
     model, db = setup
-    with pytest.raises(ConfigError, match='needs init_on_drivable'):
-        LocalizerConfig(init_heading_tolerance_deg=20.0)
     with pytest.raises(ConfigError, match=r'\[0, 90\]'):
-        LocalizerConfig(init_on_drivable=True, init_heading_tolerance_deg=120.0)
+        LocalizerConfig(init_heading_tolerance_deg=120.0)
+    with pytest.raises(ConfigError, match="valid: \\['auto', 'always', 'never'\\]"):
+        LocalizerConfig(road_prior='yes')
     xmin, ymin, xmax, ymax = db.bounds
     ym, xm = 0.5 * (ymin + ymax), 0.5 * (xmin + xmax)
     roads = from_segments(np.array([[xmin, ym], [xm, ymin]]), np.array([[xmax, ym], [xm, ymax]]),
                           np.array([5.0, 5.0]), db.bounds, DrivableConfig(mpp=1.0, margin_m=0.0))
     DrivableMap(roads.mask, roads.xmin, roads.ymin, roads.mpp).save(db.path)   # no directions
-    cfg = LocalizerConfig(particles=2000, init_on_drivable=True, init_heading_tolerance_deg=20.0)
+    cfg = LocalizerConfig(particles=2000, init_heading_tolerance_deg=20.0)
     with pytest.raises(ConfigError, match='road directions'):
         Localizer(cfg, model, TileDatabase.open(db.path))
     roads.save(db.path)

@@ -153,25 +153,27 @@ def test_drivable_prior_from_the_world_roads(scene, tmp_path, capsys):
                   '--seed', '3', '--no-plots', '--config', str(cfg), '--out', str(out)]) == 0
     assert 'drivable_penalty: 3.0' in (out / 'eval_config.yaml').read_text()
     assert json.loads((out / 'metrics.json').read_text())['steps'] > 0
-    # Without a map in the DB the same config is refused with the fix in the message.
+    # Without a map in the DB, requiring the road prior is refused with the fix in the message.
+    cfg.write_text('localizer:\n  road_prior: always\n')
     assert rewag(['eval', '--db', str(root / 'db'), '--weights', str(weights), '--bag',
                   str(root / 'bag'), '--no-plots', '--config', str(cfg), '--out',
                   str(tmp_path / 'refused')]) != 0
     err = capsys.readouterr().err
     assert 'rewag db drivable (--osm FILE.osm.pbf | --world WORLD) --db DB' in err
-    # The shipped road-start config: the truth always lies on a road running along its heading
-    # (so the restricted start never excludes it), and eval runs with it.
+    # The road start: the truth always lies on a road running along its heading (so the
+    # restricted start never excludes it); eval uses it by default and with the shipped config.
     pose = read_drive(root / 'bag', load_images=False).gt_pose
     along = [m.contains(p[None, :2], p[2], np.radians(22.5))[0] for p in pose]
     assert np.mean(along) > 0.95, np.mean(along)
-    for name in ('road_start', 'road_prior'):   # both shipped city settings run
-        shipped = Path(__file__).resolve().parents[1] / 'config' / f'{name}.yaml'
-        out = tmp_path / name
+    shipped = Path(__file__).resolve().parents[1] / 'config' / 'road_prior.yaml'
+    for name, extra in (('default', []), ('road_prior', ['--config', str(shipped)])):
+        out = tmp_path / name      # the default uses the DB's road map; the config requires it
         assert rewag(['eval', '--db', str(db), '--weights', str(weights), '--bag',
                       str(root / 'bag'), '--particles', '2000', '--init-offset-m', '100',
-                      '--init-std-m', '80', '--seed', '3', '--no-plots', '--config',
-                      str(shipped), '--out', str(out)]) == 0
+                      '--init-std-m', '80', '--seed', '3', '--no-plots', *extra,
+                      '--out', str(out)]) == 0
         used = (out / 'eval_config.yaml').read_text()
-        assert 'init_on_drivable: true' in used and 'init_heading_tolerance_deg: 22.5' in used
-        assert 'init_sampler: sobol' in used
-        assert json.loads((out / 'metrics.json').read_text())['steps'] > 0
+        assert f"road_prior: {'always' if extra else 'auto'}" in used
+        assert 'init_heading_tolerance_deg: 22.5' in used and 'init_sampler: sobol' in used
+        metrics = json.loads((out / 'metrics.json').read_text())
+        assert metrics['steps'] > 0 and metrics['road_prior'] is True

@@ -23,7 +23,8 @@ class _FlatLocalizer:
     """A network that finds every place equally similar: the posterior stays the prior."""
 
     db = SimpleNamespace(tile_size_m=60.0)
-    cfg = SimpleNamespace(init_on_drivable=False, seed=3)
+    cfg = SimpleNamespace(seed=3)
+    road_prior = False
     measurement = GaussianMeasurementModel(0.3, 0.0)
 
     def __init__(self):

@@ -171,8 +171,8 @@ def test_autostart_configure_failure_exits_nonzero(tmp_path, assets):
     assert 'missing.safetensors' in errors[0] and 'Traceback' not in out, out
 
 
-def test_init_on_drivable_parameter_and_off_road_initialpose_warning(tmp_path, request, assets):
-    """With init_on_drivable the cloud starts on the roads; an off-road pose is kept, logged."""
+def test_road_prior_parameter_and_off_road_initialpose_warning(tmp_path, request, assets):
+    """With road_prior: always the cloud starts on the roads; an off-road pose is kept, logged."""
     import shutil
 
     from rewag_ros.maps.drivable import DrivableConfig, from_segments
@@ -187,7 +187,7 @@ def test_init_on_drivable_parameter_and_off_road_initialpose_warning(tmp_path, r
     lis = Listener(domain)
     node = start_geolocalizer(domain, tmp_path, {
         'weights_path': str(weights), 'db_path': str(db_copy), 'localizer.particles': 2000,
-        'localizer.init_on_drivable': True, 'max_published_particles': 400,
+        'localizer.road_prior': 'always', 'max_published_particles': 400,
         'particle_cloud_type': 'pose_array'})
     try:
         lis.subscribe(PoseArray, '/geolocalizer/particles', qos_profile_sensor_data)

@@ -145,9 +145,7 @@ def test_demo_passes_a_city_config_to_the_node_as_parameters(tmp_path):
     from rewag_ros.nodes.parameters import geolocalizer_specs, localizer_config_class
     from rewag_ros.tools.demo import localizer_overrides
     got = localizer_overrides(str(REPO / 'config' / 'road_prior.yaml'))
-    assert got == {'localizer.init_on_drivable': True,
-                   'localizer.init_heading_tolerance_deg': 22.5,
-                   'localizer.init_sampler': 'sobol', 'localizer.drivable_penalty': 1.0}
+    assert got == {'localizer.road_prior': 'always'}
     declared = {s.name for s in geolocalizer_specs(localizer_config_class())}
     assert set(got) <= declared
     assert localizer_overrides('') == {}

@@ -234,7 +234,7 @@ def evaluate(cfg: EvalConfig, model, db, bag: Path, out: Path, weights: str | No
         'init_std_m': cfg.init_std_m, 'tile_size_m': db.tile_size_m,
         'converged_final': bool(rec['converged'][-1]),
         'inputs': rec['inputs'],
-        'sigma': loc.sigma, 'sigma_source': loc.sigma_source,
+        'sigma': loc.sigma, 'sigma_source': loc.sigma_source, 'road_prior': loc.road_prior,
         'calibration': None if loc.calibration is None else loc.calibration.to_dict(),
         'lost_count': int(loc.lock.n_lost), 'state': [str(v) for v in rec['state']],
         'lock_evidence': [float(v) for v in rec['evidence']],
@@ -307,7 +307,8 @@ def evaluate_all(cfg: EvalConfig, runs: list[tuple[str, object, object, str | No
         [{k: r[k] for k in ('bag', 'variant', 'final_error_m', 'final_std_m', 'mean_error_m',
                             'converged_step', 'localized', 'localized_step', 'wrong_lock',
                             'wrong_lock_updates', 'steps', 'sigma', 'sigma_source',
-                            'init_offset_m', 'seed', 'weights', 'db')} for r in results],
+                            'road_prior', 'init_offset_m', 'seed', 'weights', 'db')}
+         for r in results],
         indent=1))
     if inits is None:   # every run ran cfg; per-bag starts: each run's own file is in its folder
         dump_config(cfg, out / 'eval_config.yaml')

@@ -109,7 +109,7 @@ class IdealPosterior:
         cell_of = np.repeat(np.arange(len(cells)), len(sub))
         keep = np.hypot(d[:, 0], d[:, 1]) <= r
         keep[keep] = self.loc.filter.inside(truth + d[keep])
-        if self.loc.cfg.init_on_drivable:
+        if self.loc.road_prior:
             keep[keep] = self.loc.start_support(truth + d[keep])   # where the filter starts
         used, self.cell_of = np.unique(cell_of[keep], return_inverse=True)
         self.cells = cells[used]

@@ -53,16 +53,7 @@ class Localizer:
         if abs(db.tile_size_m - float(model.cfg.tile_size_m)) > 1e-9:
             raise ConfigError(f'tile DB has {db.tile_size_m} m tiles, the model expects '
                               f'{model.cfg.tile_size_m} m')
-        for name, wanted, off in (('drivable_penalty', cfg.drivable_penalty > 0, '0'),
-                                  ('init_on_drivable', cfg.init_on_drivable, 'false')):
-            if wanted and db.drivable is None:
-                raise ConfigError(f'{name}={getattr(cfg, name)} needs a drivable-area map in the '
-                                  f'tile DB {db.path}; add one with `rewag db drivable (--osm '
-                                  f'FILE.osm.pbf | --world WORLD) --db DB` or set {name}: {off}')
-        if cfg.init_heading_tolerance_deg > 0 and db.drivable.directions is None:
-            raise ConfigError(f'init_heading_tolerance_deg needs road directions in '
-                              f'{db.path}/drivable.npz (an older file); rebuild it with '
-                              f'`rewag db drivable (--osm FILE.osm.pbf | --world WORLD) --db DB`')
+        self.road_prior = self._road_prior(cfg, db)
         self.calibration = calibration
         self.sigma, self.sigma_source = resolve_sigma(cfg.measurement_sigma, calibration,
                                                       cfg.measurement_tempering)
@@ -75,7 +66,7 @@ class Localizer:
             alpha_slow=cfg.alpha_slow, alpha_fast=cfg.alpha_fast, roughening_m=cfg.roughening_m,
             converged_spread_m=cfg.converged_spread_m or db.tile_size_m,
             init_sampler=cfg.init_sampler,
-            support=self.start_support if cfg.init_on_drivable else None, seed=cfg.seed)
+            support=self.start_support if self.road_prior else None, seed=cfg.seed)
         self.lock = LockMonitor(
             LockConfig(cfg.lock_alarm_nats if calibration else 0.0, cfg.lock_respread_fraction,
                        cfg.lock_confirm_nats),
@@ -88,6 +79,26 @@ class Localizer:
         self._mark: np.ndarray | None = None
         self._lut: np.ndarray | None = None
         self.initialize()
+
+    @staticmethod
+    def _road_prior(cfg: LocalizerConfig, db) -> bool:
+        """Whether the road prior is on: ``road_prior`` and whether the DB has a road map."""
+        if cfg.road_prior == 'never':
+            return False
+        drivable = db.drivable
+        if drivable is None:
+            if cfg.road_prior == 'always':
+                raise ConfigError(f"road_prior: always needs a drivable-area map in the tile DB "
+                                  f"{db.path}; add one with `rewag db drivable (--osm "
+                                  f"FILE.osm.pbf | --world WORLD) --db DB` or set road_prior: "
+                                  f"auto | never")
+            return False
+        if cfg.init_heading_tolerance_deg > 0 and drivable.directions is None:
+            raise ConfigError(f'init_heading_tolerance_deg needs road directions in '
+                              f'{db.path}/drivable.npz (an older file); rebuild it with '
+                              f'`rewag db drivable (--osm FILE.osm.pbf | --world WORLD) --db DB` '
+                              f'or set init_heading_tolerance_deg: 0')
+        return True
 
     # ---- initialisation ---------------------------------------------------------------------
     def initialize(self) -> None:
@@ -239,7 +250,7 @@ class Localizer:
     def map_log_likelihood(self, xy: np.ndarray) -> np.ndarray:
         """Return the road map term ``(K,)`` at points ``(K, 2)``: minus the penalty off roads."""
         ll = np.zeros(len(xy))
-        if self.cfg.drivable_penalty > 0:
+        if self.road_prior and self.cfg.drivable_penalty > 0:
             ll[~self.db.drivable.contains(xy)] = -self.cfg.drivable_penalty
         return ll
 

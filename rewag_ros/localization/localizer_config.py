@@ -16,6 +16,7 @@ from rewag_ros.base.errors import ConfigError
 from rewag_ros.localization.particle_filter import check_init_sampler
 
 INIT_MODES = ('uniform', 'gaussian', 'pose')
+ROAD_PRIOR = ('auto', 'always', 'never')
 MEASUREMENT_TILES = (1, 4)
 
 
@@ -63,17 +64,20 @@ class LocalizerConfig:
     roughening_m: float = param(
         0.0, 'std of the jitter added to every particle after resampling (m, 0: off)',
         (0.0, 1000.0))
+    # the road prior is on wherever a road map exists: on the real street layouts of the
+    # generalization protocol it is what brings localization within 60 updates (doc/filter.md)
+    road_prior: Literal['auto', 'always', 'never'] = param(
+        'auto', "use the tile DB's drivable-area map (`rewag db drivable`) as a prior: particles "
+        'start, re-start and are injected on roads only, and lose drivable_penalty nats per '
+        "update off them; 'auto': when the DB has the map, 'always': require it, 'never'")
     drivable_penalty: float = param(
-        0.0, "log-weight (nats) a particle off the DB's drivable-area map loses per update "
-        '(0: off; needs `rewag db drivable`)', (0.0, 100.0))
-    init_on_drivable: bool = param(
-        False, "draw initial, re-initialised and injected particles on the DB's drivable-area "
-        'map only (needs `rewag db drivable`)')
+        1.0, 'with the road prior: log-weight (nats) a particle off the roads loses per update '
+        '(0: start on roads only)', (0.0, 100.0))
     init_heading_tolerance_deg: float = param(
-        0.0, '> 0: with init_on_drivable, start particles only on roads running within this '
-        'angle of the compass heading (deg)', (0.0, 90.0))
+        22.5, 'with the road prior: start particles only on roads running within this angle of '
+        'the compass heading (deg; 0: any road)', (0.0, 90.0))
     init_sampler: Literal['random', 'sobol'] = param(
-        'random', "initial, re-initialised and injected particles: 'random' (i.i.d.) or "
+        'sobol', "initial, re-initialised and injected particles: 'random' (i.i.d.) or "
         "'sobol' (scrambled Sobol, quasi-random: even coverage, same distribution)")
     converged_spread_m: float | None = param(
         None, 'converged when the RMS spread is below this (m); unset: the tile size')
@@ -97,9 +101,8 @@ class LocalizerConfig:
             raise ConfigError(f'init_mode {self.init_mode!r} unknown; valid: {list(INIT_MODES)}')
         if self.init_mode in ('gaussian', 'pose') and self.init_mean is None:
             raise ConfigError(f'init_mode {self.init_mode!r} needs init_mean (x, y)')
-        if self.init_heading_tolerance_deg > 0 and not self.init_on_drivable:
-            raise ConfigError('init_heading_tolerance_deg > 0 restricts where particles start on '
-                              'the roads; it needs init_on_drivable: true')
+        if self.road_prior not in ROAD_PRIOR:
+            raise ConfigError(f'road_prior {self.road_prior!r} unknown; valid: {list(ROAD_PRIOR)}')
         check_init_sampler(self.init_sampler)   # early: the node validates parameters with it
         if self.measurement_tiles not in MEASUREMENT_TILES:
             raise ConfigError(f'measurement_tiles must be one of {list(MEASUREMENT_TILES)}, '

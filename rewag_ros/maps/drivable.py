@@ -3,7 +3,7 @@ Drivable-area map: where a ground vehicle can be, as a raster next to the tile d
 
 A car drives on roads. `DrivableMap` is a boolean raster over the map frame (``True`` on a
 carriageway, widened by a margin for odometry drift and mapping error) that the localizer can use
-as a prior: particles can start on it only (``init_on_drivable``), and a particle off it can
+as a prior (``road_prior``): particles start on it only, and a particle off it can
 lose ``drivable_penalty`` nats of log-weight per update
 (`rewag_ros.localization.localizer`). It is not part of ReWAG; it is the map prior robotics
 teams add when a road map (OpenStreetMap, or the

@@ -136,7 +136,9 @@ class Geolocalizer(InputSubscriptions, LifecycleNode):
             resolve_paths(cfg.weights_path, cfg.db_path)   # fail fast, before torch loads
             self.localizer, self.geo = build_localizer(cfg, loc_cfg)
             self.get_logger().info(f'loaded model + tile DB in {time.monotonic() - t0:.1f} s; '
-                                   f'{self.localizer.estimate().n_particles} particles')
+                                   f'{self.localizer.estimate().n_particles} particles; road '
+                                   f"prior {'on' if self.localizer.road_prior else 'off'} "
+                                   f'(road_prior: {loc_cfg.road_prior})')
         except Exception as exc:  # noqa: BLE001 - a corrupt file must not kill the node
             msg = str(exc) if isinstance(exc, RewagError) else f'{type(exc).__name__}: {exc}'
             self.health.state, self.health.message = 'error', msg
@@ -259,7 +261,7 @@ class Geolocalizer(InputSubscriptions, LifecycleNode):
                 cov_xy = np.eye(2) * loc.cfg.init_std_m ** 2
             loc.initialize_gaussian(mean[:2], cov_xy)
             self.health.reinitializations += 1
-            if loc.filter.init_shortfall:   # init_on_drivable found no road near the pose
+            if loc.filter.init_shortfall:   # the road prior found no road near the pose
                 self.get_logger().warning(
                     f'initial pose ({mean[0]:.1f}, {mean[1]:.1f}): '
                     f'{loc.filter.init_shortfall} of {loc.filter.n} particles could not be '
