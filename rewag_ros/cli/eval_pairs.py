@@ -1,19 +1,29 @@
-"""``rewag eval-pairs``: retrieval metrics of a weights file on a VIGOR-layout split."""
+"""``rewag eval-pairs``: retrieval metrics of a matcher on a VIGOR-layout split."""
 
 from __future__ import annotations
 
 import argparse
 
 HELP = 'retrieval metrics (R@1, R@5, R@1%, hit rate, pose accuracy) + similarity histogram'
+MATCHERS = ('network', 'view-warp')
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Register the options of ``rewag eval-pairs``."""
-    parser.add_argument('--weights', required=True, help='model .safetensors')
+    parser.add_argument('--matcher', default='network', choices=MATCHERS,
+                        help="'network': a trained weights file (--weights); 'view-warp': "
+                             'zero-shot, no weights: the aerial warped into the camera view '
+                             '(flat ground) and compared with ImageNet features')
+    parser.add_argument('--weights', default=None,
+                        help='model .safetensors (required with --matcher network)')
     parser.add_argument('--data', required=True, nargs='+', help='VIGOR-layout data root(s)')
     parser.add_argument('--out', required=True, help='output directory')
     parser.add_argument('--variant', default=None, choices=['rewag', 'heading_only', 'wag'],
-                        help='evaluate with this pose mask (default: the trained variant)')
+                        help='network only: evaluate with this pose mask (default: the trained '
+                             'variant)')
+    parser.add_argument('--camera-height-m', type=float, default=None,
+                        help='view-warp only: camera height above the ground in metres '
+                             '(default: ViewWarpConfig.camera_height_m, 2.0)')
     parser.add_argument('--split', default='same_area_balanced_test.txt',
                         help='split file name under splits/<City>/')
     parser.add_argument('--seed', type=int, default=0, help='seed of the query headings')
@@ -21,6 +31,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--headings', default=None, type=_headings,
                         help='comma-separated compass bearings (deg): one 90 deg crop of every '
                              'panorama at each (default: one seeded random bearing)')
+    parser.set_defaults(_eval_pairs_parser=parser)
 
 
 def _headings(text: str) -> tuple[float, ...]:
@@ -33,15 +44,44 @@ def _headings(text: str) -> tuple[float, ...]:
     return out
 
 
+def _check(ns: argparse.Namespace) -> None:
+    """Refuse options that do not apply to the chosen matcher (argparse error, exit 2)."""
+    problem = None
+    if ns.matcher == 'network':
+        if not ns.weights:
+            problem = '--weights is required with --matcher network'
+        elif ns.camera_height_m is not None:
+            problem = '--camera-height-m applies to --matcher view-warp only'
+    elif ns.weights or ns.variant:
+        problem = ('--matcher view-warp uses no trained network; drop --weights / --variant')
+    if problem:
+        parser = getattr(ns, '_eval_pairs_parser', None)
+        if parser is None:
+            raise SystemExit(f'rewag eval-pairs: error: {problem}')
+        parser.error(problem)
+
+
 def run(ns: argparse.Namespace) -> int:
     """Run ``rewag eval-pairs``."""
     import json
 
-    from rewag_ros.train.evaluation import main
-    path = main(ns.weights, ns.data, ns.out, variant=ns.variant, split=ns.split, seed=ns.seed,
-                max_queries=ns.max_queries, headings=ns.headings)
+    _check(ns)
+    if ns.matcher == 'view-warp':
+        from rewag_ros.evaluation.view_warp_pairs import evaluate
+        from rewag_ros.model.view_warp import ViewWarpConfig
+        cfg = (ViewWarpConfig() if ns.camera_height_m is None
+               else ViewWarpConfig(camera_height_m=ns.camera_height_m))
+        path = evaluate(ns.data, ns.out, cfg, split=ns.split, seed=ns.seed,
+                        max_queries=ns.max_queries, headings=ns.headings)
+        label = f'view-warp (h={cfg.camera_height_m:g} m)'
+    else:
+        from rewag_ros.train.evaluation import main
+        path = main(ns.weights, ns.data, ns.out, variant=ns.variant, split=ns.split,
+                    seed=ns.seed, max_queries=ns.max_queries, headings=ns.headings)
+        label = None
     m = json.loads(path.read_text())
-    print(f'{m["eval_variant"]}: R@1 {m["r@1"]:.3f}  R@5 {m["r@5"]:.3f}  R@1% {m["r@1%"]:.3f}  '
-          f'hit {m["hit_rate"]:.3f}  pose_acc {m["pose_acc"]:.3f}  median rank '
-          f'{m["median_rank"]:g}  ({m["queries"]} queries, {m["gallery"]} tiles) -> {path}')
+    print(f'{label or m["eval_variant"]}: R@1 {m["r@1"]:.3f}  R@5 {m["r@5"]:.3f}  '
+          f'R@1% {m["r@1%"]:.3f}  hit {m["hit_rate"]:.3f}  pose_acc {m["pose_acc"]:.3f}  '
+          f'(other tile {m["pose_acc_other_tile"]:.3f})  median rank {m["median_rank"]:g}  '
+          f'({m["queries"]} queries, {m["gallery"]} tiles) -> {path}')
     return 0
