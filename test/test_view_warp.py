@@ -42,8 +42,8 @@ def test_square_north_is_ahead_at_heading_0_and_behind_at_180():
     aerial = _square_at(0.0, 10.0)
     rows, cols = _bright(aerial_view(aerial, MPP, cfg, heading_rad=0.0))
     assert len(rows) > 50
-    # 10 m ahead of a 2 m high camera: 2 * f / 10 px below the horizon, centred
-    assert rows.mean() == pytest.approx(cfg.height_px / 2 + 2.0 * cfg.focal_px / 10.0, abs=3)
+    # 10 m ahead of the camera: height * f / 10 px below the horizon, centred
+    assert rows.mean() == pytest.approx(cfg.height_px / 2 + cfg.camera_height_m * cfg.focal_px / 10.0, abs=3)
     assert cols.mean() == pytest.approx(cfg.width_px / 2, abs=3)
     assert len(_bright(aerial_view(aerial, MPP, cfg, heading_rad=math.pi))[0]) == 0
     top = aerial_view(aerial, MPP, cfg)[:cfg.height_px // 2]
@@ -59,7 +59,7 @@ def test_square_east_is_on_the_right_and_ahead_when_facing_east():
     # the camera offset moves the scene: standing 5 m east of the centre, it is 5 m ahead
     rows, _ = _bright(aerial_view(_square_at(10.0, 0.0), MPP, cfg, east_m=5.0,
                                   heading_rad=math.pi / 2))
-    assert rows.mean() == pytest.approx(cfg.height_px / 2 + 2.0 * cfg.focal_px / 5.0, abs=4)
+    assert rows.mean() == pytest.approx(cfg.height_px / 2 + cfg.camera_height_m * cfg.focal_px / 5.0, abs=4)
 
 
 def _texture(rng):
@@ -119,7 +119,7 @@ def _cvusa(root, n=3, band=(56, 308), aerial=128, seed=0):
 def test_eval_pairs_view_warp_end_to_end(tmp_path, capsys):
     import_pairs('cvusa', _cvusa(tmp_path / 'src'), tmp_path / 'cv', 0.25)
     out = tmp_path / 'ev'
-    assert rewag(['eval-pairs', '--matcher', 'view-warp', '--camera-height-m', '2.5',
+    assert rewag(['eval-pairs', '--matcher', 'view-warp', '--camera-height-m', '2.2',
                   '--data', str(tmp_path / 'cv'), '--headings', '0,180', '--out',
                   str(out)]) == 0
     m = json.loads((out / 'metrics.json').read_text())
@@ -127,7 +127,7 @@ def test_eval_pairs_view_warp_end_to_end(tmp_path, capsys):
                 'mean_sim_positive', 'mean_sim_negative', 'view_warp_config', 'mpp', 'data'):
         assert key in m
     assert (m['queries'], m['gallery'], m['matcher']) == (6, 3, 'view-warp')
-    assert m['view_warp_config']['camera_height_m'] == 2.5 and m['mpp'] == {'CVUSA': 0.25}
+    assert m['view_warp_config']['camera_height_m'] == 2.2 and m['mpp'] == {'CVUSA': 0.25}
     assert 0.0 <= m['pose_acc'] <= 1.0
     assert (out / 'similarity_histogram.png').is_file() and (out / 'contact_sheet.png').is_file()
     assert 'view-warp (h=2.5 m): R@1' in capsys.readouterr().out

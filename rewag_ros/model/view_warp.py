@@ -39,7 +39,8 @@ from rewag_ros.model.config import ModelConfig
 class ViewWarpConfig:
     """Geometry and descriptor of the zero-shot view-warp matcher."""
 
-    camera_height_m: float = param(2.0, 'camera height above the (flat) ground (m)',
+    # 2.5 m (a street-view car's roof camera) ranked the CVUSA development pairs best
+    camera_height_m: float = param(2.5, 'camera height above the (flat) ground (m)',
                                    (0.1, 100.0))
     width_px: int = param(256, 'width of the compared views (px; multiple of 16)', (32, 4096))
     height_px: int = param(192, 'height of the compared views (px; multiple of 16)', (32, 4096))
