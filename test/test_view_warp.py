@@ -130,7 +130,7 @@ def test_eval_pairs_view_warp_end_to_end(tmp_path, capsys):
     assert m['view_warp_config']['camera_height_m'] == 2.2 and m['mpp'] == {'CVUSA': 0.25}
     assert 0.0 <= m['pose_acc'] <= 1.0
     assert (out / 'similarity_histogram.png').is_file() and (out / 'contact_sheet.png').is_file()
-    assert 'view-warp (h=2.5 m): R@1' in capsys.readouterr().out
+    assert 'view-warp (h=2.2 m): R@1' in capsys.readouterr().out
 
 
 def test_eval_pairs_refuses_options_of_the_other_matcher(tmp_path, capsys):
