@@ -43,7 +43,8 @@ def test_square_north_is_ahead_at_heading_0_and_behind_at_180():
     rows, cols = _bright(aerial_view(aerial, MPP, cfg, heading_rad=0.0))
     assert len(rows) > 50
     # 10 m ahead of the camera: height * f / 10 px below the horizon, centred
-    assert rows.mean() == pytest.approx(cfg.height_px / 2 + cfg.camera_height_m * cfg.focal_px / 10.0, abs=3)
+    below = cfg.camera_height_m * cfg.focal_px / 10.0
+    assert rows.mean() == pytest.approx(cfg.height_px / 2 + below, abs=3)
     assert cols.mean() == pytest.approx(cfg.width_px / 2, abs=3)
     assert len(_bright(aerial_view(aerial, MPP, cfg, heading_rad=math.pi))[0]) == 0
     top = aerial_view(aerial, MPP, cfg)[:cfg.height_px // 2]
@@ -59,7 +60,8 @@ def test_square_east_is_on_the_right_and_ahead_when_facing_east():
     # the camera offset moves the scene: standing 5 m east of the centre, it is 5 m ahead
     rows, _ = _bright(aerial_view(_square_at(10.0, 0.0), MPP, cfg, east_m=5.0,
                                   heading_rad=math.pi / 2))
-    assert rows.mean() == pytest.approx(cfg.height_px / 2 + cfg.camera_height_m * cfg.focal_px / 5.0, abs=4)
+    below = cfg.camera_height_m * cfg.focal_px / 5.0
+    assert rows.mean() == pytest.approx(cfg.height_px / 2 + below, abs=4)
 
 
 def _texture(rng):
