@@ -7,6 +7,7 @@ import cv2
 import numpy as np
 import pytest
 import torch
+from test_real_pairs import _cvusa  # the tiny CVUSA source folder
 
 from rewag_ros.base.errors import ConfigError, GeometryError, ShapeError
 from rewag_ros.cli.main import main as rewag
@@ -106,20 +107,8 @@ def test_bad_input_is_refused(matcher):
         ViewWarpConfig(band_top_frac=0.5, band_bottom_frac=0.5)
 
 
-def _cvusa(root, n=3, band=(56, 308), aerial=128, seed=0):
-    rng = np.random.default_rng(seed)
-    (root / 'ground').mkdir(parents=True)
-    (root / 'aerial').mkdir()
-    for i in range(n):
-        cv2.imwrite(str(root / 'ground' / f'{i:07d}.jpg'),
-                    rng.integers(0, 255, (*band, 3), dtype=np.uint8))
-        cv2.imwrite(str(root / 'aerial' / f'{i:07d}.jpg'),
-                    rng.integers(0, 255, (aerial, aerial, 3), dtype=np.uint8))
-    return root
-
-
 def test_eval_pairs_view_warp_end_to_end(tmp_path, capsys):
-    import_pairs('cvusa', _cvusa(tmp_path / 'src'), tmp_path / 'cv', 0.25)
+    import_pairs('cvusa', _cvusa(tmp_path / 'src', aerial=128), tmp_path / 'cv', 0.25)
     out = tmp_path / 'ev'
     assert rewag(['eval-pairs', '--matcher', 'view-warp', '--camera-height-m', '2.2',
                   '--data', str(tmp_path / 'cv'), '--headings', '0,180', '--out',
