@@ -93,7 +93,7 @@ geolocalizer:
       measurement_sigma: .nan
       # calibrated sigma: exponent t of the calibration's looks per update in sigma / sqrt(looks^t)
       #   (0: single-frame sigma, 1: fully tempered for correlated frames)
-      measurement_tempering: 0.5
+      measurement_tempering: 0.25
       # outlier mixture weight z: p = (1 - z) N(1 - s; sigma) + z bounds what one bad frame costs
       #   (0: off)
       measurement_outlier: 0.0

@@ -57,7 +57,7 @@ def test_calibrate_writes_the_yaml_next_to_the_weights_and_eval_uses_it(scene, c
         return json.loads((out / 'metrics.json').read_text())
     m = run(root / 'ev_cal')
     assert m['sigma_source'] == 'calibration'
-    assert m['sigma'] == pytest.approx(cal.tempered_sigma(0.5))     # the default tempering
+    assert m['sigma'] == pytest.approx(cal.tempered_sigma(0.25))    # the default tempering
     assert m['calibration']['model_identity'] == cal.model_identity
     assert len(m['lock_evidence']) == m['steps'] == 4
     m = run(root / 'ev_hand', '--measurement-sigma', '0.25')          # explicit override

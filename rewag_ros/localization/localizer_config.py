@@ -39,10 +39,11 @@ class LocalizerConfig:
     measurement_sigma: float | None = param(
         None, 'sigma of the Gaussian measurement model on (1 - cosine similarity), per update; '
         "unset: the weights' calibration (`rewag calibrate`), else 0.3", (1e-6, 10.0))
-    # half-way between the single-frame sigma (over-counts correlated frames: a confident lock
-    # 150 m along a street on a real layout) and the fully tempered one (localizes ~3x slower)
+    # between the single-frame sigma (over-counts correlated frames: a confident lock 150 m
+    # along a street on a real layout) and the fully tempered one (localizes ~3x slower); 0.5
+    # also avoids that lock, but the city then needs ~50 updates instead of ~40 (doc/results.md)
     measurement_tempering: float = param(
-        0.5, "calibrated sigma: exponent t of the calibration's looks per update in sigma / "
+        0.25, "calibrated sigma: exponent t of the calibration's looks per update in sigma / "
         'sqrt(looks^t) (0: single-frame sigma, 1: fully tempered for correlated frames)',
         (0.0, 1.0))
     measurement_outlier: float = param(
