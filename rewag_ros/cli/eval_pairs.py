@@ -23,7 +23,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              'variant)')
     parser.add_argument('--camera-height-m', type=float, default=None,
                         help='view-warp only: camera height above the ground in metres '
-                             '(default: ViewWarpConfig.camera_height_m, 2.0)')
+                             '(default: ViewWarpConfig.camera_height_m; metrics.json records '
+                             'the one used)')
     parser.add_argument('--split', default='same_area_balanced_test.txt',
                         help='split file name under splits/<City>/')
     parser.add_argument('--seed', type=int, default=0, help='seed of the query headings')

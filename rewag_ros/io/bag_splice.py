@@ -196,15 +196,14 @@ def splice_kidnap(bag_a: str | Path, bag_b: str | Path, out: str | Path,
             raise SpliceError(f'no {odom} message in {bag_a if a_last is None else bag_b}'
                               f'{" before the switch" if a_last is None else ""}')
         transform = compose_transform(_odom_xyyaw(a_last), _odom_xyyaw(b_first))
-        last_a = max(t for _, t, _ in ra.messages() if t <= cut)
-        offset = last_a + _odom_step_ns(ra, odom) - rb.start_time
+        step = _odom_step_ns(ra, odom)
         stage = out.parent / f'.{out.name}.partial'
         if stage.exists():
             shutil.rmtree(stage)
         stage.mkdir(parents=True)
         try:
-            counts = _write(ra, rb, stage / out.name, cut, offset, transform, odom,
-                            _storage(bag_a), _sidecar(bag_a, bag_b))
+            counts, last_a, offset = _write(ra, rb, stage / out.name, cut, step, transform,
+                                            odom, _storage(bag_a), _sidecar(bag_a, bag_b))
             info = SpliceInfo(out, (rb.start_time + offset) * 1e-9, last_a * 1e-9, int(offset),
                               transform, counts, int(rb.start_time + offset))
             _finish_sidecar(stage / out.name, bag_a, bag_b, info)
@@ -229,8 +228,14 @@ def _finish_sidecar(path: Path, bag_a: Path, bag_b: Path, info: SpliceInfo) -> N
     (path / SIDECAR_NAME).write_text(yaml.safe_dump(cfg, sort_keys=False))
 
 
-def _write(ra: Reader, rb: Reader, path: Path, cut: int, offset: int, transform, odom: str,
-           storage: str, sidecar: dict) -> dict:
+def _write(ra: Reader, rb: Reader, path: Path, cut: int, step: int, transform, odom: str,
+           storage: str, sidecar: dict) -> tuple[dict, int, int]:
+    """
+    Copy A up to ``cut``, then B shifted to start ``step`` ns after A's last message.
+
+    Return ``(counts, A's last receive time, B's offset)`` (ns): the offset follows from the copy
+    of A, so A is read once.
+    """
     ts = typestore()
     writer = Writer(path, version=BAG_VERSION, storage_plugin=STORAGES[storage])
     writer.set_custom_data('rewag_drive', yaml.safe_dump(sidecar, sort_keys=False))
@@ -240,11 +245,14 @@ def _write(ra: Reader, rb: Reader, path: Path, cut: int, offset: int, transform,
         conns = {c.topic: writer.add_connection(c.topic, c.msgtype, typestore=ts,
                                                 offered_qos_profiles=c.ext.offered_qos_profiles)
                  for c in ra.connections}
+        last_a = None
         for conn, t_ns, raw in ra.messages():
             if t_ns > cut:
                 break
             writer.write(conns[conn.topic], t_ns, raw)
             counts.setdefault(conn.topic, [0, 0])[0] += 1
+            last_a = t_ns
+        offset = last_a + step - rb.start_time
         for conn, t_ns, raw in rb.messages():
             msg = ts.deserialize_cdr(raw, conn.msgtype)
             _shift_headers(msg, offset)
@@ -256,7 +264,7 @@ def _write(ra: Reader, rb: Reader, path: Path, cut: int, offset: int, transform,
         writer.abort()
         raise
     writer.close()
-    return {t: tuple(c) for t, c in counts.items()}
+    return {t: tuple(c) for t, c in counts.items()}, int(last_a), int(offset)
 
 
 __all__ = ['SpliceError', 'SpliceInfo', 'compose_transform', 'splice_kidnap']
