@@ -152,21 +152,9 @@ def localizer_overrides(path: str) -> dict:
 
 def run_live(cfg: DemoConfig, weights: Path, db_dir: Path, drive: Path, out: Path) -> dict:
     """Step 4: node + player as separate processes (`live_run`); returns the per-update records."""
-    from diagnostic_msgs.msg import DiagnosticArray
-    from geometry_msgs.msg import PoseWithCovarianceStamped
-
     from rewag_ros.io.bag_reader import read_drive
     from rewag_ros.nodes.conversions import pose_covariance_from_msg, stamp_to_sec
-    from rewag_ros.nodes.dds_domain import DomainLease
-    from rewag_ros.nodes.geolocalizer import POSE_QOS
-    from rewag_ros.tools.live_run import (
-        Listener,
-        Proc,
-        console,
-        latest_diagnostics,
-        ros_env,
-        start_geolocalizer,
-    )
+    from rewag_ros.tools.live_run import play_through_node
 
     bag = read_drive(drive, load_images=False)
     overrides = localizer_overrides(cfg.localizer_config)
@@ -198,37 +186,10 @@ def run_live(cfg: DemoConfig, weights: Path, db_dir: Path, drive: Path, out: Pat
               f'{mean[1]:8.1f})  truth=({truth[0]:8.1f}, {truth[1]:8.1f})  '
               f'error={err:7.1f} m  spread={spread:7.1f} m', flush=True)
 
-    with DomainLease() as lease:
-        lis = Listener(lease.domain, 'demo_monitor')
-        lis.subscribe(PoseWithCovarianceStamped, '/geolocalizer/pose', POSE_QOS, on_pose)
-        lis.subscribe(DiagnosticArray, '/diagnostics')
-        geo = start_geolocalizer(lease.domain, out, overrides)
-        player = None
-        try:
-            _log(f'started: {" ".join(geo.cmd)}  (ROS_DOMAIN_ID={lease.domain})')
-            state = ''
-            if lis.spin_until(lambda: geo.p.poll() is not None or latest_diagnostics(lis).get(
-                    'state') in ('active', 'error'), cfg.startup_timeout_s):
-                state = latest_diagnostics(lis).get('state', '')
-            if state != 'active':
-                raise RewagError(f'geolocalizer did not become active; see '
-                                 f'{out}/geolocalizer.log')
-            roles = ROLES[cfg.style]
-            player = Proc(console('bag_player') + [str(drive), '--rate', str(cfg.rate),
-                                                   '--wait-for', roles['image'],
-                                                   '--wait-for', roles['odom']],
-                          ros_env(lease.domain), out / 'bag_player.log')
-            _log(f'started: {" ".join(player.cmd)}')
-            lis.spin_until(lambda: player.p.poll() is not None, 3600.0)
-            # the last frame's update may still be running
-            lis.spin_until(lambda: rec['wall'] and time.monotonic() - rec['wall'][-1] > 3.0,
-                           30.0)
-            final_diag = latest_diagnostics(lis)
-        finally:
-            for p in (player, geo):
-                if p is not None:
-                    p.stop(timeout=20)
-            lis.close()
+    roles = ROLES[cfg.style]
+    final_diag = play_through_node(
+        drive, [roles['image'], roles['odom']], overrides, out, on_pose, rate=cfg.rate,
+        monitor='demo_monitor', startup_timeout_s=cfg.startup_timeout_s, log=_log)
     out_rec = {k: np.asarray(v) for k, v in rec.items()}
     out_rec['gt_path'] = bag.gt_pose[:, :2]
     out_rec['diagnostics'] = final_diag

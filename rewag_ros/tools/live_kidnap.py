@@ -79,24 +79,12 @@ def summarize(t, err, spread, states, switch_t: float, threshold_m: float) -> di
 def run_live(bag_dir: Path, db_dir: Path, weights: Path, out: Path, seed: int,
              params: dict, rate: float, startup_timeout_s: float = 300.0) -> dict:
     """Play the kidnap bag into the node; return the per-update records and the diagnostics."""
-    from diagnostic_msgs.msg import DiagnosticArray
-    from geometry_msgs.msg import PoseWithCovarianceStamped
-
     from rewag_ros.io.bag_reader import read_drive
     from rewag_ros.io.bag_writer import ROLES
     from rewag_ros.nodes.conversions import pose_covariance_from_msg, stamp_to_sec
-    from rewag_ros.nodes.dds_domain import DomainLease
     from rewag_ros.nodes.diagnostics import values_of
-    from rewag_ros.nodes.geolocalizer import POSE_QOS
     from rewag_ros.tools.demo import style_overrides
-    from rewag_ros.tools.live_run import (
-        Listener,
-        Proc,
-        console,
-        latest_diagnostics,
-        ros_env,
-        start_geolocalizer,
-    )
+    from rewag_ros.tools.live_run import play_through_node
 
     bag = read_drive(bag_dir, load_images=False)
     style = bag.config.get('bag', {}).get('style', 'raw')
@@ -123,34 +111,13 @@ def run_live(bag_dir: Path, db_dir: Path, weights: Path, out: Path, seed: int,
         if STATE_KEY in v and 'filter_updates' in v:
             diags.append((int(v['filter_updates']), v[STATE_KEY]))
 
-    with DomainLease() as lease:
-        lis = Listener(lease.domain, 'kidnap_monitor')
-        lis.subscribe(PoseWithCovarianceStamped, '/geolocalizer/pose', POSE_QOS, on_pose)
-        lis.subscribe(DiagnosticArray, '/diagnostics', 50, on_diag)
-        geo = start_geolocalizer(lease.domain, out, overrides)
-        player = None
-        try:
-            print(f'[live_kidnap] started: {" ".join(geo.cmd)} (ROS_DOMAIN_ID={lease.domain})',
-                  flush=True)
-            lis.spin_until(lambda: geo.p.poll() is not None or latest_diagnostics(lis).get(
-                'state') in ('active', 'error'), startup_timeout_s)
-            if latest_diagnostics(lis).get('state') != 'active':
-                raise RewagError(f'geolocalizer did not become active; see {out}/geolocalizer.log')
-            roles = ROLES[style]
-            player = Proc(console('bag_player') + [str(bag_dir), '--rate', str(rate),
-                                                   '--wait-for', roles['image'],
-                                                   '--wait-for', roles['odom']],
-                          ros_env(lease.domain), out / 'bag_player.log')
-            lis.spin_until(lambda: player.p.poll() is not None, 7200.0)
-            lis.spin_until(lambda: rec['wall'] and time.monotonic() - rec['wall'][-1] > 5.0,
-                           60.0)
-            lis.spin_for(0.5)
-            final = latest_diagnostics(lis)
-        finally:
-            for p in (player, geo):
-                if p is not None:
-                    p.stop(timeout=20)
-            lis.close()
+    roles = ROLES[style]
+    final = play_through_node(
+        bag_dir, [roles['image'], roles['odom']], overrides, out, on_pose, rate=rate,
+        monitor='kidnap_monitor', on_diagnostics=on_diag, diagnostics_qos=50,
+        startup_timeout_s=startup_timeout_s, play_timeout_s=7200.0, settle_s=5.0,
+        settle_timeout_s=60.0, linger_s=0.5,
+        log=lambda m: print(f'[live_kidnap] {m}', flush=True))
     return {**rec, 'diags': diags, 'final_diagnostics': final, 't0': bag.t0,
             'overrides': overrides}
 

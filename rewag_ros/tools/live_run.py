@@ -12,7 +12,9 @@ listens with an rclpy node of its own `Context` in this process:
 - `write_params` / `start_geolocalizer`: the node with dotted parameter overrides in a
   ``--params-file`` (validated against the declared parameters);
 - `Listener`: the in-process rclpy node that records (or calls back on) what arrives, publishes
-  and calls services.
+  and calls services;
+- `play_through_node`: a bag played through the node, poses and diagnostics to callbacks (the
+  demo and the live kidnap check).
 """
 
 from __future__ import annotations
@@ -175,5 +177,63 @@ def latest_diagnostics(listener: Listener, topic: str = '/diagnostics') -> dict[
     return values_of(msgs[-1][1]) if msgs else {}
 
 
-__all__ = ['Listener', 'Proc', 'console', 'latest_diagnostics', 'ros_env', 'start_geolocalizer',
-           'write_params']
+def play_through_node(bag: Path, wait_for: list[str], overrides: dict, out: Path,
+                      on_pose: Callable, *, rate: float = 1.0, monitor: str = 'live_monitor',
+                      on_diagnostics: Callable | None = None, diagnostics_qos: int = 10,
+                      startup_timeout_s: float = 300.0, play_timeout_s: float = 3600.0,
+                      settle_s: float = 3.0, settle_timeout_s: float = 30.0,
+                      linger_s: float = 0.0, log: Callable[[str], None] = print) -> dict[str, str]:
+    """
+    Play ``bag`` through a geolocalizer with ``overrides``; return its last diagnostics.
+
+    Both run as child processes on a private domain (`DomainLease`).
+    The node starts first; the player (``--wait-for`` each of ``wait_for``) only once the node
+    reports ``active``. ``on_pose`` gets every ``~/pose`` message (``on_diagnostics`` every
+    ``/diagnostics`` one). After the player exits, the run waits until no pose has come for
+    ``settle_s`` (the last frame's update may still be running; at most ``settle_timeout_s``),
+    spins ``linger_s`` more and returns the newest diagnostics key/values. Logs go to ``out``.
+    """
+    from diagnostic_msgs.msg import DiagnosticArray
+    from geometry_msgs.msg import PoseWithCovarianceStamped
+
+    from rewag_ros.base.errors import RewagError
+    from rewag_ros.nodes.dds_domain import DomainLease
+    from rewag_ros.nodes.geolocalizer import POSE_QOS
+
+    last_pose: list[float] = []
+
+    def pose_cb(msg):
+        on_pose(msg)
+        last_pose[:] = [time.monotonic()]
+
+    with DomainLease() as lease:
+        lis = Listener(lease.domain, monitor)
+        lis.subscribe(PoseWithCovarianceStamped, '/geolocalizer/pose', POSE_QOS, pose_cb)
+        lis.subscribe(DiagnosticArray, '/diagnostics', diagnostics_qos, on_diagnostics)
+        geo = start_geolocalizer(lease.domain, out, overrides)
+        player = None
+        try:
+            log(f'started: {" ".join(geo.cmd)}  (ROS_DOMAIN_ID={lease.domain})')
+            lis.spin_until(lambda: geo.p.poll() is not None or latest_diagnostics(lis).get(
+                'state') in ('active', 'error'), startup_timeout_s)
+            if latest_diagnostics(lis).get('state') != 'active':
+                raise RewagError(f'geolocalizer did not become active; see '
+                                 f'{out}/geolocalizer.log')
+            waits = [a for topic in wait_for for a in ('--wait-for', topic)]
+            player = Proc(console('bag_player') + [str(bag), '--rate', str(rate), *waits],
+                          ros_env(lease.domain), Path(out) / 'bag_player.log')
+            log(f'started: {" ".join(player.cmd)}')
+            lis.spin_until(lambda: player.p.poll() is not None, play_timeout_s)
+            lis.spin_until(lambda: last_pose and time.monotonic() - last_pose[0] > settle_s,
+                           settle_timeout_s)
+            lis.spin_for(linger_s)
+            return latest_diagnostics(lis)
+        finally:
+            for proc in (player, geo):
+                if proc is not None:
+                    proc.stop(timeout=20)
+            lis.close()
+
+
+__all__ = ['Listener', 'Proc', 'console', 'latest_diagnostics', 'play_through_node', 'ros_env',
+           'start_geolocalizer', 'write_params']
