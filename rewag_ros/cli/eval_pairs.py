@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 
 HELP = 'retrieval metrics (R@1, R@5, R@1%, hit rate, pose accuracy) + similarity histogram'
-MATCHERS = ('network', 'view-warp')
+MATCHERS = ('network', 'view-warp', 'warp-field')
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -13,9 +13,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--matcher', default='network', choices=MATCHERS,
                         help="'network': a trained weights file (--weights); 'view-warp': "
                              'zero-shot, no weights: the aerial warped into the camera view '
-                             '(flat ground) and compared with ImageNet features')
+                             "(flat ground) and compared with ImageNet features; 'warp-field': "
+                             'a trained warp field (--weights from `rewag warp-field train`), '
+                             'the view-warp matcher distilled into an aerial branch')
     parser.add_argument('--weights', default=None,
-                        help='model .safetensors (required with --matcher network)')
+                        help='model .safetensors (required with --matcher network and '
+                             'warp-field)')
     parser.add_argument('--data', required=True, nargs='+', help='VIGOR-layout data root(s)')
     parser.add_argument('--out', required=True, help='output directory')
     parser.add_argument('--variant', default=None, choices=['rewag', 'heading_only', 'wag'],
@@ -53,6 +56,12 @@ def _check(ns: argparse.Namespace) -> None:
             problem = '--weights is required with --matcher network'
         elif ns.camera_height_m is not None:
             problem = '--camera-height-m applies to --matcher view-warp only'
+    elif ns.matcher == 'warp-field':
+        if not ns.weights:
+            problem = '--weights is required with --matcher warp-field'
+        elif ns.variant or ns.camera_height_m is not None:
+            problem = ('--matcher warp-field keeps the geometry it was trained with; drop '
+                       '--variant / --camera-height-m')
     elif ns.weights or ns.variant:
         problem = ('--matcher view-warp uses no trained network; drop --weights / --variant')
     if problem:
@@ -75,6 +84,11 @@ def run(ns: argparse.Namespace) -> int:
         path = evaluate(ns.data, ns.out, cfg, split=ns.split, seed=ns.seed,
                         max_queries=ns.max_queries, headings=ns.headings)
         label = f'view-warp (h={cfg.camera_height_m:g} m)'
+    elif ns.matcher == 'warp-field':
+        from rewag_ros.evaluation.warp_field_pairs import evaluate_field
+        path = evaluate_field(ns.weights, ns.data, ns.out, split=ns.split, seed=ns.seed,
+                              max_queries=ns.max_queries, headings=ns.headings)
+        label = f'warp-field ({ns.weights})'
     else:
         from rewag_ros.train.evaluation import main
         path = main(ns.weights, ns.data, ns.out, variant=ns.variant, split=ns.split,

@@ -22,6 +22,7 @@ COMMANDS: dict[str, str] = {
     'train': 'rewag_ros.cli.train',
     'eval-pairs': 'rewag_ros.cli.eval_pairs',
     'pairs': 'rewag_ros.cli.pairs',
+    'warp-field': 'rewag_ros.cli.warp_field',
     'db': 'rewag_ros.cli.db',
     'calibrate': 'rewag_ros.cli.calibrate',
     'eval': 'rewag_ros.cli.eval',

@@ -77,8 +77,15 @@ def _contact_sheet(rows: list[tuple[np.ndarray, np.ndarray]], path: Path) -> Pat
 
 def evaluate(data_root, out, cfg: ViewWarpConfig | None = None, split: str = SPLIT,
              seed: int = 0, max_queries: int = 0, headings=None,
-             matcher: ViewWarpMatcher | None = None, progress: bool = True) -> Path:
-    """Run the protocol of the module docstring; write metrics.json + plots, return its path."""
+             matcher: ViewWarpMatcher | None = None, progress: bool = True,
+             gallery_factory=None, name: str = 'view-warp', extra: dict | None = None) -> Path:
+    """
+    Run the protocol of the module docstring; write metrics.json + plots, return its path.
+
+    ``matcher`` gives ``cfg`` and ``descriptor(crop)``; ``gallery_factory(matcher, tiles, mpp)``
+    (default: the view-warp gallery) gives ``descriptors(tiles, east, north, bearing_deg)`` and
+    ``view(...)`` for the contact sheet. ``name`` and ``extra`` go into metrics.json.
+    """
     cfg = cfg or ViewWarpConfig()
     roots = [Path(r) for r in (data_root if isinstance(data_root, (list, tuple))
                                else [data_root])]
@@ -90,12 +97,12 @@ def evaluate(data_root, out, cfg: ViewWarpConfig | None = None, split: str = SPL
     data = VigorPairs(roots, split, crop_cfg, pano_width=PANO_WIDTH, progress=progress,
                       all_tiles=True)
     tiles, mpp = [], []
-    for si, name in data.tile_keys:
+    for si, tile_name in data.tile_keys:
         root, city, city_mpp, _ = data.sources[si]
-        tiles.append(read_rgb(root / city / 'satellite' / name))
+        tiles.append(read_rgb(root / city / 'satellite' / tile_name))
         mpp.append(city_mpp)
     matcher = matcher or ViewWarpMatcher(cfg)
-    gallery = _Gallery(matcher, tiles, mpp)
+    gallery = (gallery_factory or _Gallery)(matcher, tiles, mpp)
     n_pano = len(data) if not max_queries else min(max_queries, len(data))
     qpano, qbear = query_list(data, n_pano, headings)
     rng = np.random.default_rng(seed)
@@ -106,7 +113,7 @@ def evaluate(data_root, out, cfg: ViewWarpConfig | None = None, split: str = SPL
     t = len(tiles)
     everything = np.arange(t)
     ranks, hits, pose_ok, prior_ok, pos_s, semi_s, neg_s, sheet = ([] for _ in range(8))
-    for q in tqdm(range(len(qpano)), desc='view-warp queries', disable=not progress,
+    for q in tqdm(range(len(qpano)), desc=f'{name} queries', disable=not progress,
                   mininterval=5):
         i, bearing = int(qpano[q]), float(qbear[q])
         crop = panorama_crop(data.panos[i], bearing, crop_cfg)
@@ -136,7 +143,7 @@ def evaluate(data_root, out, cfg: ViewWarpConfig | None = None, split: str = SPL
     rank = np.array(ranks)
     k1 = max(1, round(t * 0.01))
     metrics = {
-        'matcher': 'view-warp',
+        'matcher': name,
         'queries': len(rank), 'gallery': int(t), 'tiles': int(t), 'panoramas': int(n_pano),
         'headings': [float(h) for h in headings] if headings else 'random',
         'r@1': float(np.mean(rank < 1)), 'r@5': float(np.mean(rank < 5)),
@@ -151,11 +158,11 @@ def evaluate(data_root, out, cfg: ViewWarpConfig | None = None, split: str = SPL
                     for k, v in sims.items()})
     metrics.update({'data': [str(r) for r in roots], 'split': split, 'seed': seed,
                     'mpp': {c: m for i in infos for c, m in i.mpp.items()},
-                    'view_warp_config': to_dict(cfg)})
+                    'view_warp_config': to_dict(cfg), **(extra or {})})
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     similarity_histogram(sims, out / 'similarity_histogram.png',
-                         f'view-warp h={cfg.camera_height_m:g} m: R@1 {metrics["r@1"]:.3f} '
+                         f'{name} h={cfg.camera_height_m:g} m: R@1 {metrics["r@1"]:.3f} '
                          f'R@5 {metrics["r@5"]:.3f} pose_acc {metrics["pose_acc"]:.3f}')
     _contact_sheet([(c, a) for _, c, a in sheet], out / 'contact_sheet.png')
     path = out / 'metrics.json'

@@ -1,0 +1,287 @@
+"""
+Warp field: an aerial branch that predicts what the view-warp matcher would see, per pose.
+
+The view-warp matcher (`rewag_ros.model.view_warp`) renders the aerial image into the camera's
+view for every hypothesised pose and runs a CNN on it: it works on real photographs without
+training, but costs one CNN pass per pose. The warp field moves that CNN off the per-pose path:
+
+* the **aerial branch** runs once per aerial image: frozen ImageNet EfficientNet-Lite0 features
+  of the (gray) top-down image (stages 3, 4 and 5, all at stride 8), then a small per-location
+  MLP giving, at every ground point, ``directions`` direction-binned ``dims``-vectors: "what a
+  camera looking along compass bearing k sees of this point" in the teacher's feature space;
+* **per pose**, the field is only *sampled* along the camera's ground rays (the same flat-ground
+  geometry as `rewag_ros.model.view_warp.aerial_view`, ``rows`` x ``4 * columns`` rays in the
+  pooled band), interpolated between direction bins by each ray's bearing and averaged per
+  view column: ``(columns, dims)``, no CNN;
+* the **ground descriptor** is the teacher's: the Lite0 stage-5 features of the camera crop in
+  the pooled band, kept per column, projected on ``projection: (112, dims)``.
+
+It is trained by distillation (`rewag_ros.train.warp_field_trainer`) on aerial imagery alone:
+the target at a pose is the teacher's column features of the aerial warped to that pose, so no
+ground photograph is needed, and real orthophotos can be the training data.
+
+Poses follow `aerial_view`: ``(east_m, north_m)`` from the aerial image's centre, compass
+``heading_rad`` (0 = north, clockwise).
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from safetensors import SafetensorError
+from safetensors.torch import safe_open, save_file
+from torch import nn
+
+from rewag_ros.base.config import check_ranges, from_dict, param, to_dict
+from rewag_ros.base.errors import ConfigError, GeometryError, ModelError, ShapeError
+from rewag_ros.model.view_warp import ViewWarpConfig
+
+STRIDE = 8                       # the field's cell, in aerial pixels
+LITE0_TAPS = (4, 7, 10)          # last block of stages 3, 4, 5 (40 + 80 + 112 channels)
+FROZEN_CHANNELS = 232
+TEACHER_CHANNELS = 112
+FORMAT = 'rewag-warp-field-1'
+
+
+@dataclass(frozen=True)
+class WarpFieldConfig:
+    """Geometry, resolution and head size of the warp field."""
+
+    view: ViewWarpConfig = field(default_factory=ViewWarpConfig)
+    aerial_mpp: float = param(0.5, 'resolution the aerial image is resampled to before the '
+                              'frozen backbone (m/px)', (0.05, 5.0))
+    directions: int = param(8, 'direction bins of the field (bearings of the viewing ray)',
+                            (1, 64))
+    dims: int = param(32, 'channels per direction bin = projected teacher channels', (1, 112))
+    hidden: int = param(192, 'width of the per-location MLP', (8, 4096))
+    rows: int = param(8, 'ray rows sampled in the pooled band', (1, 64))
+    columns: int = param(16, 'view columns of the descriptor (the teacher map width)', (1, 64))
+
+    def __post_init__(self):
+        check_ranges(self)
+
+
+@functools.lru_cache(maxsize=8)
+def ray_geometry(cfg: WarpFieldConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """
+    Forward / rightward distance (m) and bearing offset (rad) of the sampled rays.
+
+    Returns three ``(rows, 4 * columns)`` arrays: rows evenly spaced over the view's pooled band
+    (between ``band_top_frac`` and ``band_bottom_frac`` of its height), four rays per column.
+    """
+    v = cfg.view
+    top = v.height_px * v.band_top_frac
+    bottom = v.height_px * v.band_bottom_frac
+    step = (bottom - top) / cfg.rows
+    below = top + step * (np.arange(cfg.rows) + 0.5) - v.height_px / 2   # px below the horizon
+    if below.min() <= 0:
+        raise GeometryError('WarpFieldConfig: the pooled band reaches the horizon; raise '
+                            'view.band_top_frac above 0.5')
+    per = v.width_px / (4 * cfg.columns)
+    right_px = per * (np.arange(4 * cfg.columns) + 0.5) - v.width_px / 2
+    vv, uu = np.meshgrid(below, right_px, indexing='ij')
+    fwd = v.camera_height_m * v.focal_px / vv
+    return fwd, uu * fwd / v.focal_px, np.arctan2(uu, v.focal_px)
+
+
+class WarpField(nn.Module):
+    """Frozen Lite0 taps + per-location MLP; `field` once per aerial, `columns` per pose."""
+
+    def __init__(self, cfg: WarpFieldConfig = WarpFieldConfig(),
+                 backbone: nn.Module | None = None):
+        super().__init__()
+        self.cfg = cfg
+        if backbone is None:
+            from rewag_ros.model.backbone import EfficientNetLite0
+            backbone = EfficientNetLite0(stages=5)
+        self.backbone = backbone.eval()
+        for p in self.backbone.parameters():
+            p.requires_grad_(False)
+        self.mlp = nn.Sequential(
+            nn.Linear(FROZEN_CHANNELS, cfg.hidden), nn.ReLU(),
+            nn.Linear(cfg.hidden, cfg.hidden), nn.ReLU(),
+            nn.Linear(cfg.hidden, cfg.directions * cfg.dims))
+        # teacher feature space -> field space (set by the trainer; saved with the weights)
+        self.register_buffer('projection', torch.zeros(TEACHER_CHANNELS, cfg.dims))
+        self.register_buffer('mean', torch.tensor((0.485, 0.456, 0.406)).view(1, 3, 1, 1))
+        self.register_buffer('std', torch.tensor((0.229, 0.224, 0.225)).view(1, 3, 1, 1))
+
+    def train(self, mode: bool = True):
+        """Train the MLP; the backbone stays in eval mode (frozen batch-norm statistics)."""
+        super().train(mode)
+        self.backbone.eval()
+        return self
+
+    # ---- aerial side ---------------------------------------------------------------------
+    @torch.no_grad()
+    def frozen(self, gray: np.ndarray) -> tuple[torch.Tensor, int]:
+        """
+        ``gray: (S, S) uint8`` aerial at ``cfg.aerial_mpp`` -> ``(232, S'/8, S'/8)`` taps, S'.
+
+        The image is edge-padded to S' (a multiple of 16) on its right and bottom, so the
+        field's pixel frame keeps the image's own origin.
+        """
+        gray = np.asarray(gray)
+        if gray.ndim != 2 or gray.dtype != np.uint8 or gray.shape[0] != gray.shape[1]:
+            raise ShapeError(f'warp field aerial: expected a square (S, S) uint8 gray image, '
+                             f'got shape {gray.shape} dtype {gray.dtype}')
+        side = gray.shape[0]
+        pad = (-side) % 16
+        img = np.pad(gray, ((0, pad), (0, pad)), mode='edge')
+        x = torch.from_numpy(np.ascontiguousarray(img))[None, None].float().expand(1, 3, -1, -1)
+        x = (x / 255.0 - self.mean) / self.std
+        net = self.backbone
+        y = F.relu6(net._bn0(net._conv_stem(x)))
+        taps = []
+        for i, block in enumerate(net._blocks[:LITE0_TAPS[-1] + 1]):
+            y = block(y)
+            if i in LITE0_TAPS:
+                taps.append(y)
+        h, w = taps[0].shape[2:]
+        taps = [t if t.shape[2] == h else
+                F.interpolate(t, size=(h, w), mode='bilinear', align_corners=False) for t in taps]
+        return torch.cat(taps, 1)[0], img.shape[0]
+
+    def columns(self, taps: torch.Tensor, padded_side: int, side: int, east_m: torch.Tensor,
+                north_m: torch.Tensor, heading_rad: torch.Tensor) -> torch.Tensor:
+        """
+        Sample the field along each pose's rays: poses ``(B,)`` -> ``(B, columns, dims)``.
+
+        ``taps`` from `frozen` of an aerial of ``side`` px (``padded_side`` after padding), at
+        ``cfg.aerial_mpp``; ray points outside the image contribute zeros.
+        """
+        cfg = self.cfg
+        fwd, right, bearing = (torch.as_tensor(a, dtype=torch.float32)
+                               for a in ray_geometry(cfg))
+        s = torch.sin(heading_rad)[:, None, None]
+        c = torch.cos(heading_rad)[:, None, None]
+        east = east_m[:, None, None] + fwd * s + right * c              # (B, rows, 4 cols)
+        north = north_m[:, None, None] + fwd * c - right * s
+        px = side / 2 + east / cfg.aerial_mpp
+        py = side / 2 - north / cfg.aerial_mpp
+        grid = torch.stack([2 * px / padded_side - 1, 2 * py / padded_side - 1], -1)
+        b = grid.shape[0]
+        feats = F.grid_sample(taps[None].expand(b, -1, -1, -1), grid,
+                              align_corners=False)                      # (B, 232, rows, 4c)
+        inside = ((px >= 0) & (px <= side) & (py >= 0) & (py <= side)).float()
+        z = self.mlp(feats.permute(0, 2, 3, 1))                         # (B, rows, 4c, K*D)
+        z = z.view(*z.shape[:3], cfg.directions, cfg.dims)
+        k = ((heading_rad[:, None, None] + bearing) % (2 * math.pi)) / (2 * math.pi) \
+            * cfg.directions
+        k0 = k.floor()
+        w1 = (k - k0)[..., None]
+        k0 = k0.long() % cfg.directions
+        k1 = (k0 + 1) % cfg.directions
+        pick = functools.partial(_pick, z)
+        z = pick(k0) * (1 - w1) + pick(k1) * w1                          # (B, rows, 4c, D)
+        z = z * inside[..., None]
+        return z.view(b, cfg.rows, cfg.columns, 4, cfg.dims).mean(dim=(1, 3))
+
+    @torch.no_grad()
+    def aerial_descriptors(self, gray: np.ndarray, poses: np.ndarray) -> np.ndarray:
+        """
+        Describe ``gray: (S, S) uint8`` (at ``aerial_mpp``) from ``poses: (B, 3)``.
+
+        Poses are east_m, north_m, heading_rad; returns ``(B, columns * dims)``, L2-normalised.
+        """
+        poses = np.asarray(poses, dtype=np.float32)
+        if poses.ndim != 2 or poses.shape[1] != 3 or not np.isfinite(poses).all():
+            raise ShapeError(f'poses: expected a finite (B, 3) array (east_m, north_m, '
+                             f'heading_rad), got shape {poses.shape}')
+        taps, padded = self.frozen(gray)
+        t = torch.from_numpy(poses)
+        d = self.columns(taps, padded, gray.shape[0], t[:, 0], t[:, 1], t[:, 2]).flatten(1)
+        return F.normalize(d, dim=1).numpy()
+
+    # ---- ground side (the teacher's features) ----------------------------------------------
+    @torch.no_grad()
+    def teacher_columns(self, views: np.ndarray) -> torch.Tensor:
+        """Map ``views: (N, H, W, 3) uint8`` to ``(N, 112, w)`` band-pooled Lite0 stage 5."""
+        v = self.cfg.view
+        views = np.asarray(views)
+        if views.ndim != 4 or views.shape[1:] != (v.height_px, v.width_px, 3) \
+                or views.dtype != np.uint8:
+            raise ShapeError(f'views: expected (N, {v.height_px}, {v.width_px}, 3) uint8, got '
+                             f'shape {views.shape} dtype {views.dtype}')
+        x = torch.from_numpy(np.ascontiguousarray(views)).permute(0, 3, 1, 2).float() / 255.0
+        fm = self.backbone((x - self.mean) / self.std)
+        rows = fm.shape[2]
+        return fm[:, :, int(rows * v.band_top_frac):int(rows * v.band_bottom_frac)].mean(2)
+
+    def project(self, teacher: torch.Tensor) -> torch.Tensor:
+        """Teacher column features ``(N, 112, columns)`` -> field space ``(N, columns, dims)``."""
+        return teacher.transpose(1, 2) @ self.projection
+
+    def ground_descriptors(self, views: np.ndarray) -> np.ndarray:
+        """Describe camera crops ``views: (N, H, W, 3) uint8``: ``(N, columns * dims)``."""
+        d = self.project(self.teacher_columns(views)).flatten(1)
+        return F.normalize(d, dim=1).numpy()
+
+
+def _pick(z: torch.Tensor, k: torch.Tensor) -> torch.Tensor:
+    """``z: (B, R, C, K, D)``, ``k: (B, R, C)`` bin indices -> ``(B, R, C, D)``."""
+    idx = k[..., None, None].expand(*k.shape, 1, z.shape[-1])
+    return z.gather(3, idx)[..., 0, :]
+
+
+def to_gray(rgb: np.ndarray, mpp: float, target_mpp: float) -> np.ndarray:
+    """``rgb: (S, S, 3) uint8`` at ``mpp`` -> square gray uint8 resampled to ``target_mpp``."""
+    import cv2
+    rgb = np.asarray(rgb)
+    if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.shape[0] != rgb.shape[1]:
+        raise ShapeError(f'aerial: expected a square (S, S, 3) image, got {rgb.shape}')
+    side = max(16, round(rgb.shape[0] * mpp / target_mpp))
+    gray = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
+    interp = cv2.INTER_AREA if side < rgb.shape[0] else cv2.INTER_LINEAR
+    return cv2.resize(gray, (side, side), interpolation=interp)
+
+
+def save_field(model: WarpField, path: str | Path, extra: dict | None = None) -> Path:
+    """Write ``model``'s trained tensors (not the frozen backbone) + config metadata."""
+    state = {k: v.detach().contiguous() for k, v in model.state_dict().items()
+             if not k.startswith('backbone.')}
+    meta = {'format': FORMAT, 'warp_field_config': json.dumps(to_dict(model.cfg))}
+    meta.update({k: str(v) for k, v in (extra or {}).items()})
+    path = Path(path)
+    tmp = path.with_name(path.name + '.partial')
+    save_file(state, str(tmp), metadata=meta)
+    tmp.replace(path)
+    return path
+
+
+def load_field(path: str | Path, backbone: torch.nn.Module | None = None) -> WarpField:
+    """Load a warp field written by `save_field` (the backbone: ImageNet Lite0 by default)."""
+    path = Path(path)
+    if not path.is_file():
+        raise ModelError(f'warp field weights {path} do not exist')
+    try:
+        with safe_open(str(path), framework='pt') as f:
+            meta = f.metadata() or {}
+            state = {k: f.get_tensor(k) for k in f.keys()}  # noqa: SIM118
+    except (SafetensorError, OSError, ValueError) as exc:
+        raise ModelError(f'{path}: not a readable safetensors file ({exc})') from exc
+    if meta.get('format') != FORMAT:
+        raise ModelError(f'{path}: not a warp field (format {meta.get("format")!r}); '
+                         f'`rewag warp-field train` writes them')
+    try:
+        cfg = from_dict(WarpFieldConfig, json.loads(meta['warp_field_config']))
+    except (ConfigError, KeyError, json.JSONDecodeError) as exc:
+        raise ModelError(f'{path}: stored warp field config is invalid: {exc}') from exc
+    if backbone is None:
+        from rewag_ros.model.backbone import build_backbone
+        backbone = build_backbone('efficientnet_lite0', pretrained=True)
+    model = WarpField(cfg, backbone)
+    own = {k for k in model.state_dict() if not k.startswith('backbone.')}
+    if set(state) != own:
+        raise ModelError(f'{path}: tensors do not match the warp field: missing '
+                         f'{sorted(own - set(state))[:6]}, unexpected '
+                         f'{sorted(set(state) - own)[:6]}')
+    model.load_state_dict(state, strict=False)
+    return model.eval()

@@ -1,0 +1,231 @@
+"""
+Distil the view-warp matcher into a warp field, from aerial imagery alone.
+
+Samples: random camera poses over each training aerial (and its 8 rotations / mirror images,
+and a few photometric versions); the target of a pose is the teacher's column features of the
+aerial warped to it (`view_warp.aerial_view` + the frozen Lite0 band-pooled stage 5,
+`WarpField.teacher_columns`). The field space is the top ``dims`` singular vectors of the
+(uncentred: the teacher compares raw features) teacher columns. Loss per batch of poses on one
+image: a symmetric InfoNCE between predicted and target descriptors (the other poses of the
+batch, on the same aerial, are the negatives) plus ``cosine_weight`` x (1 - cosine).
+
+Outputs (`WarpFieldTrainer.run`): the weights (safetensors, config in the metadata, see
+`save_field`), ``<out>.yaml`` (resolved configs), ``<out>.curve.png`` and ``<out>.log.json``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from tqdm import tqdm
+
+from rewag_ros.base.config import check_ranges, dump_config, param
+from rewag_ros.base.errors import DataError
+from rewag_ros.model.view_warp import aerial_view
+from rewag_ros.model.warp_field import WarpField, WarpFieldConfig, save_field
+
+PHOTOMETRIC = ((1.0, 1.0), (0.8, 1.2), (1.2, 0.85))      # (gain, gamma) versions of each image
+
+
+@dataclass(frozen=True)
+class DistillConfig:
+    """Samples and optimisation of the distillation."""
+
+    field: WarpFieldConfig = field(default_factory=WarpFieldConfig)
+    samples: int = param(28000, 'teacher poses in all', (64, 10_000_000))
+    margin_m: float = param(20.0, 'camera positions stay this far inside each aerial (m)',
+                            (0.0, 1000.0))
+    val_fraction: float = param(0.08, 'poses held out for the validation number', (0.0, 0.5))
+    epochs: int = param(10, 'passes over the training poses', (1, 1000))
+    batch: int = param(64, 'poses per step (all on one aerial version)', (2, 4096))
+    lr: float = param(2e-3, 'peak learning rate (one-cycle)', (1e-6, 1.0))
+    temperature: float = param(0.07, 'InfoNCE temperature', (1e-3, 10.0))
+    cosine_weight: float = param(5.0, 'weight of 1 - cosine(pred, target)', (0.0, 100.0))
+    seed: int = param(0, 'seed of the poses, the split and the initialisation')
+
+    def __post_init__(self):
+        check_ranges(self)
+
+
+def dihedral(gray: np.ndarray) -> list[np.ndarray]:
+    """Return the 8 rotations / mirror images of a square image."""
+    return [np.ascontiguousarray(np.rot90(g, k)) for g in (gray, gray[:, ::-1]) for k in range(4)]
+
+
+def photometric(gray: np.ndarray, version: int) -> np.ndarray:
+    """Gain / gamma version ``version`` of ``PHOTOMETRIC`` of a uint8 image."""
+    gain, gamma = PHOTOMETRIC[version]
+    return np.clip(255.0 * (gray / 255.0) ** gamma * gain, 0, 255).astype(np.uint8)
+
+
+def teacher_samples(model: WarpField, images: list[np.ndarray], cfg: DistillConfig,
+                    progress: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """
+    Draw ``cfg.samples`` poses over the image versions; return ``(recs, targets)``.
+
+    ``images``: gray ``(S, S)`` uint8 aerials at ``cfg.field.aerial_mpp``. ``recs: (N, 5)``:
+    version index, east_m, north_m, heading_rad, 0; ``targets: (N, 112, columns)`` float16.
+    """
+    mpp = cfg.field.aerial_mpp
+    versions = [(i, d, p) for i in range(len(images)) for d in range(8)
+                for p in range(len(PHOTOMETRIC))]
+    half = [(images[i].shape[0] * mpp) / 2 - cfg.margin_m for i, _, _ in versions]
+    if min(half) <= 0:
+        raise DataError(f'an aerial is smaller than twice the margin ({cfg.margin_m} m) at '
+                        f'{mpp} m/px; give larger images or a smaller margin_m')
+    rng = np.random.default_rng(cfg.seed)
+    which = rng.integers(len(versions), size=cfg.samples)
+    recs = np.zeros((cfg.samples, 5), np.float64)
+    targets = np.zeros((cfg.samples, 112, cfg.field.columns), np.float16)
+    cache: dict[int, np.ndarray] = {}
+    order = np.argsort(which, kind='stable')         # one version at a time
+    batch: list[int] = []
+    views: list[np.ndarray] = []
+    for n in tqdm(order, desc='teacher poses', disable=not progress, mininterval=10):
+        v = int(which[n])
+        if v not in cache:
+            cache.clear()
+            i, d, p = versions[v]
+            g = photometric(dihedral(images[i])[d], p)
+            cache[v] = np.repeat(g[..., None], 3, axis=2)
+        e, nn_ = rng.uniform(-half[v], half[v], 2)
+        h = rng.uniform(0.0, 2 * math.pi)
+        recs[n] = (v, e, nn_, h, 0)
+        views.append(aerial_view(cache[v], mpp, cfg.field.view, e, nn_, h))
+        batch.append(n)
+        if len(batch) == 32:
+            targets[batch] = model.teacher_columns(np.stack(views)).numpy()
+            batch, views = [], []
+    if batch:
+        targets[batch] = model.teacher_columns(np.stack(views)).numpy()
+    return recs, targets
+
+
+def fit_projection(targets: np.ndarray, dims: int) -> torch.Tensor:
+    """Top ``dims`` right singular vectors of the uncentred teacher columns: ``(112, dims)``."""
+    cols = targets.astype(np.float32).transpose(0, 2, 1).reshape(-1, targets.shape[1])
+    step = max(1, len(cols) // 200_000)
+    _, _, vt = np.linalg.svd(cols[::step], full_matrices=False)
+    return torch.from_numpy(np.ascontiguousarray(vt[:dims].T))
+
+
+def distill_loss(pred: torch.Tensor, target: torch.Tensor, cfg: DistillConfig) -> torch.Tensor:
+    """``pred, target: (B, columns, dims)`` -> symmetric InfoNCE + weighted (1 - cosine)."""
+    p = F.normalize(pred.flatten(1), dim=1)
+    t = F.normalize(target.flatten(1), dim=1)
+    logits = p @ t.T / cfg.temperature
+    labels = torch.arange(len(p))
+    return (F.cross_entropy(logits, labels) + F.cross_entropy(logits.T, labels)
+            + cfg.cosine_weight * (1 - (p * t).sum(1)).mean())
+
+
+class WarpFieldTrainer:
+    """Teacher samples once, then ``cfg.epochs`` of distillation; `run` writes the outputs."""
+
+    def __init__(self, cfg: DistillConfig, backbone: torch.nn.Module, progress: bool = True):
+        self.cfg, self.progress = cfg, progress
+        torch.manual_seed(cfg.seed)
+        self.model = WarpField(cfg.field, backbone)
+
+    def run(self, images: list[np.ndarray], out: str | Path) -> dict:
+        """Train on ``images`` (gray (S, S) uint8 at ``aerial_mpp``); write ``out`` + sidecars."""
+        cfg, model = self.cfg, self.model
+        out = Path(out)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        recs, targets = teacher_samples(model, images, cfg, self.progress)
+        model.projection.copy_(fit_projection(targets, cfg.field.dims))
+        tgt = model.project(torch.from_numpy(targets.astype(np.float32)))   # (N, cols, D)
+        rng = np.random.default_rng([cfg.seed, 1])
+        val = rng.random(len(recs)) < cfg.val_fraction
+        versions = recs[:, 0].astype(int)
+        taps = self._taps(images)
+        opt = torch.optim.AdamW(model.mlp.parameters(), cfg.lr, weight_decay=1e-4)
+        groups = [np.flatnonzero((versions == v) & ~val) for v in np.unique(versions)]
+        steps = sum(len(self._chunks(g)) for g in groups)
+        if steps == 0:
+            raise DataError(f'{len(recs)} poses give no batch of two poses on one aerial '
+                            f'version; raise samples')
+        sched = torch.optim.lr_scheduler.OneCycleLR(opt, cfg.lr, total_steps=cfg.epochs * steps)
+        log = []
+        for epoch in range(cfg.epochs):
+            model.train()
+            batches = [c for g in groups for c in self._chunks(rng.permutation(g))]
+            total = 0.0
+            for b in tqdm([batches[i] for i in rng.permutation(len(batches))],
+                          desc=f'epoch {epoch + 1}/{cfg.epochs}', disable=not self.progress,
+                          mininterval=10):
+                loss = distill_loss(self._predict(taps, recs[b]), tgt[b], cfg)
+                opt.zero_grad()
+                loss.backward()
+                opt.step()
+                sched.step()
+                total += float(loss)
+            log.append({'epoch': epoch + 1, 'loss': total / len(batches),
+                        **self._validate(taps, recs, tgt, np.flatnonzero(val))})
+            tqdm.write(json.dumps(log[-1]))
+        model.eval()
+        save_field(model, out, {'epochs': cfg.epochs, 'samples': cfg.samples})
+        dump_config(cfg, out.with_suffix('.yaml'))
+        out.with_suffix('.log.json').write_text(json.dumps(log, indent=2))
+        _curve(log, out.with_suffix('.curve.png'))
+        return log[-1]
+
+    def _chunks(self, idx: np.ndarray) -> list[np.ndarray]:
+        """Batches of ``cfg.batch`` (the last may be smaller, never a single pose)."""
+        b = self.cfg.batch
+        return [idx[s:s + b] for s in range(0, len(idx), b) if len(idx[s:s + b]) >= 2]
+
+    def _taps(self, images):
+        taps = {}
+        for i, img in enumerate(tqdm(images, desc='aerial features', disable=not self.progress)):
+            for d, g in enumerate(dihedral(img)):
+                for p in range(len(PHOTOMETRIC)):
+                    taps[(i * 8 + d) * len(PHOTOMETRIC) + p] = \
+                        (self.model.frozen(photometric(g, p)), img.shape[0])
+        return taps
+
+    def _predict(self, taps, recs: np.ndarray) -> torch.Tensor:
+        (t, padded), side = taps[int(recs[0, 0])]
+        r = torch.from_numpy(recs).float()
+        return self.model.columns(t, padded, side, r[:, 1], r[:, 2], r[:, 3])
+
+    @torch.no_grad()
+    def _validate(self, taps, recs, tgt, idx) -> dict:
+        """Mean cosine and in-image R@1 of the held-out poses (each against its image's)."""
+        self.model.eval()
+        cos, hit = [], []
+        for v in np.unique(recs[idx, 0]):
+            sel = idx[recs[idx, 0] == v]
+            if len(sel) < 2:
+                continue
+            p = F.normalize(self._predict(taps, recs[sel]).flatten(1), dim=1)
+            t = F.normalize(tgt[sel].flatten(1), dim=1)
+            s = p @ t.T
+            cos += s.diag().tolist()
+            hit += (s.argmax(0) == torch.arange(len(sel))).tolist()
+        return {'val_cosine': float(np.mean(cos)) if cos else float('nan'),
+                'val_r1_in_image': float(np.mean(hit)) if hit else float('nan'),
+                'val_poses': len(cos)}
+
+
+def _curve(log: list[dict], path: Path) -> None:
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    ep = [r['epoch'] for r in log]
+    fig, ax = plt.subplots(1, 2, figsize=(9, 3.2))
+    ax[0].plot(ep, [r['loss'] for r in log], 'o-')
+    ax[0].set(xlabel='epoch', ylabel='training loss')
+    ax[1].plot(ep, [r['val_r1_in_image'] for r in log], 'o-', label='R@1 within the image')
+    ax[1].plot(ep, [r['val_cosine'] for r in log], 's-', label='cosine to the teacher')
+    ax[1].set(xlabel='epoch', ylim=(0, 1))
+    ax[1].legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)

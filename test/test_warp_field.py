@@ -1,0 +1,212 @@
+"""The warp field: ray sampling geometry, direction bins, weights round trip, distillation."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+import rasterio
+import torch
+from rasterio.transform import from_origin
+from test_real_pairs import _cvusa  # the tiny CVUSA source folder
+
+from rewag_ros.base.errors import DataError, ModelError, ShapeError
+from rewag_ros.cli.main import main as rewag
+from rewag_ros.io.real_pairs import import_pairs
+from rewag_ros.model.backbone import build_backbone
+from rewag_ros.model.warp_field import (
+    FROZEN_CHANNELS,
+    WarpField,
+    WarpFieldConfig,
+    load_field,
+    ray_geometry,
+    save_field,
+)
+from rewag_ros.train.warp_field_trainer import DistillConfig, WarpFieldTrainer
+
+MPP = 0.5
+SIDE = 160                      # 80 m x 80 m aerial
+
+
+@pytest.fixture(scope='module')
+def lite0():
+    torch.set_num_threads(1)
+    return build_backbone('efficientnet_lite0', pretrained=True)
+
+
+def _probe_field(cfg: WarpFieldConfig, bias_per_bin: bool = False) -> WarpField:
+    """Build a field whose MLP copies frozen channel 0 to every output (or gives the bin)."""
+    f = WarpField(cfg)
+    lin = [m for m in f.mlp if isinstance(m, torch.nn.Linear)]
+    with torch.no_grad():
+        for m in lin:
+            m.weight.zero_()
+            m.bias.zero_()
+        if bias_per_bin:
+            lin[-1].bias.copy_(torch.arange(cfg.directions).repeat_interleave(cfg.dims).float())
+        else:
+            lin[0].weight[0, 0] = 1.0
+            lin[1].weight[0, 0] = 1.0
+            lin[2].weight[:, 0] = 1.0
+    return f
+
+
+def _taps_with_square(east_m: float, north_m: float, half_m: float = 4.0):
+    """Frozen-feature map (stride 8) of an aerial of SIDE px: channel 0 = 1 on one square."""
+    cells = SIDE // 8
+    taps = torch.zeros(FROZEN_CHANNELS, cells, cells)
+    for i in range(cells):
+        for j in range(cells):
+            e = ((j + 0.5) * 8 - SIDE / 2) * MPP
+            n = (SIDE / 2 - (i + 0.5) * 8) * MPP
+            if abs(e - east_m) <= half_m and abs(n - north_m) <= half_m:
+                taps[0, i, j] = 1.0
+    return taps
+
+
+def _cols(field, taps, heading, side=SIDE):
+    z = field.columns(taps, side, side, torch.zeros(1), torch.zeros(1),
+                      torch.tensor([heading], dtype=torch.float32))
+    return z[0, :, 0].detach()                                   # (columns,)
+
+
+def test_rays_see_what_lies_ahead_in_the_middle_columns():
+    cfg = WarpFieldConfig()
+    field = _probe_field(cfg)
+    taps = _taps_with_square(0.0, 10.0)                          # 10 m north
+    north = _cols(field, taps, 0.0)
+    assert north[7:9].min() > 0 and north[7:9].min() > 2 * north[[0, -1]].max()
+    assert torch.allclose(north, north.flip(0), atol=1e-6)      # centred: left = right
+    assert _cols(field, taps, math.pi).max() == 0                # behind the camera
+    east = _cols(field, _taps_with_square(10.0, 0.0), math.pi / 2)
+    assert torch.allclose(east, north, atol=1e-6)                # the same scene, turned
+    # 6 m east of the camera and 10 m north: on the right when looking north
+    right = _cols(field, _taps_with_square(6.0, 10.0, 2.0), 0.0)
+    assert right[8:].sum() > 0 and right[:8].max() == 0
+
+
+def test_ray_geometry_is_the_flat_ground_of_the_view():
+    cfg = WarpFieldConfig()
+    fwd, right, bearing = ray_geometry(cfg)
+    assert fwd.shape == right.shape == bearing.shape == (cfg.rows, 4 * cfg.columns)
+    v = cfg.view
+    # the nearest sampled row is just above band_bottom_frac of the view
+    below = v.height_px * v.band_bottom_frac - v.height_px / 2
+    assert fwd.min() > v.camera_height_m * v.focal_px / below
+    assert np.all(np.diff(fwd[:, 0]) < 0)                        # lower rows are nearer
+    assert np.allclose(np.tan(bearing), right / fwd)
+    assert abs(bearing).max() < math.radians(v.hfov_deg) / 2
+
+
+def test_direction_bins_follow_the_bearing_of_each_ray():
+    cfg = WarpFieldConfig()
+    field = _probe_field(cfg, bias_per_bin=True)
+    side = 512                                                   # every ray inside (+-128 m)
+    cols = _cols(field, torch.zeros(FROZEN_CHANNELS, side // 8, side // 8), math.pi / 2, side)
+    # facing east is bin 2 of 8; a ray's bin moves by its bearing offset (8 bins per turn)
+    _, _, bearing = ray_geometry(cfg)
+    want = 2.0 + bearing.reshape(cfg.rows, cfg.columns, 4).mean(axis=(0, 2)) * 4 / math.pi
+    assert np.allclose(cols.numpy(), want, atol=1e-5)
+    assert cols[0] < 1.2 and cols[-1] > 2.8
+
+
+def test_bad_inputs_are_refused(lite0):
+    field = WarpField(WarpFieldConfig(), lite0)
+    with pytest.raises(ShapeError, match='square'):
+        field.frozen(np.zeros((40, 50), np.uint8))
+    with pytest.raises(ShapeError, match='poses'):
+        field.aerial_descriptors(np.zeros((64, 64), np.uint8), np.zeros((2, 2)))
+    with pytest.raises(ShapeError, match='views'):
+        field.ground_descriptors(np.zeros((1, 10, 10, 3), np.uint8))
+
+
+def _textured(side: int, seed: int = 0) -> np.ndarray:
+    """Draw a gray aerial with blobs and a road, enough for the teacher to tell poses apart."""
+    import cv2
+    rng = np.random.default_rng(seed)
+    img = cv2.GaussianBlur(rng.integers(0, 255, (side, side)).astype(np.uint8), (0, 0), 6)
+    img = cv2.normalize(img, None, 0, 255, cv2.NORM_MINMAX)
+    cv2.line(img, (0, side // 3), (side, side // 2), 230, 6)
+    return img
+
+
+def test_distil_save_load_and_eval_pairs(tmp_path, lite0, capsys):
+    cfg = DistillConfig(samples=96, epochs=2, batch=16, val_fraction=0.2,
+                        field=WarpFieldConfig(hidden=32))
+    out = tmp_path / 'wf.safetensors'
+    last = WarpFieldTrainer(cfg, lite0, progress=False).run([_textured(SIDE)], out)
+    for suffix in ('.yaml', '.log.json', '.curve.png'):
+        assert out.with_suffix(suffix).is_file()
+    assert np.isfinite(last['loss']) and 0 < last['val_poses'] <= 96
+    log = json.loads(out.with_suffix('.log.json').read_text())
+    assert [r['epoch'] for r in log] == [1, 2]
+    field = load_field(out, lite0)
+    p = field.projection
+    assert torch.allclose(p.T @ p, torch.eye(p.shape[1]), atol=1e-4)   # orthonormal columns
+    poses = np.array([[0.0, 0.0, 0.0], [5.0, -3.0, 1.0]])
+    trained = WarpFieldTrainer(cfg, lite0, progress=False).model
+    trained.load_state_dict(field.state_dict())
+    a = field.aerial_descriptors(_textured(SIDE), poses)
+    assert a.shape == (2, cfg.field.columns * cfg.field.dims)
+    assert np.allclose(a, trained.eval().aerial_descriptors(_textured(SIDE), poses), atol=1e-6)
+    assert np.allclose(np.linalg.norm(a, axis=1), 1.0, atol=1e-5)
+
+    import_pairs('cvusa', _cvusa(tmp_path / 'src', aerial=128), tmp_path / 'cv', 0.25)
+    ev = tmp_path / 'ev'
+    assert rewag(['eval-pairs', '--matcher', 'warp-field', '--weights', str(out), '--data',
+                  str(tmp_path / 'cv'), '--headings', '0,180', '--out', str(ev)]) == 0
+    m = json.loads((ev / 'metrics.json').read_text())
+    assert (m['queries'], m['gallery'], m['matcher']) == (6, 3, 'warp-field')
+    assert m['weights'] == str(out)
+    assert 0.0 <= m['pose_acc'] <= 1.0 and (ev / 'similarity_histogram.png').is_file()
+    assert 'warp-field (' in capsys.readouterr().out
+
+
+def test_weights_that_are_not_a_field_are_refused(tmp_path, lite0):
+    with pytest.raises(ModelError, match='do not exist'):
+        load_field(tmp_path / 'none.safetensors', lite0)
+    (tmp_path / 'junk.safetensors').write_bytes(b'not a safetensors file')
+    with pytest.raises(ModelError, match='not a readable'):
+        load_field(tmp_path / 'junk.safetensors', lite0)
+    from rewag_ros.model import build_model, save_model
+    save_model(build_model(), tmp_path / 'net.safetensors')
+    with pytest.raises(ModelError, match='not a warp field'):
+        load_field(tmp_path / 'net.safetensors', lite0)
+    field = WarpField(WarpFieldConfig(hidden=16), lite0)
+    save_field(field, tmp_path / 'f.safetensors')
+    from safetensors.torch import load_file, save_file
+    state = load_file(tmp_path / 'f.safetensors')
+    state.pop('mlp.0.weight')
+    from safetensors import safe_open
+    with safe_open(str(tmp_path / 'f.safetensors'), framework='pt') as f:
+        meta = f.metadata()
+    save_file(state, str(tmp_path / 'cut.safetensors'), metadata=meta)
+    with pytest.raises(ModelError, match='missing'):
+        load_field(tmp_path / 'cut.safetensors', lite0)
+
+
+def _geotiff(path, side_px: int, mpp: float = 0.5):
+    prof = {'driver': 'GTiff', 'width': side_px, 'height': side_px, 'count': 1,
+            'dtype': 'uint8', 'crs': 'EPSG:32616',
+            'transform': from_origin(740000.0, 3740000.0, mpp, mpp)}
+    with rasterio.open(path, 'w', **prof) as ds:
+        ds.write(_textured(side_px)[None])
+    return path
+
+
+def test_cli_trains_from_a_geotiff_and_refuses_a_small_one(tmp_path, capsys):
+    out = tmp_path / 'w' / 'wf.safetensors'
+    (tmp_path / 'd.yaml').write_text('batch: 16\nfield:\n  hidden: 16\n')
+    assert rewag(['warp-field', 'train', '--imagery', str(_geotiff(tmp_path / 'a.tif', 170)),
+                  '--config', str(tmp_path / 'd.yaml'), '--samples', '64', '--epochs', '1',
+                  '--out', str(out)]) == 0
+    assert 'warp field ->' in capsys.readouterr().out
+    saved = out.with_suffix('.yaml').read_text()
+    assert 'samples: 64' in saved and 'hidden: 16' in saved and 'batch: 16' in saved
+    assert rewag(['warp-field', 'train', '--imagery', str(_geotiff(tmp_path / 's.tif', 40)),
+                  '--out', str(tmp_path / 's.safetensors')]) == 1
+    assert 'too small' in capsys.readouterr().err
+    assert not (tmp_path / 's.safetensors').exists()
+    with pytest.raises(DataError, match='margin'):
+        WarpFieldTrainer(DistillConfig(samples=64, margin_m=50.0), None, progress=False).run(
+            [_textured(SIDE)], tmp_path / 'm.safetensors')
