@@ -195,12 +195,22 @@ def _geotiff(path, side_px: int, mpp: float = 0.5):
 
 
 def test_cli_trains_from_a_geotiff_and_refuses_a_small_one(tmp_path, capsys):
+    from safetensors.torch import load_file
     out = tmp_path / 'w' / 'wf.safetensors'
     (tmp_path / 'd.yaml').write_text('batch: 16\nfield:\n  hidden: 16\n')
-    assert rewag(['warp-field', 'train', '--imagery', str(_geotiff(tmp_path / 'a.tif', 170)),
-                  '--config', str(tmp_path / 'd.yaml'), '--samples', '64', '--epochs', '1',
-                  '--out', str(out)]) == 0
+    cache = tmp_path / 'teacher.npz'
+    args = ['warp-field', 'train', '--imagery', str(_geotiff(tmp_path / 'a.tif', 170)),
+            '--config', str(tmp_path / 'd.yaml'), '--samples', '64', '--epochs', '1',
+            '--teacher-cache', str(cache), '--out', str(out)]
+    assert rewag(args) == 0
     assert 'warp field ->' in capsys.readouterr().out
+    first = load_file(out)
+    stamp = cache.stat().st_mtime_ns
+    assert rewag(args) == 0 and cache.stat().st_mtime_ns == stamp     # reused, not rewritten
+    again = load_file(out)
+    assert all(torch.equal(first[k], again[k]) for k in first)         # and deterministic
+    assert rewag(args[:-2] + ['--seed', '3', '--out', str(out)]) == 0  # other poses: rewritten
+    assert cache.stat().st_mtime_ns != stamp and 'recomputing' in capsys.readouterr().out
     saved = out.with_suffix('.yaml').read_text()
     assert 'samples: 64' in saved and 'hidden: 16' in saved and 'batch: 16' in saved
     assert rewag(['warp-field', 'train', '--imagery', str(_geotiff(tmp_path / 's.tif', 40)),

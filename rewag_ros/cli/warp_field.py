@@ -22,6 +22,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument('--epochs', type=int, default=None)
     p.add_argument('--seed', type=int, default=None)
     p.add_argument('--threads', type=int, default=1, help='torch threads (0: default)')
+    p.add_argument('--teacher-cache', type=Path, default=None,
+                   help='.npz of the teacher samples: reused when written for the same '
+                        'imagery, poses and view, else (re)written')
     p.add_argument('--out', required=True, type=Path, help='output .safetensors')
 
 
@@ -64,7 +67,7 @@ def run(ns: argparse.Namespace) -> int:
     cfg = replace(cfg, **given)
     images = [read_square_gray(p, cfg.field.aerial_mpp) for p in ns.imagery]
     trainer = WarpFieldTrainer(cfg, build_backbone('efficientnet_lite0', pretrained=True))
-    last = trainer.run(images, ns.out)
+    last = trainer.run(images, ns.out, ns.teacher_cache)
     print(f'warp field -> {ns.out}: validation R@1 within the image '
           f'{last["val_r1_in_image"]:.3f}, cosine {last["val_cosine"]:.3f}')
     return 0

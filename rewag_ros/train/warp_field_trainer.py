@@ -15,6 +15,7 @@ Outputs (`WarpFieldTrainer.run`): the weights (safetensors, config in the metada
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 from dataclasses import dataclass, field
@@ -25,7 +26,7 @@ import torch
 import torch.nn.functional as F
 from tqdm import tqdm
 
-from rewag_ros.base.config import check_ranges, dump_config, param
+from rewag_ros.base.config import check_ranges, dump_config, param, to_dict
 from rewag_ros.base.errors import DataError
 from rewag_ros.model.view_warp import aerial_view
 from rewag_ros.model.warp_field import WarpField, WarpFieldConfig, save_field
@@ -133,12 +134,19 @@ class WarpFieldTrainer:
         torch.manual_seed(cfg.seed)
         self.model = WarpField(cfg.field, backbone)
 
-    def run(self, images: list[np.ndarray], out: str | Path) -> dict:
-        """Train on ``images`` (gray (S, S) uint8 at ``aerial_mpp``); write ``out`` + sidecars."""
+    def run(self, images: list[np.ndarray], out: str | Path,
+            teacher_cache: str | Path | None = None) -> dict:
+        """
+        Train on ``images`` (gray (S, S) uint8 at ``aerial_mpp``); write ``out`` + sidecars.
+
+        ``teacher_cache``: an ``.npz`` of the teacher samples, reused when it was written for
+        the same images, poses and view (else recomputed and rewritten), so runs that differ
+        only in the head or the optimisation share the slow part.
+        """
         cfg, model = self.cfg, self.model
         out = Path(out)
         out.parent.mkdir(parents=True, exist_ok=True)
-        recs, targets = teacher_samples(model, images, cfg, self.progress)
+        recs, targets = self._samples(images, teacher_cache)
         model.projection.copy_(fit_projection(targets, cfg.field.dims))
         tgt = model.project(torch.from_numpy(targets.astype(np.float32)))   # (N, cols, D)
         rng = np.random.default_rng([cfg.seed, 1])
@@ -175,6 +183,26 @@ class WarpFieldTrainer:
         out.with_suffix('.log.json').write_text(json.dumps(log, indent=2))
         _curve(log, out.with_suffix('.curve.png'))
         return log[-1]
+
+    def _samples(self, images, cache) -> tuple[np.ndarray, np.ndarray]:
+        cfg = self.cfg
+        h = hashlib.sha256(json.dumps([to_dict(cfg.field.view), cfg.field.aerial_mpp,
+                                       cfg.field.columns, cfg.samples, cfg.margin_m,
+                                       cfg.seed]).encode())
+        for img in images:
+            h.update(np.ascontiguousarray(img).tobytes())
+        key = np.frombuffer(h.digest(), np.uint8)
+        if cache is not None and Path(cache).is_file():
+            with np.load(cache, allow_pickle=False) as z:
+                if np.array_equal(z['key'], key):
+                    return z['recs'], z['targets']
+            tqdm.write(f'{cache}: written for other images or poses; recomputing it')
+        recs, targets = teacher_samples(self.model, images, cfg, self.progress)
+        if cache is not None:
+            tmp = Path(cache).with_name(Path(cache).name + '.partial.npz')
+            np.savez(tmp, key=key, recs=recs, targets=targets)
+            tmp.replace(cache)
+        return recs, targets
 
     def _chunks(self, idx: np.ndarray) -> list[np.ndarray]:
         """Batches of ``cfg.batch`` (the last may be smaller, never a single pose)."""
