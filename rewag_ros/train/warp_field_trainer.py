@@ -173,7 +173,7 @@ class WarpFieldTrainer:
                 loss.backward()
                 opt.step()
                 sched.step()
-                total += float(loss)
+                total += loss.item()
             log.append({'epoch': epoch + 1, 'loss': total / len(batches),
                         **self._validate(taps, recs, tgt, np.flatnonzero(val))})
             tqdm.write(json.dumps(log[-1]))
