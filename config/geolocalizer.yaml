@@ -128,6 +128,10 @@ geolocalizer:
       # initial, re-initialised and injected particles: 'random' (i.i.d.) or 'sobol' (scrambled
       #   Sobol, quasi-random: even coverage, same distribution) (one of random, sobol)
       init_sampler: sobol
+      # reported position: 'mean' of all particles, or 'cluster': the mean of the heaviest tile-
+      #   sized cell and its neighbours, as AMCL reports (the covariance is the whole cloud's about
+      #   it either way) (one of mean, cluster)
+      estimate: mean
       # converged when the RMS spread is below this (m); unset: the tile size (empty/NaN: unset)
       converged_spread_m: .nan
       # evidence against a lock (calibrated nats, CUSUM) at which it is declared lost and the

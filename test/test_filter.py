@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from rewag_ros.base.errors import ConfigError, GeometryError, ShapeError
+from rewag_ros.base.errors import ConfigError, GeometryError, RegistryError, ShapeError
 from rewag_ros.localization.measurement import GaussianMeasurementModel
 from rewag_ros.localization.motion import MotionModel
 from rewag_ros.localization.particle_filter import ParticleFilter
@@ -231,3 +231,28 @@ def test_roughening_spreads_resampled_duplicates_by_its_std():
     assert np.all(plain.xy == [100.0, -50.0])     # off by default: duplicates stay put
     with pytest.raises(ConfigError, match='roughening_m'):
         make_filter((0, 0, 1, 1), 10, roughening_m=-1.0)
+
+
+def test_cluster_estimate_reports_the_heaviest_mode_with_the_whole_clouds_covariance():
+    rng = np.random.default_rng(0)
+    pfs = {m: make_filter(BOUNDS, 1000, estimate=m) for m in ('mean', 'cluster')}
+    xy = np.concatenate([rng.normal((500.0, 500.0), 5.0, (700, 2)),
+                         rng.normal((2500.0, 2000.0), 5.0, (300, 2))])
+    yaw = np.concatenate([np.full(700, 0.3), np.full(300, -2.0)])
+    for pf in pfs.values():
+        pf.xy, pf.yaw = xy.copy(), yaw.copy()
+        pf.log_w = np.full(1000, -np.log(1000.0))
+    mean, cluster = (pfs[m].estimate() for m in ('mean', 'cluster'))
+    # the plain mean lies between the modes, over a km from every particle
+    assert np.linalg.norm(mean.mean - (1100.0, 950.0)) < 20.0
+    assert np.linalg.norm(cluster.mean - (500.0, 500.0)) < 2.0
+    assert abs(cluster.yaw - 0.3) < 1e-3
+    # the spread is the whole cloud's, about the reported point: never tight on two modes
+    assert cluster.spread_m >= mean.spread_m > 900.0 and not cluster.converged
+    one_mode = make_filter(BOUNDS, 1000, estimate='cluster')
+    one_mode.xy, one_mode.yaw = xy[:700].copy(), yaw[:700].copy()
+    one_mode.log_w = np.full(700, -np.log(700.0))
+    one_mode.n = 700
+    assert one_mode.estimate().converged
+    with pytest.raises(RegistryError, match='valid choices: cluster, mean'):
+        make_filter(BOUNDS, 10, estimate='mode')

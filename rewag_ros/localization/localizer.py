@@ -65,7 +65,7 @@ class Localizer:
             resample_threshold=cfg.resample_threshold, resampler=cfg.resampler,
             alpha_slow=cfg.alpha_slow, alpha_fast=cfg.alpha_fast, roughening_m=cfg.roughening_m,
             converged_spread_m=cfg.converged_spread_m or db.tile_size_m,
-            init_sampler=cfg.init_sampler,
+            init_sampler=cfg.init_sampler, estimate=cfg.estimate,
             support=self.start_support if self.road_prior else None, seed=cfg.seed)
         self.lock = LockMonitor(
             LockConfig(cfg.lock_alarm_nats if calibration else 0.0, cfg.lock_respread_fraction,

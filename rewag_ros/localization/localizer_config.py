@@ -14,6 +14,7 @@ from typing import Literal
 from rewag_ros.base.config import check_ranges, param
 from rewag_ros.base.errors import ConfigError
 from rewag_ros.localization.particle_filter import check_init_sampler
+from rewag_ros.localization.point_estimate import ESTIMATES
 
 INIT_MODES = ('uniform', 'gaussian', 'pose')
 ROAD_PRIOR = ('auto', 'always', 'never')
@@ -82,6 +83,10 @@ class LocalizerConfig:
     init_sampler: Literal['random', 'sobol'] = param(
         'sobol', "initial, re-initialised and injected particles: 'random' (i.i.d.) or "
         "'sobol' (scrambled Sobol, quasi-random: even coverage, same distribution)")
+    estimate: Literal['mean', 'cluster'] = param(
+        'mean', "reported position: 'mean' of all particles, or 'cluster': the mean of the "
+        "heaviest tile-sized cell and its neighbours, as AMCL reports (the covariance is the "
+        "whole cloud's about it either way)")
     converged_spread_m: float | None = param(
         None, 'converged when the RMS spread is below this (m); unset: the tile size')
     lock_alarm_nats: float = param(
@@ -107,6 +112,8 @@ class LocalizerConfig:
         if self.road_prior not in ROAD_PRIOR:
             raise ConfigError(f'road_prior {self.road_prior!r} unknown; valid: {list(ROAD_PRIOR)}')
         check_init_sampler(self.init_sampler)   # early: the node validates parameters with it
+        if self.estimate not in ESTIMATES:
+            raise ConfigError(f'estimate {self.estimate!r} unknown; valid: {list(ESTIMATES)}')
         if self.measurement_tiles not in MEASUREMENT_TILES:
             raise ConfigError(f'measurement_tiles must be one of {list(MEASUREMENT_TILES)}, '
                               f'got {self.measurement_tiles}')

@@ -53,6 +53,7 @@ from rewag_ros.base.errors import ConfigError, GeometryError, ShapeError, check_
 from rewag_ros.base.frames import wrap_angle
 from rewag_ros.localization import resampling
 from rewag_ros.localization.motion import MotionModel
+from rewag_ros.localization.point_estimate import ESTIMATES, point_weights
 
 SUPPORT_ROUNDS = 64   # rejection-sampling rounds before falling back to the unrestricted draw
 INIT_SAMPLERS = ('random', 'sobol')
@@ -109,7 +110,8 @@ class ParticleFilter:
                  resample_threshold: float, resampler: str, alpha_slow: float,
                  alpha_fast: float, roughening_m: float, converged_spread_m: float,
                  init_sampler: str, seed: int | np.random.Generator,
-                 support: Callable[[np.ndarray], np.ndarray] | None = None):
+                 support: Callable[[np.ndarray], np.ndarray] | None = None,
+                 estimate: str = 'mean'):
         if n_particles < 1:
             raise ConfigError(f'n_particles must be >= 1, got {n_particles}')
         if not 0.0 <= resample_threshold <= 1.0:
@@ -121,6 +123,8 @@ class ParticleFilter:
             raise ConfigError(f'roughening_m must be >= 0, got {roughening_m}')
         check_registry(resampling.RESAMPLERS, resampler, 'resampler')
         self.init_sampler = check_init_sampler(init_sampler)
+        check_registry(ESTIMATES, estimate, 'estimate')
+        self.estimate_mode = estimate
         self.bounds = _check_bounds(bounds)
         self.n = int(n_particles)
         self.motion = motion
@@ -326,14 +330,19 @@ class ParticleFilter:
         return resampling.effective_sample_size(self.log_w)
 
     def estimate(self) -> Estimate:
-        """Weighted mean, covariance, circular mean heading and RMS spread of the particles."""
+        """
+        Pose (`point_estimate`), covariance and RMS spread of the whole cloud about it, heading.
+
+        The heading is the circular mean over the same particles as the position.
+        """
         w = self.weights()
-        mean = w @ self.xy
+        wp = point_weights(self.estimate_mode, self.xy, w, self.converged_spread_m)
+        mean = wp @ self.xy
         d = self.xy - mean
         cov = (d * w[:, None]).T @ d
         spread = float(np.sqrt(max(np.trace(cov), 0.0)))
         # float32 trig is SIMD-vectorised (~100x faster than numpy's float64 sin/cos here).
-        y32, w32 = self.yaw.astype(np.float32), w.astype(np.float32)
+        y32, w32 = self.yaw.astype(np.float32), wp.astype(np.float32)
         yaw = float(wrap_angle(np.arctan2(np.dot(w32, np.sin(y32)), np.dot(w32, np.cos(y32)))))
         pi32 = np.float32(np.pi)
         dev = (y32 - np.float32(yaw) + pi32) % np.float32(2.0 * np.pi) - pi32

@@ -1,0 +1,54 @@
+"""
+Which particles the reported pose is the mean of (``estimate``, `ESTIMATES`).
+
+``mean`` is the weighted mean of the whole cloud. While the cloud still has a remote remainder
+(a global search that has found the place, with a few far hypotheses keeping some weight), that
+mean lies between the modes, often more than a tile from every particle. ``cluster`` reports
+the mean of the heaviest cluster instead, as AMCL does: the particles are binned into cells of
+``cell_m`` (the convergence spread, one tile), the cell with the largest total weight is found,
+and the pose is the weighted mean of the particles in it and its 8 neighbours. The covariance
+and the spread stay those of the whole cloud, taken about the reported pose, so a multimodal
+cloud never gets a tight covariance: only the point moves.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from rewag_ros.base.errors import ShapeError, check_registry
+
+DENSE_CELLS = 1 << 20   # up to this many cells in the particles' bounding box, bin densely
+
+ESTIMATES = {
+    'mean': 'weighted mean of all particles',
+    'cluster': "weighted mean of the heaviest tile-sized cell's 3 x 3 neighbourhood (AMCL)",
+}
+
+
+def point_weights(name: str, xy: np.ndarray, w: np.ndarray, cell_m: float) -> np.ndarray:
+    """
+    Weights ``(N,)`` (summing to 1) whose mean over ``xy`` is the reported position.
+
+    ``xy``: ``(N, 2)`` particle positions (m); ``w``: ``(N,)`` normalised weights; ``cell_m``:
+    the cluster cell (m). ``mean`` returns ``w`` itself.
+    """
+    check_registry(ESTIMATES, name, 'estimate')
+    if xy.ndim != 2 or xy.shape[1] != 2 or w.shape != (xy.shape[0],):
+        raise ShapeError(f'point_weights: need xy (N, 2) and w (N,), got {xy.shape}, {w.shape}')
+    if name == 'mean' or xy.shape[0] == 0:
+        return w
+    ij = np.floor(xy / cell_m).astype(np.int64)
+    ij[:, 0] -= ij[:, 0].min()
+    ij[:, 1] -= ij[:, 1].min()
+    ny = int(ij[:, 1].max()) + 1
+    key = ij[:, 0] * ny + ij[:, 1]
+    if int(key.max()) < DENSE_CELLS:   # a tile DB's extent: one bincount, no sort
+        k = int(np.argmax(np.bincount(key, weights=w)))
+        best = np.array([k // ny, k % ny])
+    else:                              # particles spread far beyond it: only occupied cells
+        _, inv = np.unique(key, return_inverse=True)
+        best = ij[np.flatnonzero(inv == np.argmax(np.bincount(inv, weights=w)))[0]]
+    near = (np.abs(ij[:, 0] - best[0]) <= 1) & (np.abs(ij[:, 1] - best[1]) <= 1)
+    kept = np.where(near, w, 0.0)
+    total = kept.sum()
+    return kept / total if total > 0 else w
