@@ -18,7 +18,7 @@ import torch
 
 from rewag_ros.evaluation.view_warp_pairs import SPLIT, evaluate
 from rewag_ros.model.view_warp import aerial_view
-from rewag_ros.model.warp_field import WarpField, to_gray
+from rewag_ros.model.warp_field import WarpField, load_field, to_gray
 
 
 class _FieldMatcher:
@@ -63,7 +63,6 @@ def evaluate_field(weights: str | Path, data_root, out, split: str = SPLIT, seed
                    progress: bool = True) -> Path:
     """Evaluate the warp field at ``weights``; write metrics.json + plots, return its path."""
     if field is None:
-        from rewag_ros.model.warp_field import load_field
         field = load_field(weights)
     matcher = _FieldMatcher(field)
     return evaluate(data_root, out, field.cfg.view, split=split, seed=seed,

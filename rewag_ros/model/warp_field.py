@@ -35,13 +35,13 @@ from pathlib import Path
 import numpy as np
 import torch
 import torch.nn.functional as F
-from safetensors import SafetensorError
-from safetensors.torch import safe_open, save_file
+from safetensors.torch import save_file
 from torch import nn
 
 from rewag_ros.base.config import check_ranges, from_dict, param, to_dict
 from rewag_ros.base.errors import ConfigError, GeometryError, ModelError, ShapeError
 from rewag_ros.model.view_warp import ViewWarpConfig
+from rewag_ros.model.weights import read_safetensors
 
 STRIDE = 8                       # the field's cell, in aerial pixels
 LITE0_TAPS = (4, 7, 10)          # last block of stages 3, 4, 5 (40 + 80 + 112 channels)
@@ -259,14 +259,7 @@ def save_field(model: WarpField, path: str | Path, extra: dict | None = None) ->
 def load_field(path: str | Path, backbone: torch.nn.Module | None = None) -> WarpField:
     """Load a warp field written by `save_field` (the backbone: ImageNet Lite0 by default)."""
     path = Path(path)
-    if not path.is_file():
-        raise ModelError(f'warp field weights {path} do not exist')
-    try:
-        with safe_open(str(path), framework='pt') as f:
-            meta = f.metadata() or {}
-            state = {k: f.get_tensor(k) for k in f.keys()}  # noqa: SIM118
-    except (SafetensorError, OSError, ValueError) as exc:
-        raise ModelError(f'{path}: not a readable safetensors file ({exc})') from exc
+    meta, state = read_safetensors(path, f'warp field weights {path} do not exist')
     if meta.get('format') != FORMAT:
         raise ModelError(f'{path}: not a warp field (format {meta.get("format")!r}); '
                          f'`rewag warp-field train` writes them')

@@ -64,17 +64,23 @@ def save_model(model: RewagModel, path: str | Path, extra: Mapping[str, str] | N
     return path
 
 
-def read_weights(path: str | Path) -> tuple[ModelConfig, dict[str, torch.Tensor], dict]:
-    """Return (config, state dict, metadata) stored in a weights file."""
-    path = Path(path)
+def read_safetensors(path: Path, missing: str) -> tuple[dict, dict[str, torch.Tensor]]:
+    """Return (metadata, tensors) of a safetensors file; `ModelError` ``missing`` if absent."""
     if not path.is_file():
-        raise ModelError(f'weights file {path} does not exist')
+        raise ModelError(missing)
     try:
         with safe_open(str(path), framework='pt') as f:
             meta = f.metadata() or {}
             state = {k: f.get_tensor(k) for k in f.keys()}  # noqa: SIM118
     except (SafetensorError, OSError, ValueError) as exc:
         raise ModelError(f'{path}: not a readable safetensors file ({exc})') from exc
+    return meta, state
+
+
+def read_weights(path: str | Path) -> tuple[ModelConfig, dict[str, torch.Tensor], dict]:
+    """Return (config, state dict, metadata) stored in a weights file."""
+    path = Path(path)
+    meta, state = read_safetensors(path, f'weights file {path} does not exist')
     if meta.get('format') != FORMAT or 'model_config' not in meta:
         raise ModelError(f'{path}: no rewag model config in the metadata (format '
                          f'{meta.get("format")!r}); was it written by rewag save_model?')
