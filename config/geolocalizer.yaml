@@ -131,7 +131,7 @@ geolocalizer:
       # reported position: 'mean' of all particles, or 'cluster': the mean of the heaviest tile-
       #   sized cell and its neighbours, as AMCL reports (the covariance is the whole cloud's about
       #   it either way) (one of mean, cluster)
-      estimate: mean
+      estimate: cluster
       # converged when the RMS spread is below this (m); unset: the tile size (empty/NaN: unset)
       converged_spread_m: .nan
       # evidence against a lock (calibrated nats, CUSUM) at which it is declared lost and the

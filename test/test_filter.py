@@ -83,7 +83,7 @@ def test_outside_bounds_gets_zero_weight_and_lost_filter_reinitialises():
 
 
 def test_gaussian_init_statistics_and_estimate():
-    pf = make_filter(BOUNDS, 30000, seed=1)
+    pf = make_filter(BOUNDS, 30000, seed=1, estimate='mean')   # the sample statistics
     cov = np.array([[900.0 ** 2, 2e5], [2e5, 400.0 ** 2]])
     pf.initialize_gaussian([1500.0, 1200.0], cov, yaw=0.5)
     est = pf.estimate()

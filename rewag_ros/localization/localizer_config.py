@@ -83,8 +83,10 @@ class LocalizerConfig:
     init_sampler: Literal['random', 'sobol'] = param(
         'sobol', "initial, re-initialised and injected particles: 'random' (i.i.d.) or "
         "'sobol' (scrambled Sobol, quasi-random: even coverage, same distribution)")
+    # 'cluster' by default: while the cloud is split, the mean lies between the modes, often
+    # on neither; the heaviest mode is at the truth much earlier (the city, the protocol).
     estimate: Literal['mean', 'cluster'] = param(
-        'mean', "reported position: 'mean' of all particles, or 'cluster': the mean of the "
+        'cluster', "reported position: 'mean' of all particles, or 'cluster': the mean of the "
         "heaviest tile-sized cell and its neighbours, as AMCL reports (the covariance is the "
         "whole cloud's about it either way)")
     converged_spread_m: float | None = param(

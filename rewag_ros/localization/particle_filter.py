@@ -111,7 +111,7 @@ class ParticleFilter:
                  alpha_fast: float, roughening_m: float, converged_spread_m: float,
                  init_sampler: str, seed: int | np.random.Generator,
                  support: Callable[[np.ndarray], np.ndarray] | None = None,
-                 estimate: str = 'mean'):
+                 estimate: str = 'cluster'):
         if n_particles < 1:
             raise ConfigError(f'n_particles must be >= 1, got {n_particles}')
         if not 0.0 <= resample_threshold <= 1.0:
