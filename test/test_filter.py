@@ -249,6 +249,8 @@ def test_cluster_estimate_reports_the_heaviest_mode_with_the_whole_clouds_covari
     assert abs(cluster.yaw - 0.3) < 1e-3
     # the spread is the whole cloud's, about the reported point: never tight on two modes
     assert cluster.spread_m >= mean.spread_m > 900.0 and not cluster.converged
+    # and so is the heading variance: 30 % of the cloud points 2.3 rad away from the reported yaw
+    assert cluster.yaw_var == pytest.approx(0.3 * 2.3 ** 2, rel=1e-3)
     one_mode = make_filter(BOUNDS, 1000, estimate='cluster')
     one_mode.xy, one_mode.yaw = xy[:700].copy(), yaw[:700].copy()
     one_mode.log_w = np.full(700, -np.log(700.0))

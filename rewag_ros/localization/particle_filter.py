@@ -333,7 +333,8 @@ class ParticleFilter:
         """
         Pose (`point_estimate`), covariance and RMS spread of the whole cloud about it, heading.
 
-        The heading is the circular mean over the same particles as the position.
+        The heading is the circular mean over the same particles as the position; its variance,
+        like the covariance, is the whole cloud's about it.
         """
         w = self.weights()
         wp = point_weights(self.estimate_mode, self.xy, w, self.converged_spread_m)
@@ -349,4 +350,4 @@ class ParticleFilter:
         return Estimate(mean=mean, cov=cov, yaw=yaw, spread_m=spread,
                         converged=bool(spread < self.converged_spread_m),
                         ess=self.ess(), n_particles=self.n,
-                        yaw_var=float(np.dot(w32, dev * dev)))
+                        yaw_var=float(np.dot(w.astype(np.float32), dev * dev)))
