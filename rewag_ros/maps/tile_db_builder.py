@@ -28,10 +28,14 @@ bands used are printed (`open_imagery` applies ``bands`` and ``max_grid_distorti
 
 from __future__ import annotations
 
+import itertools
 import multiprocessing
 import shutil
 import sys
 import time
+from collections import deque
+from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -310,15 +314,35 @@ def _worker_render(job) -> tuple[np.ndarray, np.ndarray | None]:
 
 
 def _rendered(source, jobs: list, workers: int):
-    """``_render`` every ``(box, px)`` job in order, in ``workers`` forked processes if > 1."""
+    """
+    ``_render`` every ``(box, px)`` job in order, in ``workers`` forked processes if > 1.
+
+    At most ``2 * workers`` jobs are in flight, so rendered blocks never pile up ahead of the
+    embedding. On an error (or when the consumer stops) the pending jobs are cancelled and the
+    running ones finish: the workers are never killed, because `multiprocessing.Pool.terminate`
+    can kill one that holds a result queue's lock and then hang forever.
+    """
     if workers <= 1 or len(jobs) < 2:
         for box, px in jobs:
             yield _render(source, box, px)
         return
+    n = min(workers, len(jobs))
     ctx = multiprocessing.get_context('fork')   # the source is inherited, not serialised
-    with ctx.Pool(min(workers, len(jobs)), initializer=_worker_init,
-                  initargs=(source,)) as pool:
-        yield from pool.imap(_worker_render, jobs, chunksize=1)
+    pool = ProcessPoolExecutor(n, mp_context=ctx, initializer=_worker_init, initargs=(source,))
+    try:
+        todo, flight = iter(jobs), deque()
+        for job in itertools.islice(todo, 2 * n):
+            flight.append(pool.submit(_worker_render, job))
+        while flight:
+            result = flight.popleft().result()
+            for job in itertools.islice(todo, 1):
+                flight.append(pool.submit(_worker_render, job))
+            yield result
+    except BrokenProcessPool as e:
+        raise DatabaseError(f'a tile render worker died ({e}); rebuild with --workers 1 to see '
+                            'the error in this process') from None
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
 
 
 def _mask_kw(source) -> dict:
