@@ -335,7 +335,8 @@ def _rendered(source, jobs: list, workers: int):
             flight.append(pool.submit(_worker_render, job))
         while flight:
             result = flight.popleft().result()
-            for job in itertools.islice(todo, 1):
+            job = next(todo, None)           # jobs are (box, px) tuples, never None
+            if job is not None:
                 flight.append(pool.submit(_worker_render, job))
             yield result
     except BrokenProcessPool as e:
