@@ -220,3 +220,40 @@ def test_cli_trains_from_a_geotiff_and_refuses_a_small_one(tmp_path, capsys):
     with pytest.raises(DataError, match='margin'):
         WarpFieldTrainer(DistillConfig(samples=64, margin_m=50.0), None, progress=False).run(
             [_textured(SIDE)], tmp_path / 'm.safetensors')
+
+
+def test_a_colour_field_sees_colour_and_trains_from_a_colour_geotiff(tmp_path, lite0, capsys):
+    gray_field = WarpField(WarpFieldConfig(), lite0)
+    colour_field = WarpField(WarpFieldConfig(color=True), lite0)
+    g = _textured(SIDE)
+    red = np.stack([g, np.zeros_like(g), np.zeros_like(g)], axis=2)
+    green = np.stack([np.zeros_like(g), g, np.zeros_like(g)], axis=2)
+    a, _ = colour_field.frozen(red)
+    b, _ = colour_field.frozen(green)
+    assert a.shape == (FROZEN_CHANNELS, SIDE // 8, SIDE // 8)
+    assert (a - b).abs().mean() > 0.05 * a.abs().mean()             # the hue reaches the taps
+    gray3 = np.repeat(g[..., None], 3, axis=2)
+    assert torch.allclose(colour_field.frozen(gray3)[0], gray_field.frozen(g)[0], atol=1e-5)
+    with pytest.raises(ShapeError, match='RGB'):
+        colour_field.frozen(g)
+    with pytest.raises(ShapeError, match='gray'):
+        gray_field.frozen(red)
+
+    path = tmp_path / 'rgb.tif'
+    prof = {'driver': 'GTiff', 'width': 170, 'height': 170, 'count': 3, 'dtype': 'uint8',
+            'crs': 'EPSG:32616', 'transform': from_origin(740000.0, 3740000.0, 0.5, 0.5)}
+    t = _textured(170)
+    with rasterio.open(path, 'w', **prof) as ds:
+        ds.write(np.stack([t, 255 - t, t // 2]))
+    (tmp_path / 'c.yaml').write_text('batch: 16\nfield:\n  hidden: 16\n  color: true\n')
+    out = tmp_path / 'wf.safetensors'
+    assert rewag(['warp-field', 'train', '--imagery', str(path), '--config',
+                  str(tmp_path / 'c.yaml'), '--samples', '64', '--epochs', '1',
+                  '--out', str(out)]) == 0
+    field = load_field(out, lite0)
+    assert field.cfg.color and 'color: true' in out.with_suffix('.yaml').read_text()
+    import_pairs('cvusa', _cvusa(tmp_path / 'src', aerial=128), tmp_path / 'cv', 0.25)
+    ev = tmp_path / 'ev'
+    assert rewag(['eval-pairs', '--matcher', 'warp-field', '--weights', str(out), '--data',
+                  str(tmp_path / 'cv'), '--headings', '0', '--out', str(ev)]) == 0
+    assert json.loads((ev / 'metrics.json').read_text())['queries'] == 3

@@ -15,7 +15,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p = sub.add_parser('train', help='distil from GeoTIFF orthophotos (no ground images)')
     p.add_argument('--imagery', nargs='+', required=True, type=Path,
                    help='GeoTIFF(s): each is read whole (largest centred square) at the '
-                        "field's aerial_mpp, gray")
+                        "field's aerial_mpp, gray (colour with field.color: true)")
     p.add_argument('--config', type=Path, default=None,
                    help='YAML with DistillConfig fields (samples, epochs, field: ...)')
     p.add_argument('--samples', type=int, default=None, help='teacher poses in all')
@@ -28,8 +28,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument('--out', required=True, type=Path, help='output .safetensors')
 
 
-def read_square_gray(path: Path, mpp: float):
-    """Read the largest centred square of a GeoTIFF at ``mpp`` m/px as gray uint8."""
+def read_square(path: Path, mpp: float, color: bool = False):
+    """Read the largest centred square of a GeoTIFF at ``mpp`` m/px: gray, or RGB uint8."""
     import cv2
 
     from rewag_ros.base.errors import DataError
@@ -50,7 +50,7 @@ def read_square_gray(path: Path, mpp: float):
     if ok.mean() < 0.9:
         raise DataError(f'{path}: only {100 * ok.mean():.0f} % of its centred square has '
                         f'imagery; crop it to the covered area first')
-    return cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
+    return rgb if color else cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
 
 
 def run(ns: argparse.Namespace) -> int:
@@ -65,7 +65,7 @@ def run(ns: argparse.Namespace) -> int:
     given = {k: getattr(ns, k) for k in ('samples', 'epochs', 'seed')
              if getattr(ns, k) is not None}
     cfg = replace(cfg, **given)
-    images = [read_square_gray(p, cfg.field.aerial_mpp) for p in ns.imagery]
+    images = [read_square(p, cfg.field.aerial_mpp, cfg.field.color) for p in ns.imagery]
     trainer = WarpFieldTrainer(cfg, build_backbone('efficientnet_lite0', pretrained=True))
     last = trainer.run(images, ns.out, ns.teacher_cache)
     print(f'warp field -> {ns.out}: validation R@1 within the image '

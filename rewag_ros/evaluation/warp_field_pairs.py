@@ -5,7 +5,7 @@ The protocol, queries and metric names of `rewag_ros.evaluation.view_warp_pairs`
 crops, poses and 30 m pose test); only the descriptors change: the ground crop's is the
 teacher's projected column features (`WarpField.ground_descriptors`), an aerial's at a pose is
 the field sampled along that pose's rays, with the aerial's frozen features computed once per
-tile (gray, resampled to the field's ``aerial_mpp``).
+tile (gray, or colour with the field's ``color``, resampled to its ``aerial_mpp``).
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ import torch
 
 from rewag_ros.evaluation.view_warp_pairs import SPLIT, evaluate
 from rewag_ros.model.view_warp import aerial_view
-from rewag_ros.model.warp_field import WarpField, load_field, to_gray
+from rewag_ros.model.warp_field import WarpField, field_image, load_field
 
 
 class _FieldMatcher:
@@ -49,8 +49,9 @@ class _FieldGallery:
                 for v in (east, north, math.radians(bearing_deg))]
         for t in (int(t) for t in tiles):
             if t not in self._taps:
-                gray = to_gray(self.tiles[t], self.mpp[t], self.field.cfg.aerial_mpp)
-                self._taps[t] = (*self.field.frozen(gray), gray.shape[0])
+                cfg = self.field.cfg
+                img = field_image(self.tiles[t], self.mpp[t], cfg.aerial_mpp, cfg.color)
+                self._taps[t] = (*self.field.frozen(img), img.shape[0])
             taps, padded, side = self._taps[t]
             with torch.no_grad():
                 d = self.field.columns(taps, padded, side, *pose).flatten()

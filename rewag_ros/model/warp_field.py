@@ -6,8 +6,8 @@ view for every hypothesised pose and runs a CNN on it: it works on real photogra
 training, but costs one CNN pass per pose. The warp field moves that CNN off the per-pose path:
 
 * the **aerial branch** runs once per aerial image: frozen ImageNet EfficientNet-Lite0 features
-  of the (gray) top-down image (stages 3, 4 and 5, all at stride 8), then a small per-location
-  MLP giving, at every ground point, ``directions`` direction-binned ``dims``-vectors: "what a
+  of the top-down image (gray, or colour with ``color``; stages 3, 4 and 5, all at stride 8),
+  then a small per-location MLP giving, at every ground point, ``directions`` direction-binned ``dims``-vectors: "what a
   camera looking along compass bearing k sees of this point" in the teacher's feature space;
 * **per pose**, the field is only *sampled* along the camera's ground rays (the same flat-ground
   geometry as `rewag_ros.model.view_warp.aerial_view`, ``rows`` x ``4 * columns`` rays in the
@@ -63,6 +63,8 @@ class WarpFieldConfig:
     hidden: int = param(192, 'width of the per-location MLP', (8, 4096))
     rows: int = param(8, 'ray rows sampled in the pooled band', (1, 64))
     columns: int = param(16, 'view columns of the descriptor (the teacher map width)', (1, 64))
+    color: bool = param(False, 'read aerials in colour (RGB); false: gray, so that '
+                        'panchromatic orthophotos train it and colour aerials are greyed')
 
     def __post_init__(self):
         check_ranges(self)
@@ -121,21 +123,25 @@ class WarpField(nn.Module):
 
     # ---- aerial side ---------------------------------------------------------------------
     @torch.no_grad()
-    def frozen(self, gray: np.ndarray) -> tuple[torch.Tensor, int]:
+    def frozen(self, image: np.ndarray) -> tuple[torch.Tensor, int]:
         """
-        ``gray: (S, S) uint8`` aerial at ``cfg.aerial_mpp`` -> ``(232, S'/8, S'/8)`` taps, S'.
+        Aerial at ``cfg.aerial_mpp`` -> ``(232, S'/8, S'/8)`` taps, S'.
 
-        The image is edge-padded to S' (a multiple of 16) on its right and bottom, so the
-        field's pixel frame keeps the image's own origin.
+        ``image``: ``(S, S) uint8`` gray, or ``(S, S, 3) uint8`` RGB when ``cfg.color``. It is
+        edge-padded to S' (a multiple of 16) on its right and bottom, so the field's pixel
+        frame keeps the image's own origin.
         """
-        gray = np.asarray(gray)
-        if gray.ndim != 2 or gray.dtype != np.uint8 or gray.shape[0] != gray.shape[1]:
-            raise ShapeError(f'warp field aerial: expected a square (S, S) uint8 gray image, '
-                             f'got shape {gray.shape} dtype {gray.dtype}')
-        side = gray.shape[0]
+        image = np.asarray(image)
+        want = '(S, S, 3) uint8 RGB' if self.cfg.color else '(S, S) uint8 gray'
+        if image.ndim != (3 if self.cfg.color else 2) or image.dtype != np.uint8 \
+                or image.shape[0] != image.shape[1] or (self.cfg.color and image.shape[2] != 3):
+            raise ShapeError(f'warp field aerial: expected a square {want} image, '
+                             f'got shape {image.shape} dtype {image.dtype}')
+        side = image.shape[0]
         pad = (-side) % 16
-        img = np.pad(gray, ((0, pad), (0, pad)), mode='edge')
-        x = torch.from_numpy(np.ascontiguousarray(img))[None, None].float().expand(1, 3, -1, -1)
+        img = np.pad(image, ((0, pad), (0, pad)) + ((0, 0),) * (image.ndim - 2), mode='edge')
+        x = torch.from_numpy(np.ascontiguousarray(img)).float()
+        x = x.permute(2, 0, 1)[None] if self.cfg.color else x[None, None].expand(1, 3, -1, -1)
         x = (x / 255.0 - self.mean) / self.std
         net = self.backbone
         y = F.relu6(net._bn0(net._conv_stem(x)))
@@ -187,9 +193,10 @@ class WarpField(nn.Module):
     @torch.no_grad()
     def aerial_descriptors(self, gray: np.ndarray, poses: np.ndarray) -> np.ndarray:
         """
-        Describe ``gray: (S, S) uint8`` (at ``aerial_mpp``) from ``poses: (B, 3)``.
+        Describe the aerial ``gray`` (as `frozen` takes it, at ``aerial_mpp``) from poses.
 
-        Poses are east_m, north_m, heading_rad; returns ``(B, columns * dims)``, L2-normalised.
+        ``poses: (B, 3)`` are east_m, north_m, heading_rad; returns ``(B, columns * dims)``,
+        L2-normalised.
         """
         poses = np.asarray(poses, dtype=np.float32)
         if poses.ndim != 2 or poses.shape[1] != 3 or not np.isfinite(poses).all():
@@ -233,14 +240,23 @@ def _pick(z: torch.Tensor, k: torch.Tensor) -> torch.Tensor:
 
 def to_gray(rgb: np.ndarray, mpp: float, target_mpp: float) -> np.ndarray:
     """``rgb: (S, S, 3) uint8`` at ``mpp`` -> square gray uint8 resampled to ``target_mpp``."""
+    return field_image(rgb, mpp, target_mpp, color=False)
+
+
+def field_image(rgb: np.ndarray, mpp: float, target_mpp: float, color: bool) -> np.ndarray:
+    """
+    ``rgb: (S, S, 3) uint8`` at ``mpp`` -> the field's input at ``target_mpp``.
+
+    ``(S', S')`` gray, or ``(S', S', 3)`` RGB with ``color`` (`WarpField.frozen` takes either).
+    """
     import cv2
     rgb = np.asarray(rgb)
     if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.shape[0] != rgb.shape[1]:
         raise ShapeError(f'aerial: expected a square (S, S, 3) image, got {rgb.shape}')
     side = max(16, round(rgb.shape[0] * mpp / target_mpp))
-    gray = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
+    img = np.ascontiguousarray(rgb) if color else cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
     interp = cv2.INTER_AREA if side < rgb.shape[0] else cv2.INTER_LINEAR
-    return cv2.resize(gray, (side, side), interpolation=interp)
+    return cv2.resize(img, (side, side), interpolation=interp)
 
 
 def save_field(model: WarpField, path: str | Path, extra: dict | None = None) -> Path:

@@ -70,7 +70,8 @@ def teacher_samples(model: WarpField, images: list[np.ndarray], cfg: DistillConf
     """
     Draw ``cfg.samples`` poses over the image versions; return ``(recs, targets)``.
 
-    ``images``: gray ``(S, S)`` uint8 aerials at ``cfg.field.aerial_mpp``. ``recs: (N, 5)``:
+    ``images``: ``(S, S)`` gray or ``(S, S, 3)`` RGB (``cfg.field.color``) uint8 aerials at
+    ``cfg.field.aerial_mpp``. ``recs: (N, 5)``:
     version index, east_m, north_m, heading_rad, 0; ``targets: (N, 112, columns)`` float16.
     """
     mpp = cfg.field.aerial_mpp
@@ -94,7 +95,7 @@ def teacher_samples(model: WarpField, images: list[np.ndarray], cfg: DistillConf
             cache.clear()
             i, d, p = versions[v]
             g = photometric(dihedral(images[i])[d], p)
-            cache[v] = np.repeat(g[..., None], 3, axis=2)
+            cache[v] = g if g.ndim == 3 else np.repeat(g[..., None], 3, axis=2)
         e, nn_ = rng.uniform(-half[v], half[v], 2)
         h = rng.uniform(0.0, 2 * math.pi)
         recs[n] = (v, e, nn_, h, 0)
@@ -137,7 +138,7 @@ class WarpFieldTrainer:
     def run(self, images: list[np.ndarray], out: str | Path,
             teacher_cache: str | Path | None = None) -> dict:
         """
-        Train on ``images`` (gray (S, S) uint8 at ``aerial_mpp``); write ``out`` + sidecars.
+        Train on ``images`` (as `teacher_samples` takes them); write ``out`` + sidecars.
 
         ``teacher_cache``: an ``.npz`` of the teacher samples, reused when it was written for
         the same images, poses and view (else recomputed and rewritten), so runs that differ
