@@ -7,8 +7,9 @@ training, but costs one CNN pass per pose. The warp field moves that CNN off the
 
 * the **aerial branch** runs once per aerial image: frozen ImageNet EfficientNet-Lite0 features
   of the top-down image (gray, or colour with ``color``; stages 3, 4 and 5, all at stride 8),
-  then a small per-location MLP giving, at every ground point, ``directions`` direction-binned ``dims``-vectors: "what a
-  camera looking along compass bearing k sees of this point" in the teacher's feature space;
+  then a small per-location MLP giving, at every ground point, ``directions``
+  direction-binned ``dims``-vectors: "what a camera looking along compass bearing k sees of
+  this point" in the teacher's feature space;
 * **per pose**, the field is only *sampled* along the camera's ground rays (the same flat-ground
   geometry as `rewag_ros.model.view_warp.aerial_view`, ``rows`` x ``4 * columns`` rays in the
   pooled band), interpolated between direction bins by each ray's bearing and averaged per
