@@ -257,3 +257,27 @@ def test_a_colour_field_sees_colour_and_trains_from_a_colour_geotiff(tmp_path, l
     assert rewag(['eval-pairs', '--matcher', 'warp-field', '--weights', str(out), '--data',
                   str(tmp_path / 'cv'), '--headings', '0', '--out', str(ev)]) == 0
     assert json.loads((ev / 'metrics.json').read_text())['queries'] == 3
+
+
+def test_row_affine_weights_each_ray_row_and_round_trips(tmp_path, lite0):
+    cfg = WarpFieldConfig(row_affine=True)
+    field = _probe_field(cfg)
+    taps = _taps_with_square(0.0, 10.0)
+    plain = _cols(field, taps, 0.0)
+    assert torch.allclose(plain, _cols(_probe_field(WarpFieldConfig()), taps, 0.0))  # identity
+    fwd = ray_geometry(cfg)[0][:, 0]
+    with torch.no_grad():
+        field.row_gain.zero_()
+        field.row_gain[int(np.argmin(abs(fwd - 10.0)))] = 1.0    # only the row seeing 10 m ahead
+    only = _cols(field, taps, 0.0)
+    assert 0 < only.max() < plain.max()
+    with torch.no_grad():
+        field.row_gain.zero_()
+        field.row_bias.fill_(2.0)
+    big = torch.zeros(FROZEN_CHANNELS, 100, 100)                  # 400 m: every ray inside
+    assert torch.allclose(_cols(field, big, 0.0, side=800), torch.full((cfg.columns,), 2.0))
+    assert _cols(field, taps, 0.0).max() < 2.0                     # far rays leave 80 m
+    field.backbone = lite0
+    save_field(field, tmp_path / 'r.safetensors')
+    back = load_field(tmp_path / 'r.safetensors', lite0)
+    assert torch.equal(back.row_bias, field.row_bias) and back.cfg.row_affine

@@ -64,6 +64,8 @@ class WarpFieldConfig:
     hidden: int = param(192, 'width of the per-location MLP', (8, 4096))
     rows: int = param(8, 'ray rows sampled in the pooled band', (1, 64))
     columns: int = param(16, 'view columns of the descriptor (the teacher map width)', (1, 64))
+    row_affine: bool = param(False, 'learn a gain and an offset per ray row and channel, so '
+                             'the field can depend on how far ahead a point is seen')
     color: bool = param(False, 'read aerials in colour (RGB); false: gray, so that '
                         'panchromatic orthophotos train it and colour aerials are greyed')
 
@@ -113,6 +115,9 @@ class WarpField(nn.Module):
             nn.Linear(cfg.hidden, cfg.directions * cfg.dims))
         # teacher feature space -> field space (set by the trainer; saved with the weights)
         self.register_buffer('projection', torch.zeros(TEACHER_CHANNELS, cfg.dims))
+        if cfg.row_affine:
+            self.row_gain = nn.Parameter(torch.ones(cfg.rows, 1, cfg.dims))
+            self.row_bias = nn.Parameter(torch.zeros(cfg.rows, 1, cfg.dims))
         self.register_buffer('mean', torch.tensor((0.485, 0.456, 0.406)).view(1, 3, 1, 1))
         self.register_buffer('std', torch.tensor((0.229, 0.224, 0.225)).view(1, 3, 1, 1))
 
@@ -188,6 +193,8 @@ class WarpField(nn.Module):
         k1 = (k0 + 1) % cfg.directions
         pick = functools.partial(_pick, z)
         z = pick(k0) * (1 - w1) + pick(k1) * w1                          # (B, rows, 4c, D)
+        if cfg.row_affine:
+            z = z * self.row_gain + self.row_bias
         z = z * inside[..., None]
         return z.view(b, cfg.rows, cfg.columns, 4, cfg.dims).mean(dim=(1, 3))
 

@@ -154,7 +154,8 @@ class WarpFieldTrainer:
         val = rng.random(len(recs)) < cfg.val_fraction
         versions = recs[:, 0].astype(int)
         taps = self._taps(images)
-        opt = torch.optim.AdamW(model.mlp.parameters(), cfg.lr, weight_decay=1e-4)
+        trained = [p for p in model.parameters() if p.requires_grad]     # not the backbone
+        opt = torch.optim.AdamW(trained, cfg.lr, weight_decay=1e-4)
         groups = [np.flatnonzero((versions == v) & ~val) for v in np.unique(versions)]
         steps = sum(len(self._chunks(g)) for g in groups)
         if steps == 0:
