@@ -281,3 +281,24 @@ def test_row_affine_weights_each_ray_row_and_round_trips(tmp_path, lite0):
     save_field(field, tmp_path / 'r.safetensors')
     back = load_field(tmp_path / 'r.safetensors', lite0)
     assert torch.equal(back.row_bias, field.row_bias) and back.cfg.row_affine
+
+
+def test_context_convs_train_and_see_beyond_a_ray_point(tmp_path, lite0):
+    cfg = WarpFieldConfig(hidden=16, context=1)
+    field = WarpField(cfg, lite0)
+    taps = torch.zeros(FROZEN_CHANNELS, 20, 20)
+    taps[:, 10, 10] = 1.0
+    enc = field.encode(taps)
+    assert enc.shape == (16, 20, 20)
+    assert not torch.equal(enc[:, 10, 11], field.encode(torch.zeros_like(taps))[:, 10, 11])
+    assert torch.equal(enc[:, 2, 2], field.encode(torch.zeros_like(taps))[:, 2, 2])  # 3x3 only
+    out = tmp_path / 'c.safetensors'
+    before = field.context[0].weight.detach().clone()
+    trainer = WarpFieldTrainer(DistillConfig(samples=64, epochs=1, batch=16, field=cfg), lite0,
+                               progress=False)
+    trainer.model.context.load_state_dict(field.context.state_dict())
+    trainer.run([_textured(SIDE)], out)
+    back = load_field(out, lite0)
+    assert back.cfg.context == 1 and not torch.equal(back.context[0].weight, before)
+    a = back.aerial_descriptors(_textured(SIDE), np.array([[0.0, 0.0, 0.0], [4.0, 2.0, 1.0]]))
+    assert a.shape == (2, cfg.columns * cfg.dims) and np.isfinite(a).all()

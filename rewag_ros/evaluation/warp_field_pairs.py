@@ -51,7 +51,9 @@ class _FieldGallery:
             if t not in self._taps:
                 cfg = self.field.cfg
                 img = field_image(self.tiles[t], self.mpp[t], cfg.aerial_mpp, cfg.color)
-                self._taps[t] = (*self.field.frozen(img), img.shape[0])
+                taps, padded = self.field.frozen(img)
+                with torch.no_grad():
+                    self._taps[t] = (self.field.encode(taps), padded, img.shape[0])
             taps, padded, side = self._taps[t]
             with torch.no_grad():
                 d = self.field.columns(taps, padded, side, *pose).flatten()

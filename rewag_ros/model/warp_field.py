@@ -64,6 +64,8 @@ class WarpFieldConfig:
     hidden: int = param(192, 'width of the per-location MLP', (8, 4096))
     rows: int = param(8, 'ray rows sampled in the pooled band', (1, 64))
     columns: int = param(16, 'view columns of the descriptor (the teacher map width)', (1, 64))
+    context: int = param(0, '3x3 conv layers over the frozen aerial features before the '
+                         'per-location MLP (run once per aerial, so free per pose)', (0, 8))
     row_affine: bool = param(False, 'learn a gain and an offset per ray row and channel, so '
                              'the field can depend on how far ahead a point is seen')
     color: bool = param(False, 'read aerials in colour (RGB); false: gray, so that '
@@ -109,8 +111,14 @@ class WarpField(nn.Module):
         self.backbone = backbone.eval()
         for p in self.backbone.parameters():
             p.requires_grad_(False)
+        convs = []
+        for i in range(cfg.context):
+            convs += [nn.Conv2d(FROZEN_CHANNELS if i == 0 else cfg.hidden, cfg.hidden, 3,
+                                padding=1), nn.ReLU()]
+        self.context = nn.Sequential(*convs)
+        width = cfg.hidden if cfg.context else FROZEN_CHANNELS
         self.mlp = nn.Sequential(
-            nn.Linear(FROZEN_CHANNELS, cfg.hidden), nn.ReLU(),
+            nn.Linear(width, cfg.hidden), nn.ReLU(),
             nn.Linear(cfg.hidden, cfg.hidden), nn.ReLU(),
             nn.Linear(cfg.hidden, cfg.directions * cfg.dims))
         # teacher feature space -> field space (set by the trainer; saved with the weights)
@@ -161,13 +169,17 @@ class WarpField(nn.Module):
                 F.interpolate(t, size=(h, w), mode='bilinear', align_corners=False) for t in taps]
         return torch.cat(taps, 1)[0], img.shape[0]
 
+    def encode(self, taps: torch.Tensor) -> torch.Tensor:
+        """Frozen taps ``(232, h, w)`` -> the map `columns` samples (``context`` convs)."""
+        return self.context(taps[None])[0] if self.cfg.context else taps
+
     def columns(self, taps: torch.Tensor, padded_side: int, side: int, east_m: torch.Tensor,
                 north_m: torch.Tensor, heading_rad: torch.Tensor) -> torch.Tensor:
         """
         Sample the field along each pose's rays: poses ``(B,)`` -> ``(B, columns, dims)``.
 
-        ``taps`` from `frozen` of an aerial of ``side`` px (``padded_side`` after padding), at
-        ``cfg.aerial_mpp``; ray points outside the image contribute zeros.
+        ``taps``: `encode` of `frozen` of an aerial of ``side`` px (``padded_side`` after
+        padding), at ``cfg.aerial_mpp``; ray points outside the image contribute zeros.
         """
         cfg = self.cfg
         fwd, right, bearing = (torch.as_tensor(a, dtype=torch.float32)
@@ -211,6 +223,7 @@ class WarpField(nn.Module):
             raise ShapeError(f'poses: expected a finite (B, 3) array (east_m, north_m, '
                              f'heading_rad), got shape {poses.shape}')
         taps, padded = self.frozen(gray)
+        taps = self.encode(taps)
         t = torch.from_numpy(poses)
         d = self.columns(taps, padded, gray.shape[0], t[:, 0], t[:, 1], t[:, 2]).flatten(1)
         return F.normalize(d, dim=1).numpy()

@@ -223,7 +223,7 @@ class WarpFieldTrainer:
     def _predict(self, taps, recs: np.ndarray) -> torch.Tensor:
         (t, padded), side = taps[int(recs[0, 0])]
         r = torch.from_numpy(recs).float()
-        return self.model.columns(t, padded, side, r[:, 1], r[:, 2], r[:, 3])
+        return self.model.columns(self.model.encode(t), padded, side, r[:, 1], r[:, 2], r[:, 3])
 
     @torch.no_grad()
     def _validate(self, taps, recs, tgt, idx) -> dict:
