@@ -302,3 +302,23 @@ def test_context_convs_train_and_see_beyond_a_ray_point(tmp_path, lite0):
     assert back.cfg.context == 1 and not torch.equal(back.context[0].weight, before)
     a = back.aerial_descriptors(_textured(SIDE), np.array([[0.0, 0.0, 0.0], [4.0, 2.0, 1.0]]))
     assert a.shape == (2, cfg.columns * cfg.dims) and np.isfinite(a).all()
+
+
+def test_column_mix_lets_a_column_see_only_its_neighbours():
+    cfg = WarpFieldConfig(column_mix=1, hidden=8)
+    field = _probe_field(cfg)
+    taps = _taps_with_square(0.0, 14.0, 2.0)
+    alone = _cols(_probe_field(WarpFieldConfig(hidden=8)), taps, 0.0)
+    lit = alone > 0
+    assert lit[7:9].all() and not lit[:3].any() and not lit[-3:].any()
+    change = (_cols(field, taps, 0.0) - _cols(field, torch.zeros_like(taps), 0.0)).abs()
+    assert change[7:9].min() > 0
+    near = torch.zeros(cfg.columns, dtype=torch.bool)
+    for c in torch.nonzero(lit).flatten().tolist():
+        near[max(0, c - 2):c + 3] = True                          # two kernel-3 convs: +- 2
+    assert change[~near].max() == 0
+    assert change[near & ~lit].max() > 0                           # it reaches the neighbours
+    with torch.no_grad():
+        field.column_mix[0][2].weight.zero_()
+        field.column_mix[0][2].bias.zero_()
+    assert torch.allclose(_cols(field, taps, 0.0), alone)          # a zero block is identity

@@ -66,6 +66,9 @@ class WarpFieldConfig:
     columns: int = param(16, 'view columns of the descriptor (the teacher map width)', (1, 64))
     context: int = param(0, '3x3 conv layers over the frozen aerial features before the '
                          'per-location MLP (run once per aerial, so free per pose)', (0, 8))
+    column_mix: int = param(0, 'residual 1-D conv blocks (kernel 3) across the view columns '
+                            'of the sampled descriptor, so a column sees its neighbours',
+                            (0, 8))
     row_affine: bool = param(False, 'learn a gain and an offset per ray row and channel, so '
                              'the field can depend on how far ahead a point is seen')
     color: bool = param(False, 'read aerials in colour (RGB); false: gray, so that '
@@ -117,6 +120,10 @@ class WarpField(nn.Module):
                                 padding=1), nn.ReLU()]
         self.context = nn.Sequential(*convs)
         width = cfg.hidden if cfg.context else FROZEN_CHANNELS
+        self.column_mix = nn.ModuleList(
+            nn.Sequential(nn.Conv1d(cfg.dims, cfg.hidden, 3, padding=1), nn.ReLU(),
+                          nn.Conv1d(cfg.hidden, cfg.dims, 3, padding=1))
+            for _ in range(cfg.column_mix))
         self.mlp = nn.Sequential(
             nn.Linear(width, cfg.hidden), nn.ReLU(),
             nn.Linear(cfg.hidden, cfg.hidden), nn.ReLU(),
@@ -208,7 +215,10 @@ class WarpField(nn.Module):
         if cfg.row_affine:
             z = z * self.row_gain + self.row_bias
         z = z * inside[..., None]
-        return z.view(b, cfg.rows, cfg.columns, 4, cfg.dims).mean(dim=(1, 3))
+        z = z.view(b, cfg.rows, cfg.columns, 4, cfg.dims).mean(dim=(1, 3))  # (B, cols, D)
+        for block in self.column_mix:
+            z = z + block(z.transpose(1, 2)).transpose(1, 2)
+        return z
 
     @torch.no_grad()
     def aerial_descriptors(self, gray: np.ndarray, poses: np.ndarray) -> np.ndarray:
