@@ -221,9 +221,9 @@ class WarpField(nn.Module):
         return z
 
     @torch.no_grad()
-    def aerial_descriptors(self, gray: np.ndarray, poses: np.ndarray) -> np.ndarray:
+    def aerial_descriptors(self, image: np.ndarray, poses: np.ndarray) -> np.ndarray:
         """
-        Describe the aerial ``gray`` (as `frozen` takes it, at ``aerial_mpp``) from poses.
+        Describe the aerial ``image`` (as `frozen` takes it, at ``aerial_mpp``) from poses.
 
         ``poses: (B, 3)`` are east_m, north_m, heading_rad; returns ``(B, columns * dims)``,
         L2-normalised.
@@ -232,10 +232,10 @@ class WarpField(nn.Module):
         if poses.ndim != 2 or poses.shape[1] != 3 or not np.isfinite(poses).all():
             raise ShapeError(f'poses: expected a finite (B, 3) array (east_m, north_m, '
                              f'heading_rad), got shape {poses.shape}')
-        taps, padded = self.frozen(gray)
+        taps, padded = self.frozen(image)
         taps = self.encode(taps)
         t = torch.from_numpy(poses)
-        d = self.columns(taps, padded, gray.shape[0], t[:, 0], t[:, 1], t[:, 2]).flatten(1)
+        d = self.columns(taps, padded, image.shape[0], t[:, 0], t[:, 1], t[:, 2]).flatten(1)
         return F.normalize(d, dim=1).numpy()
 
     # ---- ground side (the teacher's features) ----------------------------------------------
@@ -267,11 +267,6 @@ def _pick(z: torch.Tensor, k: torch.Tensor) -> torch.Tensor:
     """``z: (B, R, C, K, D)``, ``k: (B, R, C)`` bin indices -> ``(B, R, C, D)``."""
     idx = k[..., None, None].expand(*k.shape, 1, z.shape[-1])
     return z.gather(3, idx)[..., 0, :]
-
-
-def to_gray(rgb: np.ndarray, mpp: float, target_mpp: float) -> np.ndarray:
-    """``rgb: (S, S, 3) uint8`` at ``mpp`` -> square gray uint8 resampled to ``target_mpp``."""
-    return field_image(rgb, mpp, target_mpp, color=False)
 
 
 def field_image(rgb: np.ndarray, mpp: float, target_mpp: float, color: bool) -> np.ndarray:
