@@ -185,12 +185,12 @@ def test_weights_that_are_not_a_field_are_refused(tmp_path, lite0):
         load_field(tmp_path / 'cut.safetensors', lite0)
 
 
-def _geotiff(path, side_px: int, mpp: float = 0.5):
+def _geotiff(path, side_px: int, mpp: float = 0.5, seed: int = 0):
     prof = {'driver': 'GTiff', 'width': side_px, 'height': side_px, 'count': 1,
             'dtype': 'uint8', 'crs': 'EPSG:32616',
             'transform': from_origin(740000.0, 3740000.0, mpp, mpp)}
     with rasterio.open(path, 'w', **prof) as ds:
-        ds.write(_textured(side_px)[None])
+        ds.write(_textured(side_px, seed)[None])
     return path
 
 
@@ -322,3 +322,47 @@ def test_column_mix_lets_a_column_see_only_its_neighbours():
         field.column_mix[0][2].weight.zero_()
         field.column_mix[0][2].bias.zero_()
     assert torch.allclose(_cols(field, taps, 0.0), alone)          # a zero block is identity
+
+
+def test_a_held_out_area_is_validated_on_and_never_trained_on(tmp_path, capsys):
+    from safetensors.torch import load_file
+    (tmp_path / 'd.yaml').write_text('batch: 16\nval_samples: 96\nval_pool: 4\n'
+                                     'field:\n  hidden: 16\n')
+    train = str(_geotiff(tmp_path / 'a.tif', 170))
+    held = str(_geotiff(tmp_path / 'b.tif', 170, seed=5))
+    cache = tmp_path / 'teacher.npz'
+    base = ['warp-field', 'train', '--imagery', train, '--config', str(tmp_path / 'd.yaml'),
+            '--samples', '64', '--epochs', '2', '--teacher-cache', str(cache)]
+    assert rewag(base + ['--out', str(tmp_path / 'plain.safetensors')]) == 0
+    assert 'held-out area' not in capsys.readouterr().out
+    with_area = tmp_path / 'area.safetensors'
+    assert rewag(base + ['--val-imagery', held, '--out', str(with_area)]) == 0
+    assert 'held-out area R@1' in capsys.readouterr().out
+    assert (tmp_path / 'teacher.val.npz').is_file()
+    with np.load(tmp_path / 'teacher.val.npz') as z:
+        assert len(z['recs']) == 96
+    plain, area = load_file(tmp_path / 'plain.safetensors'), load_file(with_area)
+    assert all(torch.equal(plain[k], area[k]) for k in plain)     # validation never trains
+    log = json.loads(with_area.with_suffix('.log.json').read_text())
+    for r in log:
+        assert 0.0 <= r['area_r1'] <= 1.0 and -1.0 <= r['area_cosine'] <= 1.0
+        assert 0 < r['area_poses'] <= 96
+    stamp = (tmp_path / 'teacher.val.npz').stat().st_mtime_ns
+    assert rewag(base + ['--val-imagery', held, '--out', str(with_area)]) == 0
+    assert (tmp_path / 'teacher.val.npz').stat().st_mtime_ns == stamp     # reused
+
+
+def test_dropout_acts_only_while_training(lite0):
+    cfg = WarpFieldConfig(hidden=16, dropout=0.5)
+    torch.manual_seed(0)
+    noisy = WarpField(cfg, lite0)
+    plain = WarpField(WarpFieldConfig(hidden=16), lite0)
+    plain.load_state_dict(noisy.state_dict())
+    taps = torch.rand(FROZEN_CHANNELS, SIDE // 8, SIDE // 8)
+    pose = (torch.zeros(2), torch.tensor([0.0, 5.0]), torch.tensor([0.0, 1.0]))
+    noisy.train()
+    assert not torch.equal(noisy.columns(taps, SIDE, SIDE, *pose),
+                           noisy.columns(taps, SIDE, SIDE, *pose))
+    noisy.eval()
+    assert torch.equal(noisy.columns(taps, SIDE, SIDE, *pose),
+                       plain.eval().columns(taps, SIDE, SIDE, *pose))

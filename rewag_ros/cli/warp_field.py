@@ -16,6 +16,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument('--imagery', nargs='+', required=True, type=Path,
                    help='GeoTIFF(s): each is read whole (largest centred square) at the '
                         "field's aerial_mpp, gray (colour with field.color: true)")
+    p.add_argument('--val-imagery', nargs='+', type=Path, default=None,
+                   help='GeoTIFF(s) of a held-out area, never trained on: every epoch '
+                        'reports R@1 and cosine to the teacher there (val_samples poses)')
     p.add_argument('--config', type=Path, default=None,
                    help='YAML with DistillConfig fields (samples, epochs, field: ...)')
     p.add_argument('--samples', type=int, default=None, help='teacher poses in all')
@@ -24,7 +27,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument('--threads', type=int, default=1, help='torch threads (0: default)')
     p.add_argument('--teacher-cache', type=Path, default=None,
                    help='.npz of the teacher samples: reused when written for the same '
-                        'imagery, poses and view, else (re)written')
+                        'imagery, poses and view, else (re)written; the held-out '
+                        "area's in <stem>.val.npz")
     p.add_argument('--out', required=True, type=Path, help='output .safetensors')
 
 
@@ -66,8 +70,12 @@ def run(ns: argparse.Namespace) -> int:
              if getattr(ns, k) is not None}
     cfg = replace(cfg, **given)
     images = [read_square(p, cfg.field.aerial_mpp, cfg.field.color) for p in ns.imagery]
+    held_out = [read_square(p, cfg.field.aerial_mpp, cfg.field.color)
+                for p in ns.val_imagery or []]
     trainer = WarpFieldTrainer(cfg, build_backbone('efficientnet_lite0', pretrained=True))
-    last = trainer.run(images, ns.out, ns.teacher_cache)
+    last = trainer.run(images, ns.out, ns.teacher_cache, held_out)
+    area = (f'; held-out area R@1 {last["area_r1"]:.3f}, cosine {last["area_cosine"]:.3f}'
+            if held_out else '')
     print(f'warp field -> {ns.out}: validation R@1 within the image '
-          f'{last["val_r1_in_image"]:.3f}, cosine {last["val_cosine"]:.3f}')
+          f'{last["val_r1_in_image"]:.3f}, cosine {last["val_cosine"]:.3f}{area}')
     return 0

@@ -73,6 +73,9 @@ class WarpFieldConfig:
                              'the field can depend on how far ahead a point is seen')
     color: bool = param(False, 'read aerials in colour (RGB); false: gray, so that '
                         'panchromatic orthophotos train it and colour aerials are greyed')
+    dropout: float = param(0.0, 'dropout on the sampled aerial features while training, '
+                           'so the MLP cannot lean on a few channels of its training places',
+                           (0.0, 0.9))
 
     def __post_init__(self):
         check_ranges(self)
@@ -201,6 +204,8 @@ class WarpField(nn.Module):
         b = grid.shape[0]
         feats = F.grid_sample(taps[None].expand(b, -1, -1, -1), grid,
                               align_corners=False)                      # (B, 232, rows, 4c)
+        if cfg.dropout:
+            feats = F.dropout(feats, cfg.dropout, self.training)
         inside = ((px >= 0) & (px <= side) & (py >= 0) & (py <= side)).float()
         z = self.mlp(feats.permute(0, 2, 3, 1))                         # (B, rows, 4c, K*D)
         z = z.view(*z.shape[:3], cfg.directions, cfg.dims)

@@ -9,6 +9,12 @@ aerial warped to it (`view_warp.aerial_view` + the frozen Lite0 band-pooled stag
 image: a symmetric InfoNCE between predicted and target descriptors (the other poses of the
 batch, on the same aerial, are the negatives) plus ``cosine_weight`` x (1 - cosine).
 
+Validation: ``val_fraction`` of the poses are held out of training, but they lie on the
+training images, so their number measures how well the field has learnt those places.
+Validation imagery (``run(..., val_images=...)``) is a held-out *area*: its teacher poses are
+never trained on, so its number says how the field describes a place it has not seen. Both give
+the mean cosine to the teacher and R@1 among pools of ``val_pool`` poses of one image version.
+
 Outputs (`WarpFieldTrainer.run`): the weights (safetensors, config in the metadata, see
 `save_field`), ``<out>.yaml`` (resolved configs), ``<out>.curve.png`` and ``<out>.log.json``.
 """
@@ -43,6 +49,11 @@ class DistillConfig:
     margin_m: float = param(20.0, 'camera positions stay this far inside each aerial (m)',
                             (0.0, 1000.0))
     val_fraction: float = param(0.08, 'poses held out for the validation number', (0.0, 0.5))
+    val_samples: int = param(1200, 'teacher poses drawn on the validation imagery (a '
+                             'held-out area), when there is any', (2, 1_000_000))
+    val_pool: int = param(24, 'poses of one image version per R@1 pool of the validation '
+                          '(held-out poses and held-out area alike)', (2, 4096))
+    weight_decay: float = param(1e-4, 'AdamW weight decay', (0.0, 10.0))
     epochs: int = param(10, 'passes over the training poses', (1, 1000))
     batch: int = param(64, 'poses per step (all on one aerial version)', (2, 4096))
     lr: float = param(2e-3, 'peak learning rate (one-cycle)', (1e-6, 1.0))
@@ -66,9 +77,13 @@ def photometric(gray: np.ndarray, version: int) -> np.ndarray:
 
 
 def teacher_samples(model: WarpField, images: list[np.ndarray], cfg: DistillConfig,
-                    progress: bool = True) -> tuple[np.ndarray, np.ndarray]:
+                    progress: bool = True, samples: int | None = None,
+                    stream: int = 0) -> tuple[np.ndarray, np.ndarray]:
     """
-    Draw ``cfg.samples`` poses over the image versions; return ``(recs, targets)``.
+    Draw ``samples`` (default ``cfg.samples``) poses over the image versions.
+
+    ``stream`` > 0 draws an independent set from the same seed (the validation imagery's).
+    Returns ``(recs, targets)``.
 
     ``images``: ``(S, S)`` gray or ``(S, S, 3)`` RGB (``cfg.field.color``) uint8 aerials at
     ``cfg.field.aerial_mpp``. ``recs: (N, 5)``:
@@ -81,10 +96,11 @@ def teacher_samples(model: WarpField, images: list[np.ndarray], cfg: DistillConf
     if min(half) <= 0:
         raise DataError(f'an aerial is smaller than twice the margin ({cfg.margin_m} m) at '
                         f'{mpp} m/px; give larger images or a smaller margin_m')
-    rng = np.random.default_rng(cfg.seed)
-    which = rng.integers(len(versions), size=cfg.samples)
-    recs = np.zeros((cfg.samples, 5), np.float64)
-    targets = np.zeros((cfg.samples, 112, cfg.field.columns), np.float16)
+    samples = cfg.samples if samples is None else samples
+    rng = np.random.default_rng([cfg.seed, stream] if stream else cfg.seed)
+    which = rng.integers(len(versions), size=samples)
+    recs = np.zeros((samples, 5), np.float64)
+    targets = np.zeros((samples, 112, cfg.field.columns), np.float16)
     cache: dict[int, np.ndarray] = {}
     order = np.argsort(which, kind='stable')         # one version at a time
     batch: list[int] = []
@@ -136,26 +152,37 @@ class WarpFieldTrainer:
         self.model = WarpField(cfg.field, backbone)
 
     def run(self, images: list[np.ndarray], out: str | Path,
-            teacher_cache: str | Path | None = None) -> dict:
+            teacher_cache: str | Path | None = None,
+            val_images: list[np.ndarray] | None = None) -> dict:
         """
         Train on ``images`` (as `teacher_samples` takes them); write ``out`` + sidecars.
 
         ``teacher_cache``: an ``.npz`` of the teacher samples, reused when it was written for
         the same images, poses and view (else recomputed and rewritten), so runs that differ
-        only in the head or the optimisation share the slow part.
+        only in the head or the optimisation share the slow part; the validation imagery's
+        samples go to ``<stem>.val.npz`` next to it. ``val_images``: a held-out area, never
+        trained on (module docstring); adds ``area_r1`` and ``area_cosine`` to every epoch.
         """
         cfg, model = self.cfg, self.model
         out = Path(out)
         out.parent.mkdir(parents=True, exist_ok=True)
         recs, targets = self._samples(images, teacher_cache)
+        area = None
+        if val_images:
+            vcache = None if teacher_cache is None else \
+                Path(teacher_cache).with_suffix('.val.npz')
+            vrecs, vtargets = self._samples(val_images, vcache, cfg.val_samples, stream=2)
         model.projection.copy_(fit_projection(targets, cfg.field.dims))
         tgt = model.project(torch.from_numpy(targets.astype(np.float32)))   # (N, cols, D)
+        if val_images:
+            area = (self._taps(val_images), vrecs,
+                    model.project(torch.from_numpy(vtargets.astype(np.float32))))
         rng = np.random.default_rng([cfg.seed, 1])
         val = rng.random(len(recs)) < cfg.val_fraction
         versions = recs[:, 0].astype(int)
         taps = self._taps(images)
         trained = [p for p in model.parameters() if p.requires_grad]     # not the backbone
-        opt = torch.optim.AdamW(trained, cfg.lr, weight_decay=1e-4)
+        opt = torch.optim.AdamW(trained, cfg.lr, weight_decay=cfg.weight_decay)
         groups = [np.flatnonzero((versions == v) & ~val) for v in np.unique(versions)]
         steps = sum(len(self._chunks(g)) for g in groups)
         if steps == 0:
@@ -178,6 +205,8 @@ class WarpFieldTrainer:
                 total += loss.item()
             log.append({'epoch': epoch + 1, 'loss': total / len(batches),
                         **self._validate(taps, recs, tgt, np.flatnonzero(val))})
+            if area is not None:
+                log[-1].update(self._validate_area(*area))
             tqdm.write(json.dumps(log[-1]))
         model.eval()
         save_field(model, out, {'epochs': cfg.epochs, 'samples': cfg.samples})
@@ -186,11 +215,13 @@ class WarpFieldTrainer:
         _curve(log, out.with_suffix('.curve.png'))
         return log[-1]
 
-    def _samples(self, images, cache) -> tuple[np.ndarray, np.ndarray]:
+    def _samples(self, images, cache, samples: int | None = None,
+                 stream: int = 0) -> tuple[np.ndarray, np.ndarray]:
         cfg = self.cfg
+        samples = cfg.samples if samples is None else samples
         h = hashlib.sha256(json.dumps([to_dict(cfg.field.view), cfg.field.aerial_mpp,
-                                       cfg.field.columns, cfg.samples, cfg.margin_m,
-                                       cfg.seed]).encode())
+                                       cfg.field.columns, samples, cfg.margin_m,
+                                       cfg.seed] + ([stream] if stream else [])).encode())
         for img in images:
             h.update(np.ascontiguousarray(img).tobytes())
         key = np.frombuffer(h.digest(), np.uint8)
@@ -199,7 +230,7 @@ class WarpFieldTrainer:
                 if np.array_equal(z['key'], key):
                     return z['recs'], z['targets']
             tqdm.write(f'{cache}: written for other images or poses; recomputing it')
-        recs, targets = teacher_samples(self.model, images, cfg, self.progress)
+        recs, targets = teacher_samples(self.model, images, cfg, self.progress, samples, stream)
         if cache is not None:
             tmp = Path(cache).with_name(Path(cache).name + '.partial.npz')
             np.savez(tmp, key=key, recs=recs, targets=targets)
@@ -225,23 +256,34 @@ class WarpFieldTrainer:
         r = torch.from_numpy(recs).float()
         return self.model.columns(self.model.encode(t), padded, side, r[:, 1], r[:, 2], r[:, 3])
 
-    @torch.no_grad()
     def _validate(self, taps, recs, tgt, idx) -> dict:
-        """Mean cosine and in-image R@1 of the held-out poses (each against its image's)."""
+        """Mean cosine and in-image R@1 of the held-out poses on the training images."""
+        r = self._pooled(taps, recs[idx], tgt[idx])
+        return {'val_cosine': r[0], 'val_r1_in_image': r[1], 'val_poses': r[2]}
+
+    def _validate_area(self, taps, recs, tgt) -> dict:
+        """Mean cosine and R@1 of the poses on the held-out area (validation imagery)."""
+        r = self._pooled(taps, recs, tgt)
+        return {'area_cosine': r[0], 'area_r1': r[1], 'area_poses': r[2]}
+
+    @torch.no_grad()
+    def _pooled(self, taps, recs, tgt) -> tuple[float, float, int]:
+        """Cosine to the teacher, and R@1 in pools of ``val_pool`` poses of one version."""
         self.model.eval()
         cos, hit = [], []
-        for v in np.unique(recs[idx, 0]):
-            sel = idx[recs[idx, 0] == v]
-            if len(sel) < 2:
-                continue
-            p = F.normalize(self._predict(taps, recs[sel]).flatten(1), dim=1)
-            t = F.normalize(tgt[sel].flatten(1), dim=1)
-            s = p @ t.T
-            cos += s.diag().tolist()
-            hit += (s.argmax(0) == torch.arange(len(sel))).tolist()
-        return {'val_cosine': float(np.mean(cos)) if cos else float('nan'),
-                'val_r1_in_image': float(np.mean(hit)) if hit else float('nan'),
-                'val_poses': len(cos)}
+        for v in np.unique(recs[:, 0]):
+            idx = np.flatnonzero(recs[:, 0] == v)
+            for s in range(0, len(idx), self.cfg.val_pool):
+                sel = idx[s:s + self.cfg.val_pool]
+                if len(sel) < 2:
+                    continue
+                p = F.normalize(self._predict(taps, recs[sel]).flatten(1), dim=1)
+                t = F.normalize(tgt[sel].flatten(1), dim=1)
+                sim = p @ t.T
+                cos += sim.diag().tolist()
+                hit += (sim.argmax(0) == torch.arange(len(sel))).tolist()
+        return (float(np.mean(cos)) if cos else float('nan'),
+                float(np.mean(hit)) if hit else float('nan'), len(cos))
 
 
 def _curve(log: list[dict], path: Path) -> None:
@@ -254,6 +296,9 @@ def _curve(log: list[dict], path: Path) -> None:
     ax[0].set(xlabel='epoch', ylabel='training loss')
     ax[1].plot(ep, [r['val_r1_in_image'] for r in log], 'o-', label='R@1 within the image')
     ax[1].plot(ep, [r['val_cosine'] for r in log], 's-', label='cosine to the teacher')
+    if 'area_r1' in log[0]:
+        ax[1].plot(ep, [r['area_r1'] for r in log], 'o--', label='R@1, held-out area')
+        ax[1].plot(ep, [r['area_cosine'] for r in log], 's--', label='cosine, held-out area')
     ax[1].set(xlabel='epoch', ylim=(0, 1))
     ax[1].legend()
     fig.tight_layout()
