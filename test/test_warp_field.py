@@ -366,3 +366,20 @@ def test_dropout_acts_only_while_training(lite0):
     noisy.eval()
     assert torch.equal(noisy.columns(taps, SIDE, SIDE, *pose),
                        plain.eval().columns(taps, SIDE, SIDE, *pose))
+
+
+def test_a_centred_projection_spends_no_dim_on_the_shared_direction():
+    from rewag_ros.train.warp_field_trainer import fit_projection
+    rng = np.random.default_rng(0)
+    shared = np.zeros(112)
+    shared[3] = 1.0
+    spread = np.zeros(112)
+    spread[7] = 1.0
+    # every column = 10 x shared + a spread along axis 7 (unit variance) + small noise
+    cols = (10 * shared + rng.normal(size=(4000, 1)) * spread
+            + 0.01 * rng.normal(size=(4000, 112)))
+    targets = cols.reshape(250, 16, 112).transpose(0, 2, 1).astype(np.float16)
+    raw = fit_projection(targets, 1).numpy()[:, 0]
+    centred = fit_projection(targets, 1, centred=True).numpy()[:, 0]
+    assert abs(raw[3]) > 0.99                     # the mean direction takes the one dim
+    assert abs(centred[7]) > 0.99 and abs(centred[3]) < 0.05

@@ -5,7 +5,8 @@ Samples: random camera poses over each training aerial (and its 8 rotations / mi
 and a few photometric versions); the target of a pose is the teacher's column features of the
 aerial warped to it (`view_warp.aerial_view` + the frozen Lite0 band-pooled stage 5,
 `WarpField.teacher_columns`). The field space is the top ``dims`` singular vectors of the
-(uncentred: the teacher compares raw features) teacher columns. Loss per batch of poses on one
+teacher columns (uncentred by default: the teacher compares raw features;
+``centred_projection`` fits them minus their mean). Loss per batch of poses on one
 image: a symmetric InfoNCE between predicted and target descriptors (the other poses of the
 batch, on the same aerial, are the negatives) plus ``cosine_weight`` x (1 - cosine).
 
@@ -54,6 +55,9 @@ class DistillConfig:
     val_pool: int = param(24, 'poses of one image version per R@1 pool of the validation '
                           '(held-out poses and held-out area alike)', (2, 4096))
     weight_decay: float = param(1e-4, 'AdamW weight decay', (0.0, 10.0))
+    centred_projection: bool = param(False, 'fit the field space on the teacher columns minus '
+                                     'their mean, so the direction every view shares does not '
+                                     'take one of the dims; false: uncentred')
     epochs: int = param(10, 'passes over the training poses', (1, 1000))
     batch: int = param(64, 'poses per step (all on one aerial version)', (2, 4096))
     lr: float = param(2e-3, 'peak learning rate (one-cycle)', (1e-6, 1.0))
@@ -125,11 +129,18 @@ def teacher_samples(model: WarpField, images: list[np.ndarray], cfg: DistillConf
     return recs, targets
 
 
-def fit_projection(targets: np.ndarray, dims: int) -> torch.Tensor:
-    """Top ``dims`` right singular vectors of the uncentred teacher columns: ``(112, dims)``."""
+def fit_projection(targets: np.ndarray, dims: int, centred: bool = False) -> torch.Tensor:
+    """
+    Top ``dims`` right singular vectors of the teacher columns: ``(112, dims)``.
+
+    ``targets: (N, 112, columns)``; ``centred``: of the columns minus their mean.
+    """
     cols = targets.astype(np.float32).transpose(0, 2, 1).reshape(-1, targets.shape[1])
     step = max(1, len(cols) // 200_000)
-    _, _, vt = np.linalg.svd(cols[::step], full_matrices=False)
+    cols = cols[::step]
+    if centred:
+        cols = cols - cols.mean(0)
+    _, _, vt = np.linalg.svd(cols, full_matrices=False)
     return torch.from_numpy(np.ascontiguousarray(vt[:dims].T))
 
 
@@ -172,7 +183,8 @@ class WarpFieldTrainer:
             vcache = None if teacher_cache is None else \
                 Path(teacher_cache).with_suffix('.val.npz')
             vrecs, vtargets = self._samples(val_images, vcache, cfg.val_samples, stream=2)
-        model.projection.copy_(fit_projection(targets, cfg.field.dims))
+        model.projection.copy_(fit_projection(targets, cfg.field.dims,
+                                              cfg.centred_projection))
         tgt = model.project(torch.from_numpy(targets.astype(np.float32)))   # (N, cols, D)
         if val_images:
             area = (self._taps(val_images), vrecs,
