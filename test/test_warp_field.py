@@ -383,3 +383,28 @@ def test_a_centred_projection_spends_no_dim_on_the_shared_direction():
     centred = fit_projection(targets, 1, centred=True).numpy()[:, 0]
     assert abs(raw[3]) > 0.99                     # the mean direction takes the one dim
     assert abs(centred[7]) > 0.99 and abs(centred[3]) < 0.05
+
+
+def test_a_field_teacher_with_an_identity_projection_is_the_view_warp_matcher(tmp_path, lite0):
+    field = WarpField(WarpFieldConfig(color=True, dims=112, hidden=16), lite0)
+    with torch.no_grad():
+        field.projection.copy_(torch.eye(112))
+    w = save_field(field, tmp_path / 'eye.safetensors')
+    import_pairs('cvusa', _cvusa(tmp_path / 'src', aerial=128), tmp_path / 'cv', 0.25)
+    runs = {}
+    for matcher in ('view-warp', 'warp-field-teacher'):
+        args = ['eval-pairs', '--matcher', matcher, '--data', str(tmp_path / 'cv'),
+                '--headings', '0,90', '--out', str(tmp_path / matcher)]
+        if matcher != 'view-warp':
+            args += ['--weights', str(w)]
+        assert rewag(args) == 0
+        runs[matcher] = json.loads((tmp_path / matcher / 'metrics.json').read_text())
+    a, b = runs['view-warp'], runs['warp-field-teacher']
+    assert b['matcher'] == 'warp-field-teacher' and b['queries'] == a['queries'] == 6
+    for k in ('r@1', 'r@5', 'median_rank', 'pose_acc', 'pose_acc_other_tile'):
+        assert a[k] == b[k], k
+    for k in ('mean_sim_positive', 'mean_sim_negative'):
+        assert abs(a[k] - b[k]) < 1e-5, k
+    with pytest.raises(SystemExit):
+        rewag(['eval-pairs', '--matcher', 'warp-field-teacher', '--data', str(tmp_path / 'cv'),
+               '--out', str(tmp_path / 'x')])

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 
 HELP = 'retrieval metrics (R@1, R@5, R@1%, hit rate, pose accuracy) + similarity histogram'
-MATCHERS = ('network', 'view-warp', 'warp-field')
+MATCHERS = ('network', 'view-warp', 'warp-field', 'warp-field-teacher')
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -15,10 +15,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              'zero-shot, no weights: the aerial warped into the camera view '
                              "(flat ground) and compared with ImageNet features; 'warp-field': "
                              'a trained warp field (--weights from `rewag warp-field train`), '
-                             'the view-warp matcher distilled into an aerial branch')
+                             'the view-warp matcher distilled into an aerial branch; '
+                             "'warp-field-teacher': that field's teacher in the field's space "
+                             '(the view-warp matcher, projected as the field is): the score '
+                             'of a field that matched its teacher exactly')
     parser.add_argument('--weights', default=None,
                         help='model .safetensors (required with --matcher network and '
-                             'warp-field)')
+                             'warp-field / warp-field-teacher)')
     parser.add_argument('--data', required=True, nargs='+', help='VIGOR-layout data root(s)')
     parser.add_argument('--out', required=True, help='output directory')
     parser.add_argument('--variant', default=None, choices=['rewag', 'heading_only', 'wag'],
@@ -56,12 +59,12 @@ def _check(ns: argparse.Namespace) -> None:
             problem = '--weights is required with --matcher network'
         elif ns.camera_height_m is not None:
             problem = '--camera-height-m applies to --matcher view-warp only'
-    elif ns.matcher == 'warp-field':
+    elif ns.matcher.startswith('warp-field'):
         if not ns.weights:
-            problem = '--weights is required with --matcher warp-field'
+            problem = f'--weights is required with --matcher {ns.matcher}'
         elif ns.variant or ns.camera_height_m is not None:
-            problem = ('--matcher warp-field keeps the geometry it was trained with; drop '
-                       '--variant / --camera-height-m')
+            problem = (f'--matcher {ns.matcher} keeps the geometry the field was trained '
+                       f'with; drop --variant / --camera-height-m')
     elif ns.weights or ns.variant:
         problem = ('--matcher view-warp uses no trained network; drop --weights / --variant')
     if problem:
@@ -89,6 +92,12 @@ def run(ns: argparse.Namespace) -> int:
         path = evaluate_field(ns.weights, ns.data, ns.out, split=ns.split, seed=ns.seed,
                               max_queries=ns.max_queries, headings=ns.headings)
         label = f'warp-field ({ns.weights})'
+    elif ns.matcher == 'warp-field-teacher':
+        from rewag_ros.evaluation.warp_field_pairs import evaluate_field_teacher
+        path = evaluate_field_teacher(ns.weights, ns.data, ns.out, split=ns.split,
+                                      seed=ns.seed, max_queries=ns.max_queries,
+                                      headings=ns.headings)
+        label = f'warp-field-teacher ({ns.weights})'
     else:
         from rewag_ros.train.evaluation import main
         path = main(ns.weights, ns.data, ns.out, variant=ns.variant, split=ns.split,

@@ -45,7 +45,7 @@ def _tie_score(diff: np.ndarray) -> np.ndarray:
     return (diff > 1e-6) + 0.5 * (np.abs(diff) <= 1e-6)
 
 
-class _Gallery:
+class WarpedGallery:
     """Warped-aerial descriptors, computed once per (tile, pose) and cached."""
 
     def __init__(self, matcher: ViewWarpMatcher, tiles: list[np.ndarray], mpp: list[float]):
@@ -102,7 +102,7 @@ def evaluate(data_root, out, cfg: ViewWarpConfig | None = None, split: str = SPL
         tiles.append(read_rgb(root / city / 'satellite' / tile_name))
         mpp.append(city_mpp)
     matcher = matcher or ViewWarpMatcher(cfg)
-    gallery = (gallery_factory or _Gallery)(matcher, tiles, mpp)
+    gallery = (gallery_factory or WarpedGallery)(matcher, tiles, mpp)
     n_pano = len(data) if not max_queries else min(max_queries, len(data))
     qpano, qbear = query_list(data, n_pano, headings)
     rng = np.random.default_rng(seed)

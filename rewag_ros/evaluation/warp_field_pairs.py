@@ -6,6 +6,12 @@ crops, poses and 30 m pose test); only the descriptors change: the ground crop's
 teacher's projected column features (`WarpField.ground_descriptors`), an aerial's at a pose is
 the field sampled along that pose's rays, with the aerial's frozen features computed once per
 tile (gray, or colour with the field's ``color``, resampled to its ``aerial_mpp``).
+
+`evaluate_field_teacher` (``--matcher warp-field-teacher``) is the field's teacher in the
+field's own space: the view-warp matcher on aerials as the field reads them (gray unless
+``color``), both descriptors projected on the field's ``projection``. It is what a field that
+matched its teacher exactly would score, so the gap to it is the student's and the gap from it
+to the full view-warp matcher is the projection's.
 """
 
 from __future__ import annotations
@@ -16,7 +22,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from rewag_ros.evaluation.view_warp_pairs import SPLIT, evaluate
+from rewag_ros.evaluation.view_warp_pairs import SPLIT, WarpedGallery, evaluate
 from rewag_ros.model.view_warp import aerial_view
 from rewag_ros.model.warp_field import WarpField, field_image, load_field
 
@@ -29,6 +35,10 @@ class _FieldMatcher:
 
     def descriptor(self, crop: np.ndarray) -> np.ndarray:
         return self.field.ground_descriptors(np.asarray(crop)[None])[0]
+
+    def descriptors(self, views: np.ndarray) -> np.ndarray:
+        """Projected teacher descriptors of camera views (or warped aerials): ``(N, C * D)``."""
+        return self.field.ground_descriptors(np.asarray(views))
 
 
 class _FieldGallery:
@@ -71,4 +81,25 @@ def evaluate_field(weights: str | Path, data_root, out, split: str = SPLIT, seed
     return evaluate(data_root, out, field.cfg.view, split=split, seed=seed,
                     max_queries=max_queries, headings=headings, matcher=matcher,
                     progress=progress, gallery_factory=_FieldGallery, name='warp-field',
+                    extra={'weights': str(weights)})
+
+
+def evaluate_field_teacher(weights: str | Path, data_root, out, split: str = SPLIT,
+                           seed: int = 0, max_queries: int = 0, headings=None,
+                           field: WarpField | None = None, progress: bool = True) -> Path:
+    """Evaluate the projected teacher of the field at ``weights`` (module docstring)."""
+    import cv2
+    if field is None:
+        field = load_field(weights)
+    color = field.cfg.color
+
+    def gallery(matcher, tiles, mpp):
+        if not color:        # as the teacher saw the field's gray training imagery
+            tiles = [np.repeat(cv2.cvtColor(t, cv2.COLOR_RGB2GRAY)[..., None], 3, axis=2)
+                     for t in tiles]
+        return WarpedGallery(matcher, tiles, mpp)
+
+    return evaluate(data_root, out, field.cfg.view, split=split, seed=seed,
+                    max_queries=max_queries, headings=headings, matcher=_FieldMatcher(field),
+                    progress=progress, gallery_factory=gallery, name='warp-field-teacher',
                     extra={'weights': str(weights)})
