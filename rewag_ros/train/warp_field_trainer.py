@@ -178,15 +178,14 @@ class WarpFieldTrainer:
         out = Path(out)
         out.parent.mkdir(parents=True, exist_ok=True)
         recs, targets = self._samples(images, teacher_cache)
+        model.projection.copy_(fit_projection(targets, cfg.field.dims,
+                                              cfg.centred_projection))
+        tgt = model.project(torch.from_numpy(targets.astype(np.float32)))   # (N, cols, D)
         area = None
         if val_images:
             vcache = None if teacher_cache is None else \
                 Path(teacher_cache).with_suffix('.val.npz')
             vrecs, vtargets = self._samples(val_images, vcache, cfg.val_samples, stream=2)
-        model.projection.copy_(fit_projection(targets, cfg.field.dims,
-                                              cfg.centred_projection))
-        tgt = model.project(torch.from_numpy(targets.astype(np.float32)))   # (N, cols, D)
-        if val_images:
             area = (self._taps(val_images), vrecs,
                     model.project(torch.from_numpy(vtargets.astype(np.float32))))
         rng = np.random.default_rng([cfg.seed, 1])
