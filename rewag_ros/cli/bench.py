@@ -8,6 +8,7 @@ import importlib
 from rewag_ros.base.errors import check_registry
 
 HELP = ('benchmarks: sim (render rates), model (backbone/head/satellite), filter (update time), '
+        'field (warp-field table scores per update), '
         'node (malformed-message fuzz against a live geolocalizer)')
 
 # name -> module defining add_arguments(parser) and run(ns) -> int
@@ -15,6 +16,7 @@ BENCHES: dict[str, str] = {
     'sim': 'rewag_ros.tools.sim_benchmark',
     'model': 'rewag_ros.tools.model_benchmark',
     'filter': 'rewag_ros.tools.filter_benchmark',
+    'field': 'rewag_ros.tools.field_benchmark',
     'node': 'rewag_ros.tools.fuzz_benchmark',
 }
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 
 HELP = 'retrieval metrics (R@1, R@5, R@1%, hit rate, pose accuracy) + similarity histogram'
-MATCHERS = ('network', 'view-warp', 'warp-field', 'warp-field-teacher')
+MATCHERS = ('network', 'view-warp', 'warp-field', 'warp-field-teacher', 'warp-field-table')
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -18,10 +18,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              'the view-warp matcher distilled into an aerial branch; '
                              "'warp-field-teacher': that field's teacher in the field's space "
                              '(the view-warp matcher, projected as the field is): the score '
-                             'of a field that matched its teacher exactly')
+                             "of a field that matched its teacher exactly; 'warp-field-table': "
+                             'the same field scored as the filter can afford it (tabulated per '
+                             'cell, --table-rows points per view column)')
     parser.add_argument('--weights', default=None,
                         help='model .safetensors (required with --matcher network and '
-                             'warp-field / warp-field-teacher)')
+                             'the warp-field matchers)')
     parser.add_argument('--data', required=True, nargs='+', help='VIGOR-layout data root(s)')
     parser.add_argument('--out', required=True, help='output directory')
     parser.add_argument('--variant', default=None, choices=['rewag', 'heading_only', 'wag'],
@@ -31,6 +33,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='view-warp only: camera height above the ground in metres '
                              '(default: ViewWarpConfig.camera_height_m; metrics.json records '
                              'the one used)')
+    parser.add_argument('--table-rows', type=int, default=None,
+                        help='warp-field-table only: ray points per view column and pose '
+                             '(default: FieldTableConfig.rows, 4)')
     parser.add_argument('--split', default='same_area_balanced_test.txt',
                         help='split file name under splits/<City>/')
     parser.add_argument('--seed', type=int, default=0, help='seed of the query headings')
@@ -54,7 +59,12 @@ def _headings(text: str) -> tuple[float, ...]:
 def _check(ns: argparse.Namespace) -> None:
     """Refuse options that do not apply to the chosen matcher (argparse error, exit 2)."""
     problem = None
-    if ns.matcher == 'network':
+    rows = getattr(ns, 'table_rows', None)
+    if rows is not None and ns.matcher != 'warp-field-table':
+        problem = '--table-rows applies to --matcher warp-field-table only'
+    elif rows is not None and not 1 <= rows <= 64:
+        problem = f'--table-rows must be in [1, 64], got {rows}'
+    elif ns.matcher == 'network':
         if not ns.weights:
             problem = '--weights is required with --matcher network'
         elif ns.camera_height_m is not None:
@@ -98,6 +108,15 @@ def run(ns: argparse.Namespace) -> int:
                                       seed=ns.seed, max_queries=ns.max_queries,
                                       headings=ns.headings)
         label = f'warp-field-teacher ({ns.weights})'
+    elif ns.matcher == 'warp-field-table':
+        from rewag_ros.evaluation.warp_field_pairs import evaluate_field_table
+        from rewag_ros.model.field_table import FieldTableConfig
+        table = (FieldTableConfig() if ns.table_rows is None
+                 else FieldTableConfig(rows=ns.table_rows))
+        path = evaluate_field_table(ns.weights, ns.data, ns.out, split=ns.split,
+                                    seed=ns.seed, max_queries=ns.max_queries,
+                                    headings=ns.headings, table=table)
+        label = f'warp-field-table ({ns.weights}, {table.rows} rows)'
     else:
         from rewag_ros.train.evaluation import main
         path = main(ns.weights, ns.data, ns.out, variant=ns.variant, split=ns.split,

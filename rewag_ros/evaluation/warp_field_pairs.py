@@ -12,6 +12,10 @@ field's own space: the view-warp matcher on aerials as the field reads them (gra
 ``color``), both descriptors projected on the field's ``projection``. It is what a field that
 matched its teacher exactly would score, so the gap to it is the student's and the gap from it
 to the full view-warp matcher is the projection's.
+
+`evaluate_field_table` (``--matcher warp-field-table``) scores the same field the way the
+filter can afford, through a `rewag_ros.model.field_table.FieldTable` per aerial (the MLP per
+cell, a few points per view column read through precomputed ray patterns, a tabulated norm).
 """
 
 from __future__ import annotations
@@ -22,7 +26,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from rewag_ros.base.config import to_dict
 from rewag_ros.evaluation.view_warp_pairs import SPLIT, WarpedGallery, evaluate
+from rewag_ros.model.field_table import FieldTable, FieldTableConfig
 from rewag_ros.model.view_warp import aerial_view
 from rewag_ros.model.warp_field import WarpField, field_image, load_field
 
@@ -71,6 +77,24 @@ class _FieldGallery:
         return np.stack(out)
 
 
+class _TableGallery(_FieldGallery):
+    """The aerial side through a `FieldTable` per tile (built on first use)."""
+
+    table_cfg = FieldTableConfig()
+
+    def descriptors(self, tiles, east: float, north: float, bearing_deg: float) -> np.ndarray:
+        """``(len(tiles), columns * dims)`` table descriptors at one pose."""
+        cfg = self.field.cfg
+        pose = np.array([[east, north, math.radians(bearing_deg)]], np.float32)
+        out = []
+        for t in (int(t) for t in tiles):
+            if t not in self._taps:
+                img = field_image(self.tiles[t], self.mpp[t], cfg.aerial_mpp, cfg.color)
+                self._taps[t] = FieldTable(self.field, img, self.table_cfg)
+            out.append(self._taps[t].descriptors(pose)[0])
+        return np.stack(out)
+
+
 def evaluate_field(weights: str | Path, data_root, out, split: str = SPLIT, seed: int = 0,
                    max_queries: int = 0, headings=None, field: WarpField | None = None,
                    progress: bool = True) -> Path:
@@ -103,3 +127,18 @@ def evaluate_field_teacher(weights: str | Path, data_root, out, split: str = SPL
                     max_queries=max_queries, headings=headings, matcher=_FieldMatcher(field),
                     progress=progress, gallery_factory=gallery, name='warp-field-teacher',
                     extra={'weights': str(weights)})
+
+
+def evaluate_field_table(weights: str | Path, data_root, out, split: str = SPLIT,
+                         seed: int = 0, max_queries: int = 0, headings=None,
+                         table: FieldTableConfig | None = None,
+                         field: WarpField | None = None, progress: bool = True) -> Path:
+    """Evaluate the field at ``weights`` through a `FieldTable` per tile."""
+    table = table or FieldTableConfig()
+    if field is None:
+        field = load_field(weights)
+    gallery = type('_Gallery', (_TableGallery,), {'table_cfg': table})
+    return evaluate(data_root, out, field.cfg.view, split=split, seed=seed,
+                    max_queries=max_queries, headings=headings, matcher=_FieldMatcher(field),
+                    progress=progress, gallery_factory=gallery, name='warp-field-table',
+                    extra={'weights': str(weights), 'table': to_dict(table)})

@@ -1,0 +1,230 @@
+"""
+Field table: a warp field tabulated once per aerial, scored per pose with scalar gathers.
+
+`WarpField.columns` runs the field's MLP on every ray point of every pose (512 per pose) and
+averages ``dims``-vectors per view column: exact, but 30,000 particles cost it minutes per
+update. A particle filter needs a score per pose, not a descriptor, so the table reorders the
+work:
+
+* **once per aerial**: the MLP on every cell of the frozen features, ``z: (h, w, K, D)`` (the
+  field's output per cell and direction bin; `WarpField.columns` instead interpolates the
+  features between cells before its MLP), zero-padded by the rays' reach; and the norm of the
+  per-pose column sums (below) at every pose of a grid (``norm_step_m``, ``norm_headings``),
+  since it depends on the aerial and the pose, not on the camera frame;
+* **once per camera frame**: the frame's projected ground columns ``g: (C, D)`` turn ``z`` into
+  scalars, ``s[y, x, k, c] = z[y, x, k] . g[c]``, over the window of cells the poses reach;
+* **per pose**: ``rows`` ray points per view column (one ray at each column's centre), each
+  read at its cell and nearest direction bin. The pattern of those cells relative to the
+  pose's own cell is precomputed for ``headings`` heading bins and ``phases`` x ``phases``
+  positions inside a cell, so a pose costs ``rows * C`` gathers from ``s`` and one from the
+  norm grid. The score is ``sum(s) / (|g| norm)``.
+
+The score is the cosine of the ground descriptor with `descriptors` (the column sums over the
+grid pose's norm). Poses are read at their heading bin and cell phase, and clamped to the
+aerial. With 4 rows, a 4 m grid and 16 norm headings this keeps the sampled field's retrieval
+on the development pairs within their noise (doc/model.md).
+
+Poses follow `rewag_ros.model.warp_field`: ``(east_m, north_m)`` from the aerial image's
+centre, compass ``heading_rad`` (0 = north, clockwise).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from rewag_ros.base.config import check_ranges, param
+from rewag_ros.base.errors import ModelError, ShapeError
+from rewag_ros.model.view_warp import ViewWarpConfig
+from rewag_ros.model.warp_field import STRIDE, WarpField
+
+_CHUNK = 4096
+
+
+@dataclass(frozen=True)
+class FieldTableConfig:
+    """How finely a tabulated warp field reads its poses."""
+
+    rows: int = param(4, 'ray points per view column and pose', (1, 64))
+    headings: int = param(64, 'heading bins of the precomputed ray patterns', (4, 1024))
+    phases: int = param(4, 'positions per cell side of the precomputed ray patterns', (1, 32))
+    norm_step_m: float = param(4.0, 'spacing of the poses whose norms are tabulated (m)',
+                               (0.25, 100.0))
+    norm_headings: int = param(16, 'heading bins of the tabulated norms', (1, 256))
+
+    def __post_init__(self):
+        check_ranges(self)
+
+
+def table_rays(view: ViewWarpConfig, rows: int, columns: int
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """
+    Forward / rightward distance (m) and bearing offset (rad) of one ray per view column.
+
+    Returns three ``(rows, columns)`` arrays; rows evenly spaced over the pooled band, as
+    `rewag_ros.model.warp_field.ray_geometry` spaces its own.
+    """
+    top = view.height_px * view.band_top_frac
+    bottom = view.height_px * view.band_bottom_frac
+    step = (bottom - top) / rows
+    below = top + step * (np.arange(rows) + 0.5) - view.height_px / 2
+    if below.min() <= 0:
+        raise ModelError('field table: the pooled band reaches the horizon; raise '
+                         'view.band_top_frac above 0.5')
+    right_px = view.width_px / columns * (np.arange(columns) + 0.5) - view.width_px / 2
+    vv, uu = np.meshgrid(below, right_px, indexing='ij')
+    fwd = view.camera_height_m * view.focal_px / vv
+    return fwd, uu * fwd / view.focal_px, np.arctan2(uu, view.focal_px)
+
+
+class FieldTable:
+    """One aerial's warp field per cell; `scores` of poses against a frame's ground columns."""
+
+    def __init__(self, field: WarpField, image: np.ndarray,
+                 cfg: FieldTableConfig = FieldTableConfig()):
+        """Tabulate ``field`` on ``image`` (as `WarpField.frozen` takes it, at ``aerial_mpp``)."""
+        with torch.no_grad():
+            taps, _ = field.frozen(image)
+        self._build(field, taps, int(np.asarray(image).shape[0]), cfg)
+
+    @classmethod
+    def from_taps(cls, field: WarpField, taps: torch.Tensor, side: int,
+                  cfg: FieldTableConfig = FieldTableConfig()) -> FieldTable:
+        """Tabulate frozen taps ``(232, h, w)`` of an aerial of ``side`` px."""
+        table = cls.__new__(cls)
+        table._build(field, taps, side, cfg)
+        return table
+
+    def _build(self, field: WarpField, taps: torch.Tensor, side: int,
+               cfg: FieldTableConfig) -> None:
+        fc = field.cfg
+        if fc.column_mix or fc.row_affine:
+            raise ModelError('field table: a field with column_mix or row_affine mixes the '
+                             'sampled vectors per pose and cannot be tabulated; train it '
+                             'without them')
+        self.field_cfg, self.cfg, self.side = fc, cfg, side
+        self.cell_m = STRIDE * fc.aerial_mpp
+        with torch.no_grad():
+            z = field.mlp(field.encode(taps).permute(1, 2, 0))           # (h, w, K * D)
+        z = z.view(*z.shape[:2], fc.directions, fc.dims)
+        fwd, right, bearing = table_rays(fc.view, cfg.rows, fc.columns)
+        self.margin = math.ceil(np.hypot(fwd, right).max() / self.cell_m) + 2
+        m = self.margin
+        self.z = torch.nn.functional.pad(z, (0, 0, 0, 0, m, m, m, m)).contiguous()
+        self._patterns(fwd, right, bearing)
+        self.norms = self._norm_grid()                                   # (n, n, bins)
+
+    def _patterns(self, fwd, right, bearing) -> None:
+        """Cell offsets ``(headings, phases, R, C)`` per axis and bins ``(headings, C)``."""
+        cfg, fc = self.cfg, self.field_cfg
+        h = np.arange(cfg.headings) * 2 * math.pi / cfg.headings
+        s, c = np.sin(h)[:, None, None], np.cos(h)[:, None, None]
+        du = (fwd * s + right * c) / self.cell_m                        # east, in cells
+        dv = -(fwd * c - right * s) / self.cell_m                       # south (image rows)
+        ph = (np.arange(cfg.phases) + 0.5) / cfg.phases
+        self.off_x = torch.from_numpy(np.floor(ph[None, :, None, None] + du[:, None])).long()
+        self.off_y = torch.from_numpy(np.floor(ph[None, :, None, None] + dv[:, None])).long()
+        k = np.round((h[:, None] + bearing[0][None]) % (2 * math.pi) / (2 * math.pi)
+                     * fc.directions).astype(np.int64) % fc.directions
+        self.bins_k = torch.from_numpy(k)                                # (headings, C)
+
+    def _cells(self, poses: torch.Tensor):
+        """Poses ``(P, 3)`` -> padded cell row, col, phase row, phase col, heading bin ``(P,)``."""
+        cfg = self.cfg
+        px = (self.side / 2 + poses[:, 0] / self.field_cfg.aerial_mpp).clamp(0, self.side - 1e-3)
+        py = (self.side / 2 - poses[:, 1] / self.field_cfg.aerial_mpp).clamp(0, self.side - 1e-3)
+        u, v = px / STRIDE, py / STRIDE
+        iu, iv = u.floor(), v.floor()
+        a = ((u - iu) * cfg.phases).long().clamp_(0, cfg.phases - 1)
+        b = ((v - iv) * cfg.phases).long().clamp_(0, cfg.phases - 1)
+        hb = torch.round(poses[:, 2] % (2 * math.pi) / (2 * math.pi) * cfg.headings).long() \
+            % cfg.headings
+        return iv.long() + self.margin, iu.long() + self.margin, b, a, hb
+
+    def _points(self, poses: torch.Tensor):
+        """Poses ``(P, 3)`` -> padded cell rows, cols, bins of their ray points, ``(P, R, C)``."""
+        cy, cx, b, a, hb = self._cells(poses)
+        py = cy[:, None, None] + self.off_y[hb, b]
+        px = cx[:, None, None] + self.off_x[hb, a]
+        return py, px, self.bins_k[hb][:, None, :].expand_as(py)
+
+    def _sums(self, poses: torch.Tensor) -> torch.Tensor:
+        """Column sums of the table at ``poses: (P, 3)``: ``(P, C * D)``."""
+        cy, cx, k = self._points(poses)
+        return self.z[cy, cx, k].sum(1).flatten(1)
+
+    def _norm_grid(self) -> torch.Tensor:
+        """Norm of the column sums at every grid pose: ``(n, n, bins)``, row 0 = north."""
+        cfg = self.cfg
+        half = self.side * self.field_cfg.aerial_mpp / 2
+        n = int(half // cfg.norm_step_m) * 2 + 1
+        ax = (np.arange(n) - n // 2) * cfg.norm_step_m
+        nn, ee, hh = np.meshgrid(-ax, ax, np.arange(cfg.norm_headings) * 2 * math.pi
+                                 / cfg.norm_headings, indexing='ij')
+        poses = torch.from_numpy(np.stack([ee, nn, hh], -1).reshape(-1, 3).astype(np.float32))
+        out = torch.cat([self._sums(poses[i:i + _CHUNK]).norm(dim=1)
+                         for i in range(0, len(poses), _CHUNK)])
+        return out.view(n, n, cfg.norm_headings)
+
+    def _norm(self, poses: torch.Tensor) -> torch.Tensor:
+        """Read the grid norm nearest to each pose ``(P,)`` (poses off the grid: its edge)."""
+        cfg, n = self.cfg, self.norms.shape[0]
+        i = (n // 2 - torch.round(poses[:, 1] / cfg.norm_step_m)).long().clamp_(0, n - 1)
+        j = (n // 2 + torch.round(poses[:, 0] / cfg.norm_step_m)).long().clamp_(0, n - 1)
+        k = torch.round(poses[:, 2] % (2 * math.pi) / (2 * math.pi) * cfg.norm_headings) \
+            .long() % cfg.norm_headings
+        return self.norms[i, j, k]
+
+    @staticmethod
+    def _check(poses) -> torch.Tensor:
+        poses = torch.as_tensor(np.asarray(poses, dtype=np.float32))
+        if poses.ndim != 2 or poses.shape[1] != 3 or not torch.isfinite(poses).all():
+            raise ShapeError(f'poses: expected a finite (P, 3) array (east_m, north_m, '
+                             f'heading_rad), got shape {tuple(poses.shape)}')
+        return poses
+
+    @torch.no_grad()
+    def scores(self, ground: torch.Tensor, poses) -> torch.Tensor:
+        """
+        Cosine score of each pose: ``ground: (C, D)`` projected columns, ``poses: (P, 3)``.
+
+        Returns ``(P,)`` float32; 0 where the grid norm is 0 (rays off the aerial).
+        """
+        fc = self.field_cfg
+        cols, dims, bins = fc.columns, fc.dims, fc.directions
+        ground = torch.as_tensor(ground, dtype=torch.float32)
+        if ground.shape != (cols, dims):
+            raise ShapeError(f'ground: expected ({cols}, {dims}) columns, got '
+                             f'{tuple(ground.shape)}')
+        poses = self._check(poses)
+        cy, cx, b, a, hb = self._cells(poses)
+        m = self.margin
+        y0, y1 = int(cy.min()) - m, int(cy.max()) + m + 1              # window in use
+        x0, x1 = int(cx.min()) - m, int(cx.max()) + m + 1
+        win = self.z[y0:y1, x0:x1]                                       # (h', w', K, D)
+        frame = (win.reshape(-1, dims) @ ground.T).view(-1)              # (h' w' K C,)
+        row, cell = (x1 - x0) * bins * cols, bins * cols
+        col = torch.arange(cols)
+        # flat offsets of every pattern: (headings, phases, phases, R, C)
+        pattern = (self.off_y[:, :, None] * row + self.off_x[:, None] * cell
+                   + (self.bins_k * cols + col)[:, None, None, None]).flatten(3)
+        base = (cy - y0) * row + (cx - x0) * cell                        # (P,)
+        # index_select: several times faster than advanced indexing for these gathers
+        idx = pattern.view(-1, pattern.shape[-1]).index_select(
+            0, (hb * self.cfg.phases + b) * self.cfg.phases + a)         # (P, R * C)
+        idx += base[:, None]
+        num = frame.index_select(0, idx.view(-1)).view(idx.shape).sum(1)
+        return num / (ground.norm() * self._norm(poses)).clamp_min(1e-9)
+
+    @torch.no_grad()
+    def descriptors(self, poses) -> np.ndarray:
+        """
+        ``(P, C * D)`` column sums over the grid norm, for descriptor-based evaluation.
+
+        Their dot product with an L2-normalised ground descriptor is `scores`.
+        """
+        poses = self._check(poses)
+        return (self._sums(poses) / self._norm(poses).clamp_min(1e-9)[:, None]).numpy()

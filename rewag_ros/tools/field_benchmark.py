@@ -1,0 +1,140 @@
+"""
+``rewag bench field``: cost of scoring P particles with a tabulated warp field.
+
+Measured in one run, on one synthetic aerial (``--area-m`` square of smoothed noise at the
+field's ``aerial_mpp``; timing does not depend on the picture or the weights):
+
+* ``table_build_s``: `FieldTable` of the whole aerial (frozen Lite0 taps, the MLP per cell and
+  the norm grid), once per map, before runtime;
+* ``ground_ms``: the frame's projected ground columns (Lite0 on the camera crop), once per frame;
+* ``scores_ms``: `FieldTable.scores` for P particles, the per-update cost given the frame's
+  ground columns, for particles in a 240 m x 180 m box (the area of 12 tiles of 60 m), a
+  Gaussian cloud of sigma 20 m (converged), and uniform over the whole aerial;
+* ``exact_ms_estimate``: `WarpField.columns` (the MLP on all ray points of every pose) timed on
+  ``--subset`` poses and extrapolated linearly to P.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from rewag_ros.base.config import to_dict
+from rewag_ros.localization.localizer import LocalizerConfig
+from rewag_ros.model.field_table import FieldTable, FieldTableConfig
+from rewag_ros.model.warp_field import WarpField, WarpFieldConfig, load_field
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Register the benchmark's options."""
+    parser.add_argument('--weights', type=Path, default=None,
+                        help='warp field (`rewag warp-field train`; default: a random-init '
+                             'colour field with 112 dims)')
+    parser.add_argument('--particles', type=int, default=LocalizerConfig.particles,
+                        help='particles (default: localizer.particles, %(default)s)')
+    parser.add_argument('--area-m', type=float, default=1000.0,
+                        help='side of the synthetic aerial (m)')
+    parser.add_argument('--rows', type=int, default=FieldTableConfig.rows,
+                        help='ray points per view column and pose')
+    parser.add_argument('--repeats', type=int, default=11)
+    parser.add_argument('--subset', type=int, default=300,
+                        help='poses the exact field is timed on')
+    parser.add_argument('--threads', type=int, default=1, help='torch threads (0: default)')
+    parser.add_argument('--seed', type=int, default=0)
+    parser.add_argument('--out', type=Path, default=Path('out/bench_field.json'))
+
+
+def _median_ms(fn, repeats: int) -> float:
+    fn()
+    ts = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        fn()
+        ts.append(time.perf_counter() - t)
+    return float(np.median(ts) * 1000.0)
+
+
+def _aerial(side: int, color: bool, rng: np.random.Generator) -> np.ndarray:
+    import cv2
+    img = rng.integers(0, 255, (side, side, 3) if color else (side, side)).astype(np.uint8)
+    return cv2.GaussianBlur(img, (0, 0), 4)
+
+
+def run_benchmark(ns) -> dict:
+    """Measure (module docstring); returns the result dict."""
+    if ns.threads:
+        torch.set_num_threads(ns.threads)
+    rng = np.random.default_rng(ns.seed)
+    torch.manual_seed(ns.seed)
+    field = (load_field(ns.weights) if ns.weights else
+             WarpField(WarpFieldConfig(color=True, dims=112)).eval())
+    cfg = field.cfg
+    side = round(ns.area_m / cfg.aerial_mpp) // 16 * 16
+    image = _aerial(side, cfg.color, rng)
+    t = time.perf_counter()
+    table = FieldTable(field, image, FieldTableConfig(rows=ns.rows))
+    build_s = time.perf_counter() - t
+    v = cfg.view
+    frame = rng.integers(0, 255, (1, v.height_px, v.width_px, 3)).astype(np.uint8)
+    with torch.no_grad():
+        ground_ms = _median_ms(lambda: field.project(field.teacher_columns(frame)),
+                               max(3, ns.repeats // 2))
+        g = field.project(field.teacher_columns(frame))[0]               # (C, D)
+    half = side * cfg.aerial_mpp / 2 - 40.0                              # rays stay inside
+    p = ns.particles
+    heading = rng.uniform(0, 2 * math.pi, p)
+    clouds = {'12_tiles_240x180m': np.c_[rng.uniform(-120, 120, p), rng.uniform(-90, 90, p)],
+              'converged_sigma_20m': rng.normal(0, 20, (p, 2)),
+              'uniform_whole_aerial': rng.uniform(-half, half, (p, 2))}
+    res = {'weights': str(ns.weights or 'random-init colour field, 112 dims'),
+           'particles': p, 'area_m': side * cfg.aerial_mpp, 'rows': ns.rows,
+           'dims': cfg.dims, 'columns': cfg.columns, 'table_build_s': build_s,
+           'table_mb': (table.z.numel() + table.norms.numel()) * 4 / 1e6,
+           'table': to_dict(table.cfg),
+           'ground_ms': ground_ms, 'scores_ms': {}}
+    for name, xy in tqdm(clouds.items(), desc='clouds'):
+        poses = np.c_[xy, heading].astype(np.float32)
+        res['scores_ms'][name] = _median_ms(lambda: table.scores(g, poses),  # noqa: B023
+                                            ns.repeats)
+    sub = torch.from_numpy(np.c_[clouds['converged_sigma_20m'][:ns.subset],
+                                 heading[:ns.subset]].astype(np.float32))
+    with torch.no_grad():
+        taps, padded = field.frozen(image[:512, :512])
+        taps = field.encode(taps)
+        sub[:, :2] = sub[:, :2].clamp(-40, 40)
+        exact = _median_ms(lambda: field.columns(taps, padded, 512, sub[:, 0], sub[:, 1],
+                                                 sub[:, 2]), 3)
+    res['exact_ms_estimate'] = exact * p / len(sub)
+    res['threads'] = torch.get_num_threads()
+    res['load_average_1min'] = os.getloadavg()[0]
+    return res
+
+
+def run(ns: argparse.Namespace) -> int:
+    """Run the benchmark, print the medians and write the JSON result."""
+    res = run_benchmark(ns)
+    print(f'field table, P = {res["particles"]}, {res["rows"]} rows x {res["columns"]} '
+          f'columns, {res["dims"]} dims, {res["threads"]} threads, load average '
+          f'{res["load_average_1min"]:.1f}')
+    print(f'  table of {res["area_m"]:.0f} m square: {res["table_build_s"]:.1f} s, '
+          f'{res["table_mb"]:.0f} MB; ground columns {res["ground_ms"]:.1f} ms per frame')
+    for name, ms in res['scores_ms'].items():
+        print(f'  scores, {name:24s} {ms:8.2f} ms (median)')
+    print(f'  exact field (MLP on every ray point), extrapolated: '
+          f'{res["exact_ms_estimate"]:.0f} ms')
+    out = Path(ns.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    res['torch'] = torch.__version__
+    res['machine'] = platform.processor() or platform.machine()
+    out.write_text(json.dumps(res, indent=2))
+    print(f'wrote {out}')
+    return 0

@@ -1,0 +1,124 @@
+"""The field table: a warp field per cell, scored per pose as the filter can afford it."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+import torch
+from test_real_pairs import _cvusa  # the tiny CVUSA source folder
+from test_warp_field import SIDE, _probe_field, _taps_with_square, _textured
+
+from rewag_ros.base.errors import ConfigError, ModelError, ShapeError
+from rewag_ros.cli.main import main as rewag
+from rewag_ros.io.real_pairs import import_pairs
+from rewag_ros.model.backbone import build_backbone
+from rewag_ros.model.field_table import FieldTable, FieldTableConfig, table_rays
+from rewag_ros.model.warp_field import WarpField, WarpFieldConfig, save_field
+
+
+@pytest.fixture(scope='module')
+def lite0():
+    torch.set_num_threads(1)
+    return build_backbone('efficientnet_lite0', pretrained=True)
+
+
+def _columns(table, pose):
+    d = table.descriptors(np.array([pose], np.float32))[0]
+    return d.reshape(table.field_cfg.columns, table.field_cfg.dims)[:, 0]
+
+
+def test_the_table_sees_what_lies_ahead_in_the_middle_columns():
+    cfg = WarpFieldConfig()
+    table = FieldTable.from_taps(_probe_field(cfg), _taps_with_square(0.0, 10.0), SIDE)
+    north = _columns(table, (0.0, 0.0, 0.0))
+    assert north[7:9].min() > 0 and north[[0, -1]].max() == 0   # 10 m ahead: the middle
+    assert _columns(table, (0.0, 0.0, math.pi)).max() == 0       # behind the camera
+    right = FieldTable.from_taps(_probe_field(cfg), _taps_with_square(8.0, 12.0, 3.0), SIDE)
+    r = _columns(right, (0.0, 0.0, 0.0))
+    assert r[8:].sum() > 0 and r[:8].max() == 0
+    fwd, side, bearing = table_rays(cfg.view, 4, cfg.columns)
+    assert fwd.shape == (4, cfg.columns) and np.all(np.diff(fwd[:, 0]) < 0)
+    assert np.allclose(np.tan(bearing), side / fwd)
+
+
+def test_scores_are_the_cosine_with_the_descriptors_and_exact_on_the_grid(lite0):
+    field = WarpField(WarpFieldConfig(hidden=16, dims=8), lite0)
+    table = FieldTable(field, _textured(SIDE),
+                       FieldTableConfig(rows=3, norm_step_m=4.0, norm_headings=8))
+    rng = np.random.default_rng(0)
+    poses = np.c_[rng.uniform(-30, 30, (50, 2)), rng.uniform(0, 2 * math.pi, 50)]
+    g = torch.from_numpy(rng.normal(size=(16, 8)).astype(np.float32))
+    want = table.descriptors(poses) @ (g.flatten() / g.norm()).numpy()
+    assert np.allclose(table.scores(g, poses).numpy(), want, atol=1e-5)
+    # on a grid pose the stored norm is the descriptor's own: an exact cosine
+    grid = np.c_[rng.integers(-7, 8, (20, 2)) * 4.0, rng.integers(0, 8, 20) * math.pi / 4]
+    assert np.allclose(np.linalg.norm(table.descriptors(grid), axis=1), 1.0, atol=1e-5)
+    # the per-frame window covers only the cells in use: a far corner changes nothing here
+    assert np.allclose(table.scores(g, poses[:5]).numpy(), want[:5], atol=1e-5)
+
+
+def test_the_table_follows_the_field_it_tabulates(lite0):
+    field = WarpField(WarpFieldConfig(hidden=32, dims=16), lite0)
+    with torch.no_grad():
+        field.projection.copy_(torch.eye(112)[:, :16])
+    img = _textured(SIDE, seed=3)
+    table = FieldTable(field, img, FieldTableConfig(rows=8))
+    rng = np.random.default_rng(1)
+    poses = np.c_[rng.uniform(-25, 25, (40, 2)), rng.uniform(0, 2 * math.pi, 40)]
+    exact = field.aerial_descriptors(img, poses)
+    tab = table.descriptors(poses)
+    tab /= np.linalg.norm(tab, axis=1, keepdims=True)
+    same = np.sum(exact * tab, axis=1)
+    other = np.sum(exact * np.roll(tab, 1, axis=0), axis=1)
+    assert same.mean() > 0.9 and same.mean() > other.mean() + 0.05
+
+
+def test_bad_tables_and_inputs_are_refused(lite0):
+    img = _textured(64)
+    with pytest.raises(ModelError, match='column_mix'):
+        FieldTable(WarpField(WarpFieldConfig(hidden=16, column_mix=1), lite0), img)
+    field = WarpField(WarpFieldConfig(hidden=16), lite0)
+    with pytest.raises(ConfigError, match='rows'):
+        FieldTableConfig(rows=0)
+    with pytest.raises(ConfigError, match='norm_step_m'):
+        FieldTableConfig(norm_step_m=0.0)
+    table = FieldTable(field, img)
+    with pytest.raises(ShapeError, match='poses'):
+        table.scores(torch.zeros(16, 32), np.zeros((3, 2)))
+    with pytest.raises(ShapeError, match='ground'):
+        table.scores(torch.zeros(16, 31), np.zeros((3, 3)))
+
+
+def test_eval_pairs_through_the_table(tmp_path, lite0, capsys):
+    field = WarpField(WarpFieldConfig(hidden=16), lite0)
+    with torch.no_grad():
+        field.projection.copy_(torch.eye(112)[:, :32])
+    w = save_field(field, tmp_path / 'f.safetensors')
+    import_pairs('cvusa', _cvusa(tmp_path / 'src', aerial=128), tmp_path / 'cv', 0.25)
+    ev = tmp_path / 'ev'
+    assert rewag(['eval-pairs', '--matcher', 'warp-field-table', '--weights', str(w),
+                  '--table-rows', '2', '--data', str(tmp_path / 'cv'), '--headings', '0,180',
+                  '--out', str(ev)]) == 0
+    m = json.loads((ev / 'metrics.json').read_text())
+    assert (m['queries'], m['gallery'], m['matcher']) == (6, 3, 'warp-field-table')
+    assert m['table']['rows'] == 2 and 0.0 <= m['pose_acc'] <= 1.0
+    assert 'warp-field-table (' in capsys.readouterr().out
+    for bad in (['--matcher', 'warp-field', '--table-rows', '2'],
+                ['--matcher', 'warp-field-table', '--table-rows', '0']):
+        with pytest.raises(SystemExit):
+            rewag(['eval-pairs', *bad, '--weights', str(w), '--data', str(tmp_path / 'cv'),
+                   '--out', str(tmp_path / 'x')])
+
+
+def test_bench_field_writes_its_medians(tmp_path, capsys):
+    out = tmp_path / 'bench.json'
+    assert rewag(['bench', 'field', '--particles', '2000', '--area-m', '160', '--repeats', '1',
+                  '--subset', '8', '--out', str(out)]) == 0
+    res = json.loads(out.read_text())
+    assert res['particles'] == 2000 and res['table']['rows'] == 4
+    assert set(res['scores_ms']) == {'12_tiles_240x180m', 'converged_sigma_20m',
+                                     'uniform_whole_aerial'}
+    assert all(v > 0 for v in res['scores_ms'].values())
+    assert res['exact_ms_estimate'] > 0 and res['table_build_s'] > 0
+    assert 'field table, P = 2000' in capsys.readouterr().out
