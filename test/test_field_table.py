@@ -43,7 +43,7 @@ def test_the_table_sees_what_lies_ahead_in_the_middle_columns():
 
 
 def test_scores_are_the_cosine_with_the_descriptors_and_exact_on_the_grid(lite0):
-    field = WarpField(WarpFieldConfig(hidden=16, dims=8), lite0)
+    field = WarpField(WarpFieldConfig(hidden=16, dims=8, color=False), lite0)
     table = FieldTable(field, _textured(SIDE),
                        FieldTableConfig(rows=3, norm_step_m=4.0, norm_headings=8))
     rng = np.random.default_rng(0)
@@ -59,7 +59,7 @@ def test_scores_are_the_cosine_with_the_descriptors_and_exact_on_the_grid(lite0)
 
 
 def test_the_table_follows_the_field_it_tabulates(lite0):
-    field = WarpField(WarpFieldConfig(hidden=32, dims=16), lite0)
+    field = WarpField(WarpFieldConfig(hidden=32, dims=16, color=False), lite0)
     with torch.no_grad():
         field.projection.copy_(torch.eye(112)[:, :16])
     img = _textured(SIDE, seed=3)
@@ -77,8 +77,8 @@ def test_the_table_follows_the_field_it_tabulates(lite0):
 def test_bad_tables_and_inputs_are_refused(lite0):
     img = _textured(64)
     with pytest.raises(ModelError, match='column_mix'):
-        FieldTable(WarpField(WarpFieldConfig(hidden=16, column_mix=1), lite0), img)
-    field = WarpField(WarpFieldConfig(hidden=16), lite0)
+        FieldTable(WarpField(WarpFieldConfig(hidden=16, column_mix=1, color=False), lite0), img)
+    field = WarpField(WarpFieldConfig(hidden=16, color=False, dims=32), lite0)
     with pytest.raises(ConfigError, match='rows'):
         FieldTableConfig(rows=0)
     with pytest.raises(ConfigError, match='norm_step_m'):
@@ -91,9 +91,9 @@ def test_bad_tables_and_inputs_are_refused(lite0):
 
 
 def test_eval_pairs_through_the_table(tmp_path, lite0, capsys):
-    field = WarpField(WarpFieldConfig(hidden=16), lite0)
+    field = WarpField(WarpFieldConfig(hidden=16), lite0)         # the defaults: colour
     with torch.no_grad():
-        field.projection.copy_(torch.eye(112)[:, :32])
+        field.projection.copy_(torch.eye(112))
     w = save_field(field, tmp_path / 'f.safetensors')
     import_pairs('cvusa', _cvusa(tmp_path / 'src', aerial=128), tmp_path / 'cv', 0.25)
     ev = tmp_path / 'ev'

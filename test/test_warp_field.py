@@ -132,7 +132,7 @@ def _textured(side: int, seed: int = 0) -> np.ndarray:
 
 def test_distil_save_load_and_eval_pairs(tmp_path, lite0, capsys):
     cfg = DistillConfig(samples=96, epochs=2, batch=16, val_fraction=0.2,
-                        field=WarpFieldConfig(hidden=32))
+                        field=WarpFieldConfig(hidden=32, color=False, dims=32))
     out = tmp_path / 'wf.safetensors'
     last = WarpFieldTrainer(cfg, lite0, progress=False).run([_textured(SIDE)], out)
     for suffix in ('.yaml', '.log.json', '.curve.png'):
@@ -185,6 +185,23 @@ def test_weights_that_are_not_a_field_are_refused(tmp_path, lite0):
         load_field(tmp_path / 'cut.safetensors', lite0)
 
 
+def test_a_field_stored_without_the_colour_key_loads_gray(tmp_path, lite0):
+    from safetensors import safe_open
+    from safetensors.torch import save_file
+    path = save_field(WarpField(WarpFieldConfig(color=False, dims=32, hidden=16), lite0),
+                      tmp_path / 'gray.safetensors')
+    with safe_open(str(path), 'pt') as f:
+        meta, state = f.metadata(), {k: f.get_tensor(k) for k in f.keys()}
+    stored = json.loads(meta['warp_field_config'])
+    del stored['color']
+    meta['warp_field_config'] = json.dumps(stored)
+    save_file(state, str(tmp_path / 'old.safetensors'), metadata=meta)
+    assert WarpFieldConfig().color                     # the defaults read colour
+    field = load_field(tmp_path / 'old.safetensors', lite0)
+    assert not field.cfg.color and field.cfg.dims == 32
+    field.frozen(_textured(64))                        # takes a gray image
+
+
 def _geotiff(path, side_px: int, mpp: float = 0.5, seed: int = 0):
     prof = {'driver': 'GTiff', 'width': side_px, 'height': side_px, 'count': 1,
             'dtype': 'uint8', 'crs': 'EPSG:32616',
@@ -223,7 +240,7 @@ def test_cli_trains_from_a_geotiff_and_refuses_a_small_one(tmp_path, capsys):
 
 
 def test_a_colour_field_sees_colour_and_trains_from_a_colour_geotiff(tmp_path, lite0, capsys):
-    gray_field = WarpField(WarpFieldConfig(), lite0)
+    gray_field = WarpField(WarpFieldConfig(color=False), lite0)
     colour_field = WarpField(WarpFieldConfig(color=True), lite0)
     g = _textured(SIDE)
     red = np.stack([g, np.zeros_like(g), np.zeros_like(g)], axis=2)
@@ -284,7 +301,7 @@ def test_row_affine_weights_each_ray_row_and_round_trips(tmp_path, lite0):
 
 
 def test_context_convs_train_and_see_beyond_a_ray_point(tmp_path, lite0):
-    cfg = WarpFieldConfig(hidden=16, context=1)
+    cfg = WarpFieldConfig(hidden=16, context=1, color=False)
     field = WarpField(cfg, lite0)
     taps = torch.zeros(FROZEN_CHANNELS, 20, 20)
     taps[:, 10, 10] = 1.0

@@ -15,7 +15,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p = sub.add_parser('train', help='distil from GeoTIFF orthophotos (no ground images)')
     p.add_argument('--imagery', nargs='+', required=True, type=Path,
                    help='GeoTIFF(s): each is read whole (largest centred square) at the '
-                        "field's aerial_mpp, gray (colour with field.color: true)")
+                        "field's aerial_mpp, in colour (gray with field.color: false)")
     p.add_argument('--val-imagery', nargs='+', type=Path, default=None,
                    help='GeoTIFF(s) of a held-out area, never trained on: every epoch '
                         'reports R@1 and cosine to the teacher there (val_samples poses)')

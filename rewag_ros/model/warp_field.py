@@ -60,7 +60,8 @@ class WarpFieldConfig:
                               'frozen backbone (m/px)', (0.05, 5.0))
     directions: int = param(8, 'direction bins of the field (bearings of the viewing ray)',
                             (1, 64))
-    dims: int = param(32, 'channels per direction bin = projected teacher channels', (1, 112))
+    dims: int = param(112, 'channels per direction bin = projected teacher channels (112: '
+                      'all of them, the projection is a rotation)', (1, 112))
     hidden: int = param(192, 'width of the per-location MLP', (8, 4096))
     rows: int = param(8, 'ray rows sampled in the pooled band', (1, 64))
     columns: int = param(16, 'view columns of the descriptor (the teacher map width)', (1, 64))
@@ -71,7 +72,7 @@ class WarpFieldConfig:
                             (0, 8))
     row_affine: bool = param(False, 'learn a gain and an offset per ray row and channel, so '
                              'the field can depend on how far ahead a point is seen')
-    color: bool = param(False, 'read aerials in colour (RGB); false: gray, so that '
+    color: bool = param(True, 'read aerials in colour (RGB); false: gray, so that '
                         'panchromatic orthophotos train it and colour aerials are greyed')
     dropout: float = param(0.0, 'dropout on the sampled aerial features while training, '
                            'so the MLP cannot lean on a few channels of its training places',
@@ -311,7 +312,10 @@ def load_field(path: str | Path, backbone: torch.nn.Module | None = None) -> War
         raise ModelError(f'{path}: not a warp field (format {meta.get("format")!r}); '
                          f'`rewag warp-field train` writes them')
     try:
-        cfg = from_dict(WarpFieldConfig, json.loads(meta['warp_field_config']))
+        stored = json.loads(meta['warp_field_config'])
+        # a field stored without the key was trained gray (the option did not exist yet)
+        stored.setdefault('color', False)
+        cfg = from_dict(WarpFieldConfig, stored)
     except (ConfigError, KeyError, json.JSONDecodeError) as exc:
         raise ModelError(f'{path}: stored warp field config is invalid: {exc}') from exc
     if backbone is None:
