@@ -191,7 +191,7 @@ def test_a_field_stored_without_the_colour_key_loads_gray(tmp_path, lite0):
     path = save_field(WarpField(WarpFieldConfig(color=False, dims=32, hidden=16), lite0),
                       tmp_path / 'gray.safetensors')
     with safe_open(str(path), 'pt') as f:
-        meta, state = f.metadata(), {k: f.get_tensor(k) for k in f.keys()}
+        meta, state = f.metadata(), {k: f.get_tensor(k) for k in f.keys()}  # noqa: SIM118
     stored = json.loads(meta['warp_field_config'])
     del stored['color']
     meta['warp_field_config'] = json.dumps(stored)
