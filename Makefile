@@ -83,6 +83,7 @@ bench: setup
 	$(BIN)/rewag bench sim
 	$(BIN)/rewag bench model
 	$(BIN)/rewag bench filter
+	$(BIN)/rewag bench field
 
 # Regenerate config/geolocalizer.yaml and the doc/node.md parameter table from the config fields.
 params: setup

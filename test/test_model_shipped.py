@@ -58,3 +58,41 @@ def test_default_model_prefers_true_pose_on_unseen_world():
             s = model.ground_similarity(base, poses, t, torch.zeros(2, dtype=torch.long))
             wins += int(s[0] > s[1])
     assert wins >= 11, f'true pose preferred in only {wins}/{n} frames'
+
+
+def test_shipped_warp_field_finds_the_camera_among_shifted_poses_on_unseen_worlds():
+    """Simulated camera frames: the tabulated field ranks the true pose first among 5."""
+    from rewag_ros.model.field_table import FieldTable
+    from rewag_ros.model.preprocess import ground_crop_uint8
+    from rewag_ros.model.warp_field import field_image, load_field
+
+    path = MODELS / 'warp_field_default.safetensors'
+    assert path.stat().st_size <= 25 * 2**20 and (MODELS / 'warp_field_default.yaml').is_file()
+    field = load_field(path)
+    cfg = field.cfg
+    assert cfg.color and cfg.dims == 112
+    crop_cfg = cfg.view.crop_config()
+    wins = n = 0
+    with torch.no_grad():
+        for seed in (77, 78):
+            world = World.procedural(seed=seed, size_km=0.5)
+            sat = world.render_satellite(-250, -250, 250, 250, round(500 / cfg.aerial_mpp))
+            table = FieldTable(field, field_image(sat, cfg.aerial_mpp, cfg.aerial_mpp, True))
+            a, b = world.road_network().segments()
+            rng = np.random.default_rng(0)
+            for k, e in enumerate(rng.choice(len(a), min(32, len(a)), replace=False)):
+                x, y = np.clip(a[e] + rng.uniform(0.2, 0.8) * (b[e] - a[e]), -180, 180)
+                bearing = rng.uniform(0, 360)
+                img = world.render_ground(float(x), float(y),
+                                          float(bearing_deg_to_yaw(bearing)), key=k)
+                crop = ground_crop_uint8(img, world.camera_matrix(), crop_cfg)
+                g = field.project(field.teacher_columns(crop[None]))[0]
+                ang = rng.uniform(0, 2 * math.pi) + np.arange(4) * math.pi / 2
+                h = math.radians(bearing)
+                poses = np.array([[x, y, h]] + [[x + 30 * math.cos(t), y + 30 * math.sin(t), h]
+                                                for t in ang], np.float32)
+                s = table.scores(g, poses)
+                wins += int(s[0] > s[1:].max())
+                n += 1
+    # chance is 1 in 5 (about 12 of 62): the field is measured at 27
+    assert n == 62 and wins >= 21, f'true pose first in only {wins}/{n} frames'
