@@ -80,7 +80,11 @@ class _FieldGallery:
 class _TableGallery(_FieldGallery):
     """The aerial side through a `FieldTable` per tile (built on first use)."""
 
-    table_cfg = FieldTableConfig()
+    def __init__(self, matcher: _FieldMatcher, tiles: list[np.ndarray], mpp: list[float],
+                 table_cfg: FieldTableConfig):
+        super().__init__(matcher, tiles, mpp)
+        self.table_cfg = table_cfg
+        self._tables: dict[int, FieldTable] = {}
 
     def descriptors(self, tiles, east: float, north: float, bearing_deg: float) -> np.ndarray:
         """``(len(tiles), columns * dims)`` table descriptors at one pose."""
@@ -88,10 +92,10 @@ class _TableGallery(_FieldGallery):
         pose = np.array([[east, north, math.radians(bearing_deg)]], np.float32)
         out = []
         for t in (int(t) for t in tiles):
-            if t not in self._taps:
+            if t not in self._tables:
                 img = field_image(self.tiles[t], self.mpp[t], cfg.aerial_mpp, cfg.color)
-                self._taps[t] = FieldTable(self.field, img, self.table_cfg)
-            out.append(self._taps[t].descriptors(pose)[0])
+                self._tables[t] = FieldTable(self.field, img, self.table_cfg)
+            out.append(self._tables[t].descriptors(pose)[0])
         return np.stack(out)
 
 
@@ -137,7 +141,10 @@ def evaluate_field_table(weights: str | Path, data_root, out, split: str = SPLIT
     table = table or FieldTableConfig()
     if field is None:
         field = load_field(weights)
-    gallery = type('_Gallery', (_TableGallery,), {'table_cfg': table})
+
+    def gallery(matcher, tiles, mpp):
+        return _TableGallery(matcher, tiles, mpp, table)
+
     return evaluate(data_root, out, field.cfg.view, split=split, seed=seed,
                     max_queries=max_queries, headings=headings, matcher=_FieldMatcher(field),
                     progress=progress, gallery_factory=gallery, name='warp-field-table',

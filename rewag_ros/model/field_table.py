@@ -21,8 +21,8 @@ work:
 
 The score is the cosine of the ground descriptor with `descriptors` (the column sums over the
 grid pose's norm). Poses are read at their heading bin and cell phase, and clamped to the
-aerial. With 4 rows, a 4 m grid and 16 norm headings this keeps the sampled field's retrieval
-on the development pairs within their noise (doc/model.md).
+aerial. With the defaults this keeps the exact field's retrieval on the real development pairs
+within a few queries and loses some of its pose accuracy (doc/model.md).
 
 Poses follow `rewag_ros.model.warp_field`: ``(east_m, north_m)`` from the aerial image's
 centre, compass ``heading_rad`` (0 = north, clockwise).
