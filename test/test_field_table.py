@@ -55,8 +55,12 @@ def test_scores_are_the_cosine_with_the_descriptors_and_exact_on_the_grid(lite0)
     # on a grid pose the stored norm is the descriptor's own: an exact cosine
     grid = np.c_[rng.integers(-7, 8, (20, 2)) * 4.0, rng.integers(0, 8, 20) * math.pi / 4]
     assert np.allclose(np.linalg.norm(table.descriptors(grid), axis=1), 1.0, atol=1e-5)
-    # the per-frame window covers only the cells in use: a far corner changes nothing here
+    # the per-frame window and direction bins cover only what is in use: a compass-like
+    # cloud (one bearing, a few degrees) reads 2-3 of the 8 bins, with the same scores
     assert np.allclose(table.scores(g, poses[:5]).numpy(), want[:5], atol=1e-5)
+    compass = np.c_[poses[:, :2], 1.0 + rng.normal(0, 0.06, 50)]
+    want = table.descriptors(compass) @ (g.flatten() / g.norm()).numpy()
+    assert np.allclose(table.scores(g, compass).numpy(), want, atol=1e-5)
 
 
 def test_the_table_follows_the_field_it_tabulates(lite0):

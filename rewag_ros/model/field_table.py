@@ -204,13 +204,20 @@ class FieldTable:
         m = self.margin
         y0, y1 = int(cy.min()) - m, int(cy.max()) + m + 1              # window in use
         x0, x1 = int(cx.min()) - m, int(cx.max()) + m + 1
-        win = self.z[y0:y1, x0:x1]                                       # (h', w', K, D)
-        frame = (win.reshape(-1, dims) @ ground.T).view(-1)              # (h' w' K C,)
-        row, cell = (x1 - x0) * bins * cols, bins * cols
+        # only the direction bins the poses' rays read: with a compass, 2-3 of 8
+        hb_used = torch.bincount(hb, minlength=self.cfg.headings).nonzero()[:, 0]
+        used = torch.zeros(bins, dtype=torch.bool)
+        used[self.bins_k[hb_used].flatten()] = True
+        bins_used = used.nonzero()[:, 0]
+        slot = torch.cumsum(used.long(), 0) - 1                          # bin -> its slot
+        nb = len(bins_used)
+        win = self.z[y0:y1, x0:x1].index_select(2, bins_used)           # (h', w', K', D)
+        frame = (win.reshape(-1, dims) @ ground.T).view(-1)              # (h' w' K' C,)
+        row, cell = (x1 - x0) * nb * cols, nb * cols
         col = torch.arange(cols)
         # flat offsets of every pattern: (headings, phases, phases, R, C)
         pattern = (self.off_y[:, :, None] * row + self.off_x[:, None] * cell
-                   + (self.bins_k * cols + col)[:, None, None, None]).flatten(3)
+                   + (slot[self.bins_k] * cols + col)[:, None, None, None]).flatten(3)
         base = (cy - y0) * row + (cx - x0) * cell                        # (P,)
         # index_select: several times faster than advanced indexing for these gathers
         idx = pattern.view(-1, pattern.shape[-1]).index_select(

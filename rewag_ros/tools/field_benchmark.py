@@ -9,7 +9,8 @@ field's ``aerial_mpp``; timing does not depend on the picture or the weights):
 * ``ground_ms``: the frame's projected ground columns (Lite0 on the camera crop), once per frame;
 * ``scores_ms``: `FieldTable.scores` for P particles, the per-update cost given the frame's
   ground columns, for particles in a 240 m x 180 m box (the area of 12 tiles of 60 m), a
-  Gaussian cloud of sigma 20 m (converged), and uniform over the whole aerial;
+  Gaussian cloud of sigma 20 m (converged), and uniform over the whole aerial; their headings
+  are the filter's, one compass bearing with 1 % of a turn of noise;
 * ``exact_ms_estimate``: `WarpField.columns` (the MLP on all ray points of every pose) timed on
   ``--subset`` poses and extrapolated linearly to P.
 """
@@ -91,7 +92,7 @@ def run_benchmark(ns) -> dict:
         g = field.project(field.teacher_columns(frame))[0]               # (C, D)
     half = side * cfg.aerial_mpp / 2 - 40.0                              # rays stay inside
     p = ns.particles
-    heading = rng.uniform(0, 2 * math.pi, p)
+    heading = rng.uniform(0, 2 * math.pi) + rng.normal(0, 0.01 * 2 * math.pi, p)
     clouds = {'12_tiles_240x180m': np.c_[rng.uniform(-120, 120, p), rng.uniform(-90, 90, p)],
               'converged_sigma_20m': rng.normal(0, 20, (p, 2)),
               'uniform_whole_aerial': rng.uniform(-half, half, (p, 2))}
