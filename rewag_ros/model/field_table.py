@@ -8,9 +8,10 @@ work:
 
 * **once per aerial**: the MLP on every cell of the frozen features, ``z: (h, w, K, D)`` (the
   field's output per cell and direction bin; `WarpField.columns` instead interpolates the
-  features between cells before its MLP), zero-padded by the rays' reach; and the norm of the
-  per-pose column sums (below) at every pose of a grid (``norm_step_m``, ``norm_headings``),
-  since it depends on the aerial and the pose, not on the camera frame;
+  features between cells before its MLP), zero-padded by the rays' reach and stored in
+  float16; and the norm of the per-pose column sums (below) at every pose of a grid
+  (``norm_step_m``, ``norm_headings``), since it depends on the aerial and the pose, not on
+  the camera frame;
 * **once per camera frame**: the frame's projected ground columns ``g: (C, D)`` turn ``z`` into
   scalars, ``s[y, x, k, c] = z[y, x, k] . g[c]``, over the window of cells the poses reach;
 * **per pose**: ``rows`` ray points per view column (one ray at each column's centre), each
@@ -113,7 +114,8 @@ class FieldTable:
         fwd, right, bearing = table_rays(fc.view, cfg.rows, fc.columns)
         self.margin = math.ceil(np.hypot(fwd, right).max() / self.cell_m) + 2
         m = self.margin
-        self.z = torch.nn.functional.pad(z, (0, 0, 0, 0, m, m, m, m)).contiguous()
+        # stored in float16 (half the memory of a map); read back into float32 per use
+        self.z = torch.nn.functional.pad(z, (0, 0, 0, 0, m, m, m, m)).half().contiguous()
         self._patterns(fwd, right, bearing)
         self.norms = self._norm_grid()                                   # (n, n, bins)
 
@@ -154,7 +156,7 @@ class FieldTable:
     def _sums(self, poses: torch.Tensor) -> torch.Tensor:
         """Column sums of the table at ``poses: (P, 3)``: ``(P, C * D)``."""
         cy, cx, k = self._points(poses)
-        return self.z[cy, cx, k].sum(1).flatten(1)
+        return self.z[cy, cx, k].float().sum(1).flatten(1)
 
     def _norm_grid(self) -> torch.Tensor:
         """Norm of the column sums at every grid pose: ``(n, n, bins)``, row 0 = north."""
@@ -211,7 +213,7 @@ class FieldTable:
         bins_used = used.nonzero()[:, 0]
         slot = torch.cumsum(used.long(), 0) - 1                          # bin -> its slot
         nb = len(bins_used)
-        win = self.z[y0:y1, x0:x1].index_select(2, bins_used)           # (h', w', K', D)
+        win = self.z[y0:y1, x0:x1].index_select(2, bins_used).float()   # (h', w', K', D)
         frame = (win.reshape(-1, dims) @ ground.T).view(-1)              # (h' w' K' C,)
         row, cell = (x1 - x0) * nb * cols, nb * cols
         col = torch.arange(cols)

@@ -99,7 +99,8 @@ def run_benchmark(ns) -> dict:
     res = {'weights': str(ns.weights or 'random-init colour field, 112 dims'),
            'particles': p, 'area_m': side * cfg.aerial_mpp, 'rows': ns.rows,
            'dims': cfg.dims, 'columns': cfg.columns, 'table_build_s': build_s,
-           'table_mb': (table.z.numel() + table.norms.numel()) * 4 / 1e6,
+           'table_mb': (table.z.numel() * table.z.element_size()
+                        + table.norms.numel() * table.norms.element_size()) / 1e6,
            'table': to_dict(table.cfg),
            'ground_ms': ground_ms, 'scores_ms': {}}
     for name, xy in tqdm(clouds.items(), desc='clouds'):
