@@ -89,6 +89,8 @@ def test_bad_tables_and_inputs_are_refused(lite0):
         FieldTableConfig(rows=0)
     with pytest.raises(ConfigError, match='norm_step_m'):
         FieldTableConfig(norm_step_m=0.0)
+    with pytest.raises(ShapeError, match='taps'):
+        FieldTable.from_taps(field, torch.zeros(10, 8, 8), 64)
     table = FieldTable(field, img)
     with pytest.raises(ShapeError, match='poses'):
         table.scores(torch.zeros(16, 32), np.zeros((3, 2)))

@@ -40,7 +40,7 @@ import torch
 from rewag_ros.base.config import check_ranges, param
 from rewag_ros.base.errors import ModelError, ShapeError
 from rewag_ros.model.view_warp import ViewWarpConfig
-from rewag_ros.model.warp_field import STRIDE, WarpField
+from rewag_ros.model.warp_field import FROZEN_CHANNELS, STRIDE, WarpField
 
 _CHUNK = 4096
 
@@ -95,6 +95,10 @@ class FieldTable:
     def from_taps(cls, field: WarpField, taps: torch.Tensor, side: int,
                   cfg: FieldTableConfig = FieldTableConfig()) -> FieldTable:
         """Tabulate frozen taps ``(232, h, w)`` of an aerial of ``side`` px."""
+        if taps.ndim != 3 or taps.shape[0] != FROZEN_CHANNELS \
+                or min(taps.shape[1:]) * STRIDE < side:
+            raise ShapeError(f'taps: expected ({FROZEN_CHANNELS}, h, w) with h, w >= '
+                             f'side / {STRIDE} = {side / STRIDE:g}, got {tuple(taps.shape)}')
         table = cls.__new__(cls)
         table._build(field, taps, side, cfg)
         return table
