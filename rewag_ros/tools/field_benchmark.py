@@ -33,6 +33,7 @@ from rewag_ros.base.config import to_dict
 from rewag_ros.localization.localizer import LocalizerConfig
 from rewag_ros.model.field_table import FieldTable, FieldTableConfig
 from rewag_ros.model.warp_field import WarpField, WarpFieldConfig, load_field
+from rewag_ros.tools.model_benchmark import median_ms
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -52,16 +53,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--threads', type=int, default=1, help='torch threads (0: default)')
     parser.add_argument('--seed', type=int, default=0)
     parser.add_argument('--out', type=Path, default=Path('out/bench_field.json'))
-
-
-def _median_ms(fn, repeats: int) -> float:
-    fn()
-    ts = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        fn()
-        ts.append(time.perf_counter() - t)
-    return float(np.median(ts) * 1000.0)
 
 
 def _aerial(side: int, color: bool, rng: np.random.Generator) -> np.ndarray:
@@ -87,8 +78,8 @@ def run_benchmark(ns) -> dict:
     v = cfg.view
     frame = rng.integers(0, 255, (1, v.height_px, v.width_px, 3)).astype(np.uint8)
     with torch.no_grad():
-        ground_ms = _median_ms(lambda: field.project(field.teacher_columns(frame)),
-                               max(3, ns.repeats // 2))
+        ground_ms = median_ms(lambda: field.project(field.teacher_columns(frame)),
+                              max(3, ns.repeats // 2))
         g = field.project(field.teacher_columns(frame))[0]               # (C, D)
     half = side * cfg.aerial_mpp / 2 - 40.0                              # rays stay inside
     p = ns.particles
@@ -105,16 +96,16 @@ def run_benchmark(ns) -> dict:
            'ground_ms': ground_ms, 'scores_ms': {}}
     for name, xy in tqdm(clouds.items(), desc='clouds'):
         poses = np.c_[xy, heading].astype(np.float32)
-        res['scores_ms'][name] = _median_ms(lambda: table.scores(g, poses),  # noqa: B023
-                                            ns.repeats)
+        res['scores_ms'][name] = median_ms(lambda: table.scores(g, poses),  # noqa: B023
+                                           ns.repeats)
     sub = torch.from_numpy(np.c_[clouds['converged_sigma_20m'][:ns.subset],
                                  heading[:ns.subset]].astype(np.float32))
     with torch.no_grad():
         taps, padded = field.frozen(image[:512, :512])
         taps = field.encode(taps)
         sub[:, :2] = sub[:, :2].clamp(-40, 40)
-        exact = _median_ms(lambda: field.columns(taps, padded, 512, sub[:, 0], sub[:, 1],
-                                                 sub[:, 2]), 3)
+        exact = median_ms(lambda: field.columns(taps, padded, 512, sub[:, 0], sub[:, 1],
+                                                sub[:, 2]), 3)
     res['exact_ms_estimate'] = exact * p / len(sub)
     res['threads'] = torch.get_num_threads()
     res['load_average_1min'] = os.getloadavg()[0]

@@ -31,7 +31,7 @@ from rewag_ros.model.weights import build_model
 _MINIMA: dict[str, float] = {}
 
 
-def _median_ms(fn, repeats: int, key: str = '') -> float:
+def median_ms(fn, repeats: int, key: str = '') -> float:
     """Median wall time in ms after one warm-up call (the minimum is kept in `_MINIMA`)."""
     fn()
     ts = []
@@ -61,15 +61,15 @@ def bench_backbone(name: str, particles: int = LocalizerConfig.particles, repeat
     sats = torch.randn(32, 3, cfg.sat_px, cfg.sat_px, generator=g)
     _MINIMA.clear()
     res = {'backbone': name, 'particles': particles,
-           'ground_base_ms': _median_ms(lambda: model.ground_base(frame), repeats,
-                                        'ground_base_ms'),
-           'similarity_ms': _median_ms(lambda: model.ground_similarity(base, poses, db, idx),
-                                       repeats, 'similarity_ms'),
-           'head_fast_ms': _median_ms(lambda: model.ground_head(base, poses), repeats,
-                                      'head_fast_ms'),
-           'head_reference_ms': _median_ms(lambda: model.ground_head_reference(base, poses),
-                                           max(2, repeats // 3), 'head_reference_ms')}
-    sat_ms = _median_ms(lambda: model.embed_satellite(sats), max(2, repeats // 2), 'sat_ms')
+           'ground_base_ms': median_ms(lambda: model.ground_base(frame), repeats,
+                                       'ground_base_ms'),
+           'similarity_ms': median_ms(lambda: model.ground_similarity(base, poses, db, idx),
+                                      repeats, 'similarity_ms'),
+           'head_fast_ms': median_ms(lambda: model.ground_head(base, poses), repeats,
+                                     'head_fast_ms'),
+           'head_reference_ms': median_ms(lambda: model.ground_head_reference(base, poses),
+                                          max(2, repeats // 3), 'head_reference_ms')}
+    sat_ms = median_ms(lambda: model.embed_satellite(sats), max(2, repeats // 2), 'sat_ms')
     res['sat_tiles_per_s'] = 32.0 / (sat_ms / 1000.0)
     res['similarity_us_per_particle'] = res['similarity_ms'] * 1000.0 / particles
     res['head_reference_over_fast'] = res['head_reference_ms'] / res['head_fast_ms']
