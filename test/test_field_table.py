@@ -13,8 +13,8 @@ from rewag_ros.base.errors import ConfigError, ModelError, ShapeError
 from rewag_ros.cli.main import main as rewag
 from rewag_ros.io.real_pairs import import_pairs
 from rewag_ros.model.backbone import build_backbone
-from rewag_ros.model.field_table import FieldTable, FieldTableConfig, table_rays
-from rewag_ros.model.warp_field import WarpField, WarpFieldConfig, save_field
+from rewag_ros.model.field_table import FieldTable, FieldTableConfig
+from rewag_ros.model.warp_field import WarpField, WarpFieldConfig, band_rays, save_field
 
 
 @pytest.fixture(scope='module')
@@ -37,7 +37,7 @@ def test_the_table_sees_what_lies_ahead_in_the_middle_columns():
     right = FieldTable.from_taps(_probe_field(cfg), _taps_with_square(8.0, 12.0, 3.0), SIDE)
     r = _columns(right, (0.0, 0.0, 0.0))
     assert r[8:].sum() > 0 and r[:8].max() == 0
-    fwd, side, bearing = table_rays(cfg.view, 4, cfg.columns)
+    fwd, side, bearing = band_rays(cfg.view, 4, cfg.columns)
     assert fwd.shape == (4, cfg.columns) and np.all(np.diff(fwd[:, 0]) < 0)
     assert np.allclose(np.tan(bearing), side / fwd)
 

@@ -39,8 +39,13 @@ import torch
 
 from rewag_ros.base.config import check_ranges, param
 from rewag_ros.base.errors import ModelError, ShapeError
-from rewag_ros.model.view_warp import ViewWarpConfig
-from rewag_ros.model.warp_field import FROZEN_CHANNELS, STRIDE, WarpField
+from rewag_ros.model.warp_field import (
+    FROZEN_CHANNELS,
+    STRIDE,
+    WarpField,
+    band_rays,
+    check_poses,
+)
 
 _CHUNK = 4096
 
@@ -58,27 +63,6 @@ class FieldTableConfig:
 
     def __post_init__(self):
         check_ranges(self)
-
-
-def table_rays(view: ViewWarpConfig, rows: int, columns: int
-               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """
-    Forward / rightward distance (m) and bearing offset (rad) of one ray per view column.
-
-    Returns three ``(rows, columns)`` arrays; rows evenly spaced over the pooled band, as
-    `rewag_ros.model.warp_field.ray_geometry` spaces its own.
-    """
-    top = view.height_px * view.band_top_frac
-    bottom = view.height_px * view.band_bottom_frac
-    step = (bottom - top) / rows
-    below = top + step * (np.arange(rows) + 0.5) - view.height_px / 2
-    if below.min() <= 0:
-        raise ModelError('field table: the pooled band reaches the horizon; raise '
-                         'view.band_top_frac above 0.5')
-    right_px = view.width_px / columns * (np.arange(columns) + 0.5) - view.width_px / 2
-    vv, uu = np.meshgrid(below, right_px, indexing='ij')
-    fwd = view.camera_height_m * view.focal_px / vv
-    return fwd, uu * fwd / view.focal_px, np.arctan2(uu, view.focal_px)
 
 
 class FieldTable:
@@ -115,7 +99,7 @@ class FieldTable:
         with torch.no_grad():
             z = field.mlp(field.encode(taps).permute(1, 2, 0))           # (h, w, K * D)
         z = z.view(*z.shape[:2], fc.directions, fc.dims)
-        fwd, right, bearing = table_rays(fc.view, cfg.rows, fc.columns)
+        fwd, right, bearing = band_rays(fc.view, cfg.rows, fc.columns)   # a ray per column
         self.margin = math.ceil(np.hypot(fwd, right).max() / self.cell_m) + 2
         m = self.margin
         # stored in float16 (half the memory of a map); read back into float32 per use
@@ -186,11 +170,7 @@ class FieldTable:
 
     @staticmethod
     def _check(poses) -> torch.Tensor:
-        poses = torch.as_tensor(np.asarray(poses, dtype=np.float32))
-        if poses.ndim != 2 or poses.shape[1] != 3 or not torch.isfinite(poses).all():
-            raise ShapeError(f'poses: expected a finite (P, 3) array (east_m, north_m, '
-                             f'heading_rad), got shape {tuple(poses.shape)}')
-        return poses
+        return torch.from_numpy(check_poses(poses))
 
     @torch.no_grad()
     def scores(self, ground: torch.Tensor, poses) -> torch.Tensor:

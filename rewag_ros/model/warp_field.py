@@ -87,19 +87,38 @@ def ray_geometry(cfg: WarpFieldConfig) -> tuple[np.ndarray, np.ndarray, np.ndarr
     """
     Forward / rightward distance (m) and bearing offset (rad) of the sampled rays.
 
-    Returns three ``(rows, 4 * columns)`` arrays: rows evenly spaced over the view's pooled band
-    (between ``band_top_frac`` and ``band_bottom_frac`` of its height), four rays per column.
+    Returns three ``(rows, 4 * columns)`` arrays: `band_rays` with four rays per column.
     """
-    v = cfg.view
+    return band_rays(cfg.view, cfg.rows, 4 * cfg.columns)
+
+
+def check_poses(poses) -> np.ndarray:
+    """``poses: (B, 3)`` east_m, north_m, heading_rad -> float32, or `ShapeError`."""
+    poses = np.asarray(poses, dtype=np.float32)
+    if poses.ndim != 2 or poses.shape[1] != 3 or not np.isfinite(poses).all():
+        raise ShapeError(f'poses: expected a finite (B, 3) array (east_m, north_m, '
+                         f'heading_rad), got shape {poses.shape}')
+    return poses
+
+
+def band_rays(view: ViewWarpConfig, rows: int, rays: int
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """
+    Forward / rightward distance (m) and bearing offset (rad) of ``rows`` x ``rays`` rays.
+
+    Returns three ``(rows, rays)`` arrays: rows evenly spaced over the view's pooled band
+    (between ``band_top_frac`` and ``band_bottom_frac`` of its height), rays evenly spaced
+    across its width.
+    """
+    v = view
     top = v.height_px * v.band_top_frac
     bottom = v.height_px * v.band_bottom_frac
-    step = (bottom - top) / cfg.rows
-    below = top + step * (np.arange(cfg.rows) + 0.5) - v.height_px / 2   # px below the horizon
+    step = (bottom - top) / rows
+    below = top + step * (np.arange(rows) + 0.5) - v.height_px / 2   # px below the horizon
     if below.min() <= 0:
         raise GeometryError('WarpFieldConfig: the pooled band reaches the horizon; raise '
                             'view.band_top_frac above 0.5')
-    per = v.width_px / (4 * cfg.columns)
-    right_px = per * (np.arange(4 * cfg.columns) + 0.5) - v.width_px / 2
+    right_px = v.width_px / rays * (np.arange(rays) + 0.5) - v.width_px / 2
     vv, uu = np.meshgrid(below, right_px, indexing='ij')
     fwd = v.camera_height_m * v.focal_px / vv
     return fwd, uu * fwd / v.focal_px, np.arctan2(uu, v.focal_px)
@@ -234,10 +253,7 @@ class WarpField(nn.Module):
         ``poses: (B, 3)`` are east_m, north_m, heading_rad; returns ``(B, columns * dims)``,
         L2-normalised.
         """
-        poses = np.asarray(poses, dtype=np.float32)
-        if poses.ndim != 2 or poses.shape[1] != 3 or not np.isfinite(poses).all():
-            raise ShapeError(f'poses: expected a finite (B, 3) array (east_m, north_m, '
-                             f'heading_rad), got shape {poses.shape}')
+        poses = check_poses(poses)
         taps, padded = self.frozen(image)
         taps = self.encode(taps)
         t = torch.from_numpy(poses)
