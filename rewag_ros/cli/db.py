@@ -6,13 +6,14 @@ import argparse
 from pathlib import Path
 
 HELP = ('tile databases: build (embed a GeoTIFF or a simulator world), drivable (add a road '
-        'prior), info')
+        'prior), field (add a warp-field map), info')
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """Register ``build``, ``drivable`` and ``info`` (config flags only when given)."""
+    """Register ``build``, ``drivable``, ``field``, ``info`` (config flags only when given)."""
     from rewag_ros.cli.options import add_config, option
     from rewag_ros.maps.drivable import DrivableConfig
+    from rewag_ros.maps.field_map import FieldMapConfig
     from rewag_ros.maps.tile_db_builder import DbBuildConfig as C
     sub = parser.add_subparsers(dest='db_command', metavar='ACTION', required=True)
     b = sub.add_parser('build', help='cut a GeoTIFF or world into tiles and embed them')
@@ -48,12 +49,23 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                             'placed with the DB\'s geodetic origin)')
     d.add_argument('--db', type=Path, nargs='+', required=True, help='database folder(s)')
     add_config(d, DrivableConfig)
+    f = sub.add_parser('field', help='add a field map (a warp field tabulated over the DB\'s '
+                                     'area) to a database, for warp-field weights')
+    f.add_argument('--weights', type=Path, required=True,
+                   help='warp field (.safetensors, `rewag warp-field train`)')
+    f.add_argument('--db', type=Path, required=True, help='database folder')
+    fsrc = f.add_mutually_exclusive_group(required=True)
+    fsrc.add_argument('--imagery', type=Path, nargs='+',
+                      help='the GeoTIFF(s) the database was built from')
+    fsrc.add_argument('--world', type=Path, help='the simulator world it was built from')
+    f.add_argument('--threads', type=int, default=0, help='torch threads (0: default)')
+    add_config(f, FieldMapConfig)
     i = sub.add_parser('info', help='print a database\'s metadata summary')
     i.add_argument('db', type=Path)
 
 
 def run(ns: argparse.Namespace) -> int:
-    """Dispatch ``build`` / ``drivable`` / ``info``."""
+    """Dispatch ``build`` / ``drivable`` / ``field`` / ``info``."""
     from rewag_ros.base.errors import DatabaseError
     from rewag_ros.maps import drivable, tile_db
     if ns.db_command == 'drivable':
@@ -76,6 +88,8 @@ def run(ns: argparse.Namespace) -> int:
             print(f'wrote {out}: {m.mask.shape[1]}x{m.mask.shape[0]} cells of {m.mpp} m, '
                   f'{100 * m.fraction:.1f} % drivable')
         return 0
+    if ns.db_command == 'field':
+        return _field(ns)
     if ns.db_command == 'info':
         db = tile_db.TileDatabase.open(ns.db)
         m = db.meta
@@ -106,11 +120,42 @@ def run(ns: argparse.Namespace) -> int:
 
 
 def resolve_config(ns: argparse.Namespace):
-    """Return the build's `DbBuildConfig` or the `DrivableConfig`: defaults < YAML < flags."""
+    """Return the action's config (build, drivable or field map): defaults < YAML < flags."""
     from rewag_ros.cli.options import resolve
-    from rewag_ros.maps import drivable, tile_db_builder
-    cls = drivable.DrivableConfig if ns.db_command == 'drivable' else tile_db_builder.DbBuildConfig
+    from rewag_ros.maps import drivable, field_map, tile_db_builder
+    cls = {'drivable': drivable.DrivableConfig,
+           'field': field_map.FieldMapConfig}.get(ns.db_command, tile_db_builder.DbBuildConfig)
     return resolve(cls, ns)
+
+
+def _field(ns: argparse.Namespace) -> int:
+    """Tabulate a warp field over the database's area from its imagery; save it there."""
+    import time
+
+    from rewag_ros.maps import tile_db, tile_db_builder
+    from rewag_ros.maps.field_map import FieldMap
+    from rewag_ros.model.warp_field import load_field
+    if ns.threads:
+        import torch
+        torch.set_num_threads(ns.threads)
+    cfg = resolve_config(ns)
+    db = tile_db.TileDatabase.open(ns.db)
+    field = load_field(ns.weights)
+    t0 = time.perf_counter()
+    if ns.world is not None:
+        from rewag_ros.sim.map_sources import WorldSource
+        fmap = FieldMap.build(field, WorldSource(ns.world), db.bounds, cfg)
+    else:
+        origin, bands = db.geo_origin, db.meta['source'].get('bands')
+        # the bands and origin the database was built with, so the map lines up with its tiles
+        build = tile_db_builder.DbBuildConfig(bands=None if bands is None else tuple(bands))
+        with tile_db_builder.open_imagery(list(ns.imagery), build,
+                                          None if origin is None else tuple(origin)) as src:
+            fmap = FieldMap.build(field, src, db.bounds, cfg)
+    out = fmap.save(ns.db, cfg)
+    print(f'wrote {out}: {fmap.table.side} px square at {field.cfg.aerial_mpp} m/px, '
+          f'{out.stat().st_size / 2 ** 20:.0f} MB, {time.perf_counter() - t0:.1f} s')
+    return 0
 
 
 def _build(cfg, ns: argparse.Namespace) -> None:

@@ -115,9 +115,11 @@ def resolve_config(ns: argparse.Namespace, n_bags: int):
 
 def run(ns: argparse.Namespace) -> int:
     """Load models and DBs per variant, evaluate every bag, print the table."""
+    from rewag_ros.base.errors import ConfigError
     from rewag_ros.evaluation.bag_eval import evaluate_all
     from rewag_ros.maps import tile_db
     from rewag_ros.model import load_model
+    from rewag_ros.model.field_ground import is_field_file
     if ns.threads:
         import torch
         torch.set_num_threads(ns.threads)
@@ -132,6 +134,14 @@ def run(ns: argparse.Namespace) -> int:
     dbs = _per_variant(ns.db, variants, 'db')
     runs = []
     for v in variants:
+        if is_field_file(weights[v]):
+            if v != 'auto':
+                raise ConfigError(f'{weights[v]} is a warp field, which has no {v!r} variant; '
+                                  'run it with --variant auto')
+            from rewag_ros.maps.field_map import open_field
+            ground, db, fmap = open_field(weights[v], dbs[v])
+            runs.append(('field', ground, db, weights[v], fmap))
+            continue
         stored = load_model(weights[v])
         model = stored if v in ('auto', stored.cfg.variant) else load_model(weights[v], v)
         if model is not stored:

@@ -217,19 +217,26 @@ def replay(loc: Localizer, bag_path: Path, cfg: EvalConfig, progress: bool = Tru
 
 
 def evaluate(cfg: EvalConfig, model, db, bag: Path, out: Path, weights: str | None = None,
-             progress: bool = True) -> dict:
-    """Run one bag with one model + DB; write metrics.json and plots into ``out``."""
+             progress: bool = True, field_map=None) -> dict:
+    """
+    Run one bag with one model + DB; write metrics.json and plots into ``out``.
+
+    With ``field_map`` (`rewag_ros.maps.field_map.open_field`) ``model`` is its `FieldGround`.
+    """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    loc = Localizer(cfg.localizer, model, db, find_calibration(weights, model.identity))
+    loc = Localizer(cfg.localizer, model, db, find_calibration(weights, model.identity),
+                    field_map=field_map)
     t0 = time.perf_counter()
     rec = replay(loc, Path(bag), cfg, progress, diag_dir=out if cfg.plots else None)
     wall = time.perf_counter() - t0
     m = run_metrics(rec['est'], rec['truth'], rec['spread'], db.tile_size_m)
     result = {
         **m.to_dict(),
-        'variant': model.cfg.variant, 'bag': str(bag), 'db': str(db.path), 'weights': weights,
-        'model_identity': db.model_identity, 'particles': cfg.localizer.particles,
+        'variant': 'field' if field_map is not None else model.cfg.variant, 'bag': str(bag),
+        'db': str(db.path), 'weights': weights,
+        'model_identity': model.identity if field_map is not None else db.model_identity,
+        'particles': cfg.localizer.particles,
         'seed': cfg.localizer.seed, 'init_offset_m': cfg.init_offset_m,
         'init_std_m': cfg.init_std_m, 'tile_size_m': db.tile_size_m,
         'converged_final': bool(rec['converged'][-1]),
@@ -288,7 +295,7 @@ def evaluate_all(cfg: EvalConfig, runs: list[tuple[str, object, object, str | No
                  bags: list[Path], out: Path, inits: list[tuple[float, float]] | None = None,
                  progress: bool = True) -> list[dict]:
     """
-    Evaluate every ``(variant, model, db, weights)`` on every bag; write table.md.
+    Evaluate every ``(variant, model, db, weights[, field_map])`` on every bag; write table.md.
 
     ``inits`` gives each bag its own ``(init_offset_m, init_std_m)``; every run's folder holds
     the ``eval_config.yaml`` it ran with, and the report folder one only when all runs shared it.
@@ -299,9 +306,9 @@ def evaluate_all(cfg: EvalConfig, runs: list[tuple[str, object, object, str | No
         c = cfg
         if inits is not None:
             c = replace(cfg, init_offset_m=inits[bi][0], init_std_m=inits[bi][1])
-        for variant, model, db, weights in runs:
+        for variant, model, db, weights, *field_map in runs:
             sub = out if len(runs) * len(bags) == 1 else out / f'{Path(bag).name}_{variant}'
-            results.append(evaluate(c, model, db, bag, sub, weights, progress))
+            results.append(evaluate(c, model, db, bag, sub, weights, progress, *field_map))
     (out / 'table.md').write_text(table_markdown(results))
     (out / 'summary.json').write_text(json.dumps(
         [{k: r[k] for k in ('bag', 'variant', 'final_error_m', 'final_std_m', 'mean_error_m',

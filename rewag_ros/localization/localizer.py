@@ -43,14 +43,23 @@ __all__ = ['INIT_MODES', 'LocalizationError', 'Localizer', 'LocalizerConfig']
 class Localizer:
     """Global localization from camera frames + odometry + compass (see module docstring)."""
 
-    def __init__(self, cfg: LocalizerConfig, model, db, calibration: Calibration | None = None):
+    def __init__(self, cfg: LocalizerConfig, model, db, calibration: Calibration | None = None,
+                 field_map=None):
         self.cfg = cfg
         self.model = model
         self.db = db
-        if cfg.variant not in ('auto', model.cfg.variant):
+        # with a field map (`rewag_ros.maps.field_map`) ``model`` is its `FieldGround`
+        self.field_map = field_map
+        variant = model.variant if field_map is not None else model.cfg.variant
+        if cfg.variant not in ('auto', variant):
             raise ConfigError(f'variant {cfg.variant!r} requested but the weights are a '
-                              f'{model.cfg.variant!r} model; load the {cfg.variant} weights')
-        if abs(db.tile_size_m - float(model.cfg.tile_size_m)) > 1e-9:
+                              f'{variant!r} model; load the {cfg.variant} weights')
+        if field_map is not None:
+            if field_map.identity != model.identity:
+                raise ConfigError(f'the field map was built with {field_map.identity}, the '
+                                  f'weights are {model.identity}; rebuild it with '
+                                  '`rewag db field`')
+        elif abs(db.tile_size_m - float(model.cfg.tile_size_m)) > 1e-9:
             raise ConfigError(f'tile DB has {db.tile_size_m} m tiles, the model expects '
                               f'{model.cfg.tile_size_m} m')
         self.road_prior = self._road_prior(cfg, db)
@@ -213,6 +222,8 @@ class Localizer:
 
     def log_likelihood(self, base) -> np.ndarray:
         """Per-particle log-likelihood ``(N,)`` of a frame given its ``ground_base`` features."""
+        if self.field_map is not None:
+            return self._field_log_likelihood(base)
         import torch
 
         t0 = time.perf_counter()
@@ -242,6 +253,17 @@ class Localizer:
                                 unique_tiles=float(uniq.size))
         return ll
 
+    def _field_log_likelihood(self, base) -> np.ndarray:
+        """`log_likelihood` through the field map: each particle's score at its own pose."""
+        t0 = time.perf_counter()
+        xy = self.filter.xy
+        sim = self.field_map.similarity(base, xy, self.filter.yaw)
+        t1 = time.perf_counter()
+        self.last_similarity = sim
+        ll = self.measurement_log_likelihood(sim, np.isfinite(sim), xy)
+        self.last_timing.update(bookkeeping_s=0.0, similarity_s=t1 - t0, unique_tiles=0.0)
+        return ll
+
     def measurement_log_likelihood(self, sim: np.ndarray, valid: np.ndarray,
                                    xy: np.ndarray) -> np.ndarray:
         """Similarities ``(K,)`` at points ``(K, 2)`` -> log-likelihoods ``(K,)`` (+ penalty)."""
@@ -260,6 +282,8 @@ class Localizer:
 
         For diagnostics (likelihood maps, the ideal posterior); NaN outside the database.
         """
+        if self.field_map is not None:
+            return self.field_map.similarity(base, xy, heading_yaw)
         import torch
 
         ids, off = self.db.locate(np.asarray(xy, dtype=float))

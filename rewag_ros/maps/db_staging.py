@@ -21,12 +21,15 @@ import yaml
 from rewag_ros.base.errors import DatabaseError
 from rewag_ros.maps.drivable import CONFIG_NAME as DRIVABLE_CONFIG
 from rewag_ros.maps.drivable import FILE_NAME as DRIVABLE_FILE
+from rewag_ros.maps.field_map import CONFIG_NAME as FIELD_MAP_CONFIG
+from rewag_ros.maps.field_map import FILE_NAME as FIELD_MAP_FILE
 from rewag_ros.maps.tile_db import EMB_NAME, META_NAME, OVERVIEW_NAME, VALID_NAME
 from rewag_ros.maps.tile_grid import TileGrid
 
 BUILD_CONFIG_NAME = 'build_config.yaml'
+# a rebuild drops the field map: it is tied to the old build's bounds (`rewag db field` again)
 DB_FILES = {META_NAME, EMB_NAME, VALID_NAME, OVERVIEW_NAME, BUILD_CONFIG_NAME, DRIVABLE_FILE,
-            DRIVABLE_CONFIG}
+            DRIVABLE_CONFIG, FIELD_MAP_FILE, FIELD_MAP_CONFIG}
 
 
 def check_target(out: Path) -> None:

@@ -43,6 +43,7 @@ from rewag_ros.model.warp_field import (
     FROZEN_CHANNELS,
     STRIDE,
     WarpField,
+    WarpFieldConfig,
     band_rays,
     check_poses,
 )
@@ -94,18 +95,42 @@ class FieldTable:
             raise ModelError('field table: a field with column_mix or row_affine mixes the '
                              'sampled vectors per pose and cannot be tabulated; train it '
                              'without them')
-        self.field_cfg, self.cfg, self.side = fc, cfg, side
-        self.cell_m = STRIDE * fc.aerial_mpp
+        self._geometry(fc, cfg, side)
         with torch.no_grad():
             z = field.mlp(field.encode(taps).permute(1, 2, 0))           # (h, w, K * D)
         z = z.view(*z.shape[:2], fc.directions, fc.dims)
-        fwd, right, bearing = band_rays(fc.view, cfg.rows, fc.columns)   # a ray per column
-        self.margin = math.ceil(np.hypot(fwd, right).max() / self.cell_m) + 2
         m = self.margin
         # stored in float16 (half the memory of a map); read back into float32 per use
         self.z = torch.nn.functional.pad(z, (0, 0, 0, 0, m, m, m, m)).half().contiguous()
-        self._patterns(fwd, right, bearing)
         self.norms = self._norm_grid()                                   # (n, n, bins)
+
+    @classmethod
+    def from_arrays(cls, field_cfg: WarpFieldConfig, side: int, z: torch.Tensor,
+                    norms: torch.Tensor, cfg: FieldTableConfig = FieldTableConfig()
+                    ) -> FieldTable:
+        """Rebuild a table from its stored ``z`` (`FieldTable.z`) and ``norms``, no field run."""
+        table = cls.__new__(cls)
+        table._geometry(field_cfg, cfg, side)
+        cells = -(-side // STRIDE) + 2 * table.margin
+        n = int(side * field_cfg.aerial_mpp / 2 // cfg.norm_step_m) * 2 + 1
+        if z.ndim != 4 or min(z.shape[:2]) < cells \
+                or tuple(z.shape[2:]) != (field_cfg.directions, field_cfg.dims) \
+                or tuple(norms.shape) != (n, n, cfg.norm_headings):
+            raise ShapeError(f'field table arrays: expected z (>={cells}, >={cells}, '
+                             f'{field_cfg.directions}, {field_cfg.dims}) and norms '
+                             f'{(n, n, cfg.norm_headings)} for a {side} px aerial, got '
+                             f'{tuple(z.shape)} and {tuple(norms.shape)}')
+        table.z = z.half().contiguous()
+        table.norms = norms.float()
+        return table
+
+    def _geometry(self, fc: WarpFieldConfig, cfg: FieldTableConfig, side: int) -> None:
+        """Cell size, padding margin and the ray patterns of ``fc``'s view."""
+        self.field_cfg, self.cfg, self.side = fc, cfg, side
+        self.cell_m = STRIDE * fc.aerial_mpp
+        fwd, right, bearing = band_rays(fc.view, cfg.rows, fc.columns)   # a ray per column
+        self.margin = math.ceil(np.hypot(fwd, right).max() / self.cell_m) + 2
+        self._patterns(fwd, right, bearing)
 
     def _patterns(self, fwd, right, bearing) -> None:
         """Cell offsets ``(headings, phases, R, C)`` per axis and bins ``(headings, C)``."""

@@ -1,6 +1,9 @@
 """
 Build the `Localizer` the node runs: weights + tile DB (mmap) + `LocalizerConfig`.
 
+Network weights score particles against the DB's tile embeddings; warp-field weights
+(`rewag warp-field train`) against the DB's field map (`rewag db field`).
+
 The only place where the node constructs the ROS-free layers (model, maps, localization).
 Empty paths mean the shipped defaults (`rewag_ros.base.paths.default_paths`).
 """
@@ -40,6 +43,14 @@ def build_localizer(node_cfg, loc_cfg):
     # Extra OpenMP threads contend with the node's own threads and other processes; on this
     # class of CPU one thread gave 17-22 ms per update against up to 1.2 s with two under load.
     torch.set_num_threads(node_cfg.torch_threads)
+    from rewag_ros.model.field_ground import is_field_file
+    if is_field_file(weights):
+        # a warp field: particles are scored through the DB's field map (`rewag db field`)
+        from rewag_ros.maps.field_map import open_field
+        ground, db, fmap = open_field(weights, db_dir)
+        localizer = Localizer(loc_cfg, ground, db, find_calibration(weights, ground.identity),
+                              field_map=fmap)
+        return localizer, _plane(db)
     try:
         model = load_model(weights)
     except (OSError, ValueError) as exc:
@@ -49,6 +60,9 @@ def build_localizer(node_cfg, loc_cfg):
         raise DatabaseError(f'cannot open {db_dir}')
     # The weights' measurement calibration (`rewag calibrate`), when stored next to them.
     localizer = Localizer(loc_cfg, model, db, find_calibration(weights, model.identity))
+    return localizer, _plane(db)
+
+
+def _plane(db) -> LocalTangentPlane | None:
     origin = db.geo_origin
-    geo = LocalTangentPlane(*origin) if origin is not None else None
-    return localizer, geo
+    return LocalTangentPlane(*origin) if origin is not None else None

@@ -1,0 +1,212 @@
+"""
+Field map: a warp field tabulated over a tile database's area, in the map frame.
+
+The filter's other measurement source. Where the network compares a particle's pose with its
+tile's embedding, a field map scores the particle's pose directly against the frame's ground
+columns (`rewag_ros.model.field_table.FieldTable`: a few scalar gathers per particle), and it
+works on real imagery (doc/model.md).
+
+* **Built** once per database (``rewag db field``): the imagery of the square around the
+  database's bounds is rendered at the field's ``aerial_mpp`` and tabulated. The square
+  covers the bounds, so a field map is as large as the database's longer side squared
+  (about 145 MB per km² at 112 dims); ``max_side_m`` bounds it.
+* **Stored** as ``field_map.safetensors`` in the database folder: the table (``z`` in float16,
+  the norm grid), and in its metadata the field's and the table's config, the field's
+  identity and the database's bounds. Written atomically (a ``.partial`` file renamed), and
+  ``field_map.yaml`` beside it holds the resolved config.
+* **Scored** in the map frame: particle ``(x, y)`` (ENU, metres) and ENU ``yaw`` become the
+  field's ``(east, north)`` from the square's centre and compass heading ``pi/2 - yaw``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from safetensors.torch import save_file
+
+from rewag_ros.base.config import check_ranges, dump_config, from_dict, param, to_dict
+from rewag_ros.base.errors import ConfigError, DatabaseError, ModelError, ShapeError
+from rewag_ros.model.field_ground import field_identity
+from rewag_ros.model.field_table import FieldTable, FieldTableConfig
+from rewag_ros.model.warp_field import WarpField, WarpFieldConfig, field_image
+from rewag_ros.model.weights import read_safetensors
+
+FILE_NAME = 'field_map.safetensors'
+CONFIG_NAME = 'field_map.yaml'
+FORMAT = 'rewag-field-map-1'
+
+
+@dataclass(frozen=True)
+class FieldMapConfig:
+    """How a field map is built over a database."""
+
+    table: FieldTableConfig = field(default_factory=FieldTableConfig)
+    max_side_m: float = param(2000.0, 'longest database side a field map is built for (m): '
+                              'the table takes about 145 MB per km² of the covering square',
+                              (50.0, 20000.0))
+
+    def __post_init__(self):
+        check_ranges(self)
+
+
+class FieldMap:
+    """A `FieldTable` of the square around a database's bounds (see module docstring)."""
+
+    def __init__(self, table: FieldTable, centre, bounds, identity: str):
+        self.table = table
+        self.centre = np.asarray(centre, dtype=np.float64)               # (2,) map frame
+        self.bounds = tuple(float(b) for b in bounds)                    # xmin, ymin, xmax, ymax
+        self.identity = identity
+
+    @classmethod
+    def build(cls, field_model: WarpField, source, bounds,
+              cfg: FieldMapConfig = FieldMapConfig()) -> FieldMap:
+        """Render ``source`` around ``bounds`` (map frame) and tabulate ``field_model`` on it."""
+        xmin, ymin, xmax, ymax = (float(b) for b in bounds)
+        side_m = max(xmax - xmin, ymax - ymin)
+        if side_m > cfg.max_side_m:
+            raise ConfigError(f'field map: the database is {side_m:.0f} m across, more than '
+                              f'max_side_m {cfg.max_side_m:.0f} m (the table would take about '
+                              f'{145 * (side_m / 1000) ** 2:.0f} MB); raise max_side_m if the '
+                              'memory is there, or build the database over a smaller area')
+        mpp = field_model.cfg.aerial_mpp
+        px = max(16, math.ceil(side_m / mpp))
+        side_m = px * mpp
+        cx, cy = (xmin + xmax) / 2, (ymin + ymax) / 2
+        _note(f'field map: rendering {px} x {px} px at {mpp} m/px ({side_m:.0f} m square)')
+        img = _render(source, cx - side_m / 2, cy + side_m / 2, mpp, px)
+        _note('field map: tabulating the field (MLP on every cell, then the norm grid)')
+        table = FieldTable(field_model, field_image(img, mpp, mpp, field_model.cfg.color),
+                           cfg.table)
+        return cls(table, (cx, cy), (xmin, ymin, xmax, ymax), field_identity(field_model))
+
+    # ---- scoring -------------------------------------------------------------------------
+    def field_poses(self, xy, yaw) -> np.ndarray:
+        """Map-frame ``xy (N, 2)`` and ENU ``yaw (N,)`` -> the field's poses ``(N, 3)``."""
+        xy = np.asarray(xy, dtype=np.float64)
+        yaw = np.broadcast_to(np.asarray(yaw, dtype=np.float64), xy.shape[:1])
+        if xy.ndim != 2 or xy.shape[1] != 2:
+            raise ShapeError(f'xy: expected (N, 2), got {xy.shape}')
+        poses = np.empty((len(xy), 3), np.float32)
+        poses[:, :2] = xy - self.centre
+        poses[:, 2] = (np.pi / 2 - yaw) % (2 * np.pi)
+        return poses
+
+    def inside(self, xy) -> np.ndarray:
+        """Whether points ``(N, 2)`` lie within the database's bounds: bool ``(N,)``."""
+        xy = np.asarray(xy, dtype=np.float64)
+        xmin, ymin, xmax, ymax = self.bounds
+        return (xy[:, 0] >= xmin) & (xy[:, 0] < xmax) & (xy[:, 1] >= ymin) & (xy[:, 1] < ymax)
+
+    def similarity(self, ground, xy, yaw) -> np.ndarray:
+        """
+        Cosine score ``(N,)`` of ground columns ``(C, D)`` at ``xy (N, 2)``, ENU ``yaw (N,)``.
+
+        NaN outside the database's bounds.
+        """
+        ground = torch.as_tensor(ground).reshape(-1, ground.shape[-1])
+        ok = self.inside(xy)
+        out = np.full(len(ok), np.nan)
+        idx = np.flatnonzero(ok)
+        if idx.size:
+            poses = self.field_poses(np.asarray(xy)[idx], np.broadcast_to(yaw, ok.shape)[idx])
+            out[idx] = self.table.scores(ground, poses).numpy()
+        return out
+
+    # ---- storage ---------------------------------------------------------------------------
+    def save(self, db_dir: str | Path, cfg: FieldMapConfig = FieldMapConfig()) -> Path:
+        """Write ``field_map.safetensors`` (+ ``field_map.yaml``) into ``db_dir`` atomically."""
+        db_dir = Path(db_dir)
+        t = self.table
+        meta = {'format': FORMAT, 'identity': self.identity,
+                'warp_field_config': json.dumps(to_dict(t.field_cfg)),
+                'table_config': json.dumps(to_dict(t.cfg)), 'side_px': str(t.side),
+                'centre': json.dumps(self.centre.tolist()), 'bounds': json.dumps(self.bounds)}
+        out = db_dir / FILE_NAME
+        tmp = out.with_name(out.name + '.partial')
+        try:
+            save_file({'z': t.z, 'norms': t.norms.contiguous()}, str(tmp), metadata=meta)
+            dump_config(cfg, db_dir / CONFIG_NAME)
+            tmp.replace(out)
+        finally:
+            tmp.unlink(missing_ok=True)
+        return out
+
+    @classmethod
+    def load(cls, db_dir: str | Path, bounds=None, identity: str | None = None) -> FieldMap:
+        """
+        Read the field map of ``db_dir``; refuse one of other bounds or another field.
+
+        ``bounds``: the database's (a rebuilt database needs a new map); ``identity``:
+        `field_identity` of the field in use.
+        """
+        path = Path(db_dir) / FILE_NAME
+        hint = ('build it with `rewag db field --weights FIELD --db DB (--imagery TIF | '
+                '--world WORLD)`')
+        if not path.is_file():
+            raise DatabaseError(f'{Path(db_dir)} has no field map ({FILE_NAME}); {hint}')
+        try:
+            meta, state = read_safetensors(path, '')
+        except ModelError as exc:
+            raise DatabaseError(f'{exc}; {hint}') from exc
+        if meta.get('format') != FORMAT or set(state) != {'z', 'norms'}:
+            raise DatabaseError(f'{path}: not a field map (format {meta.get("format")!r}); '
+                                f'{hint}')
+        try:
+            fc = from_dict(WarpFieldConfig, json.loads(meta['warp_field_config']))
+            tc = from_dict(FieldTableConfig, json.loads(meta['table_config']))
+            stored = tuple(json.loads(meta['bounds']))
+            table = FieldTable.from_arrays(fc, int(meta['side_px']), state['z'],
+                                           state['norms'], tc)
+            fmap = cls(table, json.loads(meta['centre']), stored, meta['identity'])
+        except (ConfigError, ShapeError, KeyError, ValueError, TypeError) as exc:
+            raise DatabaseError(f'{path}: corrupt field map: {exc}; {hint}') from exc
+        if bounds is not None and not np.allclose(stored, bounds, atol=1e-6):
+            raise DatabaseError(f'{path}: built for bounds {stored}, the database has '
+                                f'{tuple(bounds)} (rebuilt since); {hint}')
+        if identity is not None and identity != fmap.identity:
+            raise DatabaseError(f'{path}: built with the field {fmap.identity}, not with the '
+                                f'weights in use ({identity}); {hint}')
+        return fmap
+
+
+def _render(source, x0: float, y1: float, mpp: float, px: int, block: int = 512) -> np.ndarray:
+    """North-up ``(px, px, 3)`` uint8 of the square from west ``x0``, north ``y1``, by blocks."""
+    img = np.empty((px, px, 3), np.uint8)
+    # in blocks: a simulator world renders a bounded window at once
+    for r in range(0, px, block):
+        for c in range(0, px, block):
+            # square blocks (what every source renders), the last ones cropped
+            out = source.render_satellite(x0 + c * mpp, y1 - (r + block) * mpp,
+                                          x0 + (c + block) * mpp, y1 - r * mpp, block)
+            part = np.asarray(out[0] if isinstance(out, tuple) else out)
+            if part.shape != (block, block, 3) or part.dtype != np.uint8:
+                raise DatabaseError(f'field map: the source rendered {part.shape} '
+                                    f'{part.dtype}, expected ({block}, {block}, 3) uint8')
+            img[r:r + block, c:c + block] = part[:px - r, :px - c]
+    return img
+
+
+def _note(msg: str) -> None:
+    print(msg, file=sys.stderr, flush=True)
+
+
+def open_field(weights, db_dir) -> tuple:
+    """
+    Warp-field weights + a database with its field map -> ``(FieldGround, db, FieldMap)``.
+
+    What a `Localizer` takes to score particles through the field map; refuses a map built
+    for other bounds or with another field.
+    """
+    from rewag_ros.maps.tile_db import TileDatabase
+    from rewag_ros.model.field_ground import FieldGround
+    from rewag_ros.model.warp_field import load_field
+    db = TileDatabase.open(db_dir)
+    ground = FieldGround(load_field(weights), db.tile_size_m)
+    return ground, db, FieldMap.load(db_dir, db.bounds, ground.identity)

@@ -1,0 +1,73 @@
+"""
+Field ground: the camera side of a warp field behind the network's per-frame interface.
+
+The `Localizer` runs ``model.ground_base(model.prepare_ground(image, K)[None])`` once per
+frame and reads ``model.cfg`` for the camera crop (its size and field of view). `FieldGround`
+gives a `WarpField` that interface, so the same frame path feeds a field map
+(`rewag_ros.maps.field_map`) instead of the network's tile embeddings:
+
+* ``prepare_ground``: the frame resampled to the field's view (``view.width_px`` x
+  ``height_px`` at ``hfov_deg``, pinhole), uint8;
+* ``ground_base``: the teacher's band-pooled Lite0 columns projected into the field's space,
+  ``(B, columns, dims)``.
+
+``identity`` names the field's trained tensors and config, so a field map built with other
+weights is refused.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+
+import numpy as np
+import torch
+
+from rewag_ros.base.config import to_dict
+from rewag_ros.model.config import ModelConfig
+from rewag_ros.model.preprocess import ground_crop_uint8
+from rewag_ros.model.warp_field import WarpField
+
+
+def field_identity(field: WarpField) -> str:
+    """``'warp-field-<hash>'`` of the field's config and trained tensors (not the backbone)."""
+    h = hashlib.sha256(json.dumps(to_dict(field.cfg), sort_keys=True).encode())
+    for name, t in sorted(field.state_dict().items()):
+        if not name.startswith('backbone.'):
+            h.update(name.encode())
+            h.update(t.detach().cpu().contiguous().numpy().tobytes())
+    return f'warp-field-{h.hexdigest()[:16]}'
+
+
+class FieldGround:
+    """A warp field's ground side with the network's ``prepare_ground`` / ``ground_base``."""
+
+    variant = 'field'
+
+    def __init__(self, field: WarpField, tile_size_m: float = 60.0):
+        self.field = field.eval()
+        # the crop the camera frame is resampled to: the field's view (bag replay and the
+        # node read it as they read the network's)
+        self.cfg: ModelConfig = field.cfg.view.crop_config(tile_size_m=tile_size_m)
+        self.identity = field_identity(field)
+
+    def prepare_ground(self, image: np.ndarray, K: np.ndarray | None = None) -> np.ndarray:
+        """Pinhole frame ``(H, W, 3)`` uint8 RGB + intrinsics ``K (3, 3)`` -> the view, uint8."""
+        return ground_crop_uint8(image, K, self.cfg)
+
+    @torch.no_grad()
+    def ground_base(self, views) -> torch.Tensor:
+        """Describe views ``(B, h, w, 3)`` uint8: projected ground columns ``(B, columns, dims)``."""
+        return self.field.project(self.field.teacher_columns(np.asarray(views)))
+
+
+def is_field_file(path) -> bool:
+    """Whether ``path`` is a warp field's weights file (`save_field`), by its metadata."""
+    from safetensors import safe_open
+
+    from rewag_ros.model.warp_field import FORMAT
+    try:
+        with safe_open(str(path), framework='pt') as f:
+            return (f.metadata() or {}).get('format') == FORMAT
+    except Exception:   # noqa: BLE001 - unreadable: not a field; the model loader says why
+        return False
