@@ -57,7 +57,7 @@ class FieldGround:
 
     @torch.no_grad()
     def ground_base(self, views) -> torch.Tensor:
-        """Describe views ``(B, h, w, 3)`` uint8: projected ground columns ``(B, columns, dims)``."""
+        """Describe views ``(B, h, w, 3)`` uint8 as ground columns ``(B, columns, dims)``."""
         return self.field.project(self.field.teacher_columns(np.asarray(views)))
 
 
