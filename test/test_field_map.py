@@ -1,0 +1,132 @@
+"""Field maps: a warp field tabulated over a tile DB, stored with it, scored by the Localizer."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+from test_filter_localizer import StripeSource, stripe_model_and_db
+
+from rewag_ros.base.errors import ConfigError, DatabaseError
+from rewag_ros.localization.localizer import Localizer, LocalizerConfig
+from rewag_ros.maps.field_map import FILE_NAME, FieldMap, FieldMapConfig, _render, open_field
+from rewag_ros.model.backbone import build_backbone
+from rewag_ros.model.field_ground import FieldGround, field_identity, is_field_file
+from rewag_ros.model.field_table import FieldTable, FieldTableConfig
+from rewag_ros.model.warp_field import WarpField, WarpFieldConfig, field_image, save_field
+
+TABLE = FieldTableConfig(rows=3, norm_headings=8)
+
+
+class PixelStripes(StripeSource):
+    """`StripeSource` sampled at pixel centres, so a window renders the same in any blocks."""
+
+    def render_satellite(self, xmin, ymin, xmax, ymax, px):
+        """Render a north-up window."""
+        step = (xmax - xmin) / px
+        x, y = np.meshgrid(xmin + (np.arange(px) + 0.5) * step,
+                           ymax - (np.arange(px) + 0.5) * step)
+        v = 127 + 100 * np.sin(x / 13.0) + 20 * np.cos(y / 7.0)
+        return np.stack([v, 255 - v, (x + y) % 255], -1).clip(0, 255).astype(np.uint8)
+
+
+@pytest.fixture(scope='module')
+def setup(tmp_path_factory):
+    """A stripe DB, a small random colour field saved next to it, and its field map."""
+    torch.set_num_threads(1)
+    root = tmp_path_factory.mktemp('fieldmap')
+    model, db = stripe_model_and_db(root / 'db')
+    torch.manual_seed(0)
+    field = WarpField(WarpFieldConfig(hidden=16, dims=8), build_backbone('efficientnet_lite0',
+                                                                         pretrained=True)).eval()
+    weights = save_field(field, root / 'field.safetensors')
+    fmap = FieldMap.build(field, PixelStripes(), db.bounds, FieldMapConfig(table=TABLE))
+    fmap.save(db.path, FieldMapConfig(table=TABLE))
+    return field, weights, db, fmap, model
+
+
+def _cloud(n=400, seed=0):
+    rng = np.random.default_rng(seed)
+    return np.c_[rng.uniform(0, 240, n), rng.uniform(0, 180, n)], rng.uniform(-np.pi, np.pi, n)
+
+
+def test_map_frame_poses_are_the_fields_poses_of_the_covering_square(setup):
+    field, _, db, fmap, _ = setup
+    # the DB is 240 x 180 m: the map is the 240 m square around its centre (120, 90)
+    assert fmap.table.side == 480 and np.allclose(fmap.centre, (120.0, 90.0))
+    poses = fmap.field_poses(np.array([[120.0, 90.0], [130.0, 80.0]]), np.array([np.pi / 2, 0]))
+    # ENU yaw pi/2 (facing north) is compass heading 0; yaw 0 (east) is heading pi/2
+    assert np.allclose(poses, [[0.0, 0.0, 0.0], [10.0, -10.0, np.pi / 2]], atol=1e-6)
+    # the same table built directly on the square's image scores the same
+    square = PixelStripes().render_satellite(0.0, -30.0, 240.0, 210.0, 480)
+    # rendered in blocks (a simulator world renders a bounded window), seamlessly
+    assert np.array_equal(_render(PixelStripes(), 0.0, 210.0, 0.5, 480, block=128), square)
+    direct = FieldTable(field, field_image(square, 0.5, 0.5, True), TABLE)
+    xy, yaw = _cloud()
+    g = torch.from_numpy(np.random.default_rng(1).normal(size=(16, 8)).astype(np.float32))
+    want = direct.scores(g, fmap.field_poses(xy, yaw)).numpy()
+    assert np.allclose(fmap.similarity(g, xy, yaw), want, atol=1e-5)
+    out = fmap.similarity(g, np.array([[-1.0, 5.0], [5.0, 181.0], [5.0, 5.0]]), 0.0)
+    assert np.isnan(out[:2]).all() and np.isfinite(out[2])     # outside the DB's bounds: NaN
+
+
+def test_a_stored_map_loads_with_the_same_scores_and_refuses_what_does_not_fit(setup, tmp_path):
+    field, _, db, fmap, _ = setup
+    assert not list(db.path.glob('*.partial'))
+    loaded = FieldMap.load(db.path, db.bounds, field_identity(field))
+    xy, yaw = _cloud(seed=2)
+    g = torch.randn(16, 8, generator=torch.Generator().manual_seed(3))
+    assert np.array_equal(loaded.similarity(g, xy, yaw), fmap.similarity(g, xy, yaw))
+    assert (db.path / 'field_map.yaml').is_file()
+    with pytest.raises(DatabaseError, match='rebuilt since.*rewag db field'):
+        FieldMap.load(db.path, (0.0, 0.0, 300.0, 180.0))
+    with pytest.raises(DatabaseError, match='not with the weights in use'):
+        FieldMap.load(db.path, db.bounds, 'warp-field-0000')
+    with pytest.raises(DatabaseError, match='has no field map.*rewag db field'):
+        FieldMap.load(tmp_path)
+    (tmp_path / FILE_NAME).write_bytes(b'\x00' * 64)
+    with pytest.raises(DatabaseError, match='not a readable safetensors'):
+        FieldMap.load(tmp_path)
+    with pytest.raises(ConfigError, match='max_side_m'):
+        FieldMap.build(field, StripeSource(), db.bounds, FieldMapConfig(max_side_m=100.0))
+
+
+def test_the_localizer_scores_each_particle_at_its_own_pose_through_the_map(setup):
+    field, weights, db, fmap, model = setup
+    assert is_field_file(weights) and not is_field_file(db.path / 'db.yaml')
+    ground, db2, fmap2 = open_field(weights, db.path)
+    loc = Localizer(LocalizerConfig(particles=300, measurement_sigma=0.2), ground, db2,
+                    field_map=fmap2)
+    loc.set_heading(0.0, 0.3)
+    frame = np.random.default_rng(0).integers(0, 255, (96, 128, 3), dtype=np.uint8)
+    base = loc.ground_base(frame, None)
+    assert tuple(base.shape) == (1, 16, 8)
+    xy, yaw = loc.particles.copy(), loc.headings.copy()
+    ll = loc.log_likelihood(base)
+    s = fmap.similarity(base[0], xy, yaw)
+    assert np.allclose(ll, -(1 - s) ** 2 / (2 * 0.2 ** 2))
+    assert np.allclose(loc.similarity_at(base, xy[:5], 0.3), fmap.similarity(base[0], xy[:5],
+                                                                              0.3))
+    est = loc.update(frame, None, 1.0)
+    assert np.isfinite(est.mean).all() and loc.last_timing['similarity_s'] > 0
+    # the same frame through the field's own ground side
+    crop = ground.prepare_ground(frame, None)
+    assert crop.shape == (192, 256, 3)
+    assert torch.allclose(base, field.project(field.teacher_columns(crop[None])))
+    with pytest.raises(ConfigError, match='field map was built with'):
+        bad = FieldGround(field)
+        bad.identity = 'warp-field-other'
+        Localizer(LocalizerConfig(particles=10), bad, db2, field_map=fmap2)
+    with pytest.raises(ConfigError, match="variant 'rewag' requested"):
+        Localizer(LocalizerConfig(particles=10, variant='rewag'), ground, db2, field_map=fmap2)
+
+
+def test_node_factory_builds_a_field_localizer_from_field_weights(setup):
+    from rewag_ros.nodes.localizer_factory import build_localizer
+    from rewag_ros.nodes.parameters import GeolocalizerConfig
+    _, weights, db, _, _ = setup
+    loc, geo = build_localizer(GeolocalizerConfig(weights_path=str(weights),
+                                                  db_path=str(db.path)),
+                               LocalizerConfig(particles=50))
+    assert loc.field_map is not None and loc.model.variant == 'field'
+    assert geo is not None and math.isclose(loc.model.cfg.ground_hfov_deg, 90.0)
