@@ -105,8 +105,8 @@ def test_the_localizer_scores_each_particle_at_its_own_pose_through_the_map(setu
     ll = loc.log_likelihood(base)
     s = fmap.similarity(base[0], xy, yaw)
     assert np.allclose(ll, -(1 - s) ** 2 / (2 * 0.2 ** 2))
-    assert np.allclose(loc.similarity_at(base, xy[:5], 0.3), fmap.similarity(base[0], xy[:5],
-                                                                              0.3))
+    at = loc.similarity_at(base, xy[:5], 0.3)
+    assert np.allclose(at, fmap.similarity(base[0], xy[:5], 0.3))
     est = loc.update(frame, None, 1.0)
     assert np.isfinite(est.mean).all() and loc.last_timing['similarity_s'] > 0
     # the same frame through the field's own ground side
