@@ -9,11 +9,22 @@ from test_filter_localizer import StripeSource, stripe_model_and_db
 
 from rewag_ros.base.errors import ConfigError, DatabaseError
 from rewag_ros.localization.localizer import Localizer, LocalizerConfig
-from rewag_ros.maps.field_map import FILE_NAME, FieldMap, FieldMapConfig, _render, open_field
+from rewag_ros.maps.field_map import (
+    FILE_NAME,
+    FieldMap,
+    FieldMapConfig,
+    _render,
+    open_field,
+)
 from rewag_ros.model.backbone import build_backbone
 from rewag_ros.model.field_ground import FieldGround, field_identity, is_field_file
 from rewag_ros.model.field_table import FieldTable, FieldTableConfig
-from rewag_ros.model.warp_field import WarpField, WarpFieldConfig, field_image, save_field
+from rewag_ros.model.warp_field import (
+    WarpField,
+    WarpFieldConfig,
+    field_image,
+    save_field,
+)
 
 TABLE = FieldTableConfig(rows=3, norm_headings=8)
 
@@ -51,7 +62,7 @@ def _cloud(n=400, seed=0):
 
 
 def test_map_frame_poses_are_the_fields_poses_of_the_covering_square(setup):
-    field, _, db, fmap, _ = setup
+    field, _, _, fmap, _ = setup
     # the DB is 240 x 180 m: the map is the 240 m square around its centre (120, 90)
     assert fmap.table.side == 480 and np.allclose(fmap.centre, (120.0, 90.0))
     poses = fmap.field_poses(np.array([[120.0, 90.0], [130.0, 80.0]]), np.array([np.pi / 2, 0]))
@@ -92,7 +103,7 @@ def test_a_stored_map_loads_with_the_same_scores_and_refuses_what_does_not_fit(s
 
 
 def test_the_localizer_scores_each_particle_at_its_own_pose_through_the_map(setup):
-    field, weights, db, fmap, model = setup
+    field, weights, db, fmap, _ = setup
     assert is_field_file(weights) and not is_field_file(db.path / 'db.yaml')
     ground, db2, fmap2 = open_field(weights, db.path)
     loc = Localizer(LocalizerConfig(particles=300, measurement_sigma=0.2), ground, db2,
