@@ -43,7 +43,7 @@ class PixelStripes(StripeSource):
 
 @pytest.fixture(scope='module')
 def setup(tmp_path_factory):
-    """A stripe DB, a small random colour field saved next to it, and its field map."""
+    """Build a stripe DB, a small random colour field (saved) and its field map."""
     torch.set_num_threads(1)
     root = tmp_path_factory.mktemp('fieldmap')
     model, db = stripe_model_and_db(root / 'db')
