@@ -130,4 +130,6 @@ def test_bench_field_writes_its_medians(tmp_path, capsys):
                                      'uniform_whole_aerial'}
     assert all(v > 0 for v in res['scores_ms'].values())
     assert res['exact_ms_estimate'] > 0 and res['table_build_s'] > 0
+    for parts in res['update_ms'].values():      # a whole Localizer update through a field map
+        assert parts['update'] >= parts['similarity'] > 0 and parts['filter'] > 0
     assert 'field table, P = 2000' in capsys.readouterr().out

@@ -11,6 +11,10 @@ field's ``aerial_mpp``; timing does not depend on the picture or the weights):
   ground columns, for particles in a 240 m x 180 m box (the area of 12 tiles of 60 m), a
   Gaussian cloud of sigma 20 m (converged), and uniform over the whole aerial; their headings
   are the filter's, one compass bearing with 1 % of a turn of noise;
+* ``update_ms``: a whole `Localizer` update given the frame's ground columns (prediction,
+  the field map's scores, weighting and resampling every time) for the 12-tile box and the
+  converged cloud, on a synthetic tile DB of the aerial's area with this table as its field
+  map, and its parts (``predict``, ``similarity``, ``filter``);
 * ``exact_ms_estimate``: `WarpField.columns` (the MLP on all ray points of every pose) timed on
   ``--subset`` poses and extrapolated linearly to P.
 """
@@ -98,6 +102,7 @@ def run_benchmark(ns) -> dict:
         poses = np.c_[xy, heading].astype(np.float32)
         res['scores_ms'][name] = median_ms(lambda: table.scores(g, poses),  # noqa: B023
                                            ns.repeats)
+    res['update_ms'] = _updates(field, table, g, clouds, heading, ns)
     sub = torch.from_numpy(np.c_[clouds['converged_sigma_20m'][:ns.subset],
                                  heading[:ns.subset]].astype(np.float32))
     with torch.no_grad():
@@ -112,6 +117,43 @@ def run_benchmark(ns) -> dict:
     return res
 
 
+def _updates(field, table, g, clouds, heading, ns) -> dict:
+    """Median Localizer update parts (ms) through a field map, per cloud (module docstring)."""
+    import tempfile
+
+    from rewag_ros.localization.localizer import Localizer
+    from rewag_ros.maps.field_map import FieldMap
+    from rewag_ros.model import ModelConfig, build_model
+    from rewag_ros.model.field_ground import FieldGround
+    from rewag_ros.tools.filter_benchmark import synthetic_db
+    net = build_model(ModelConfig(backbone='tiny'), seed=ns.seed)   # only the DB's grid
+    n = int(table.side * field.cfg.aerial_mpp // net.cfg.tile_size_m)
+    out = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        db, _, _ = synthetic_db(Path(tmp), net, n, ns.seed)
+        ground = FieldGround(field, db.tile_size_m)
+        centre = np.array(db.bounds[2:]) / 2
+        fmap = FieldMap(table, centre, db.bounds, ground.identity)
+        loc = Localizer(LocalizerConfig(particles=ns.particles, seed=ns.seed,
+                                        resample_threshold=1.0), ground, db, field_map=fmap)
+        loc.add_odometry(0.0, 0.0, 0.0, 0.0)
+        yaw = math.pi / 2 - heading                                      # compass -> ENU
+        for name in ('12_tiles_240x180m', 'converged_sigma_20m'):
+            parts = []
+            for k in range(ns.repeats + 1):                              # the first: warm-up
+                loc.set_heading(0.0, float(yaw[0]))
+                loc.filter.xy[:] = centre + clouds[name]
+                loc.filter.yaw[:] = yaw
+                loc.filter.log_w[:] = -math.log(ns.particles)
+                loc.last_timing = {}
+                loc.update_with_base(g[None])
+                if k:
+                    parts.append(dict(loc.last_timing))
+            out[name] = {key.replace('_s', ''): float(np.median([p[key] for p in parts]) * 1e3)
+                         for key in ('update_s', 'predict_s', 'similarity_s', 'filter_s')}
+    return out
+
+
 def run(ns: argparse.Namespace) -> int:
     """Run the benchmark, print the medians and write the JSON result."""
     res = run_benchmark(ns)
@@ -122,6 +164,10 @@ def run(ns: argparse.Namespace) -> int:
           f'{res["table_mb"]:.0f} MB; ground columns {res["ground_ms"]:.1f} ms per frame')
     for name, ms in res['scores_ms'].items():
         print(f'  scores, {name:24s} {ms:8.2f} ms (median)')
+    for name, parts in res['update_ms'].items():
+        print(f'  localizer update, {name:16s} {parts["update"]:8.2f} ms (median; predict '
+              f'{parts["predict"]:.2f}, similarity {parts["similarity"]:.2f}, filter '
+              f'{parts["filter"]:.2f})')
     print(f'  exact field (MLP on every ray point), extrapolated: '
           f'{res["exact_ms_estimate"]:.0f} ms')
     out = Path(ns.out)
