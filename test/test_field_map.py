@@ -1,6 +1,7 @@
 """Field maps: a warp field tabulated over a tile DB, stored with it, scored by the Localizer."""
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -141,3 +142,30 @@ def test_node_factory_builds_a_field_localizer_from_field_weights(setup):
                                LocalizerConfig(particles=50))
     assert loc.field_map is not None and loc.model.variant == 'field'
     assert geo is not None and math.isclose(loc.model.cfg.ground_hfov_deg, 90.0)
+
+
+def test_the_shipped_field_localizes_a_drive_on_an_unseen_world_from_a_uniform_start(tmp_path):
+    """End to end through the CLI: db build, db drivable, db field, sim drive, eval."""
+    import json
+
+    from rewag_ros.cli.main import main as rewag
+    from rewag_ros.sim.drive import DriveConfig
+    from rewag_ros.sim.drive import main as drive_main
+    from rewag_ros.sim.world import World
+
+    models = Path(__file__).resolve().parents[1] / 'models'
+    field = str(models / 'warp_field_default.safetensors')
+    World.procedural(seed=7321, size_km=0.5).save(tmp_path / 'world')
+    drive_main(DriveConfig(seed=2, length_m=600.0, contact_sheet=False), tmp_path / 'world',
+               tmp_path / 'bag')
+    world, db = str(tmp_path / 'world'), str(tmp_path / 'db')
+    assert rewag(['db', 'build', '--weights', str(models / 'rewag_default.safetensors'),
+                  '--world', world, '--out', db]) == 0
+    assert rewag(['db', 'drivable', '--world', world, '--db', db]) == 0
+    assert rewag(['db', 'field', '--weights', field, '--db', db, '--world', world]) == 0
+    assert rewag(['eval', '--weights', field, '--db', db, '--bag', str(tmp_path / 'bag'),
+                  '--init', 'uniform', '--out', str(tmp_path / 'ev')]) == 0
+    m = json.loads((tmp_path / 'ev' / 'metrics.json').read_text())
+    assert m['variant'] == 'field' and m['road_prior'] and m['steps'] == 61
+    # measured: localized after 19 updates over the whole 540 m square, final error 7.7 m
+    assert m['localized'] and m['localized_step'] <= 40 and m['final_error_m'] < 15.0, m
