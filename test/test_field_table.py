@@ -61,6 +61,13 @@ def test_scores_are_the_cosine_with_the_descriptors_and_exact_on_the_grid(lite0)
     compass = np.c_[poses[:, :2], 1.0 + rng.normal(0, 0.06, 50)]
     want = table.descriptors(compass) @ (g.flatten() / g.norm()).numpy()
     assert np.allclose(table.scores(g, compass).numpy(), want, atol=1e-5)
+    # bfloat16 storage (its per-frame product in bfloat16): the same scores to a few 1e-3
+    bf = FieldTable(field, _textured(SIDE), FieldTableConfig(rows=3, norm_step_m=4.0,
+                                                             norm_headings=8,
+                                                             storage='bfloat16'))
+    assert bf.z.dtype == torch.bfloat16 and table.z.dtype == torch.float16
+    got = bf.scores(g, compass).numpy()
+    assert np.abs(got - want).max() < 5e-3 and np.corrcoef(got, want)[0, 1] > 0.999
 
 
 def test_the_table_follows_the_field_it_tabulates(lite0):
@@ -89,6 +96,9 @@ def test_bad_tables_and_inputs_are_refused(lite0):
         FieldTableConfig(rows=0)
     with pytest.raises(ConfigError, match='norm_step_m'):
         FieldTableConfig(norm_step_m=0.0)
+    with pytest.raises(ConfigError, match=r"storage 'float32' unknown; valid: \['float16', "
+                                          r"'bfloat16'\]"):
+        FieldTableConfig(storage='float32')
     with pytest.raises(ShapeError, match='taps'):
         FieldTable.from_taps(field, torch.zeros(10, 8, 8), 64)
     table = FieldTable(field, img)

@@ -111,11 +111,14 @@ class FieldMap:
         NaN outside the database's bounds.
         """
         ground = torch.as_tensor(ground).reshape(-1, ground.shape[-1])
+        xy = np.asarray(xy, dtype=np.float64)
         ok = self.inside(xy)
         out = np.full(len(ok), np.nan)
-        idx = np.flatnonzero(ok)
-        if idx.size:
-            poses = self.field_poses(np.asarray(xy)[idx], np.broadcast_to(yaw, ok.shape)[idx])
+        if ok.all():                     # the usual case: no copies of the subset
+            out[:] = self.table.scores(ground, self.field_poses(xy, yaw)).numpy()
+        elif ok.any():
+            idx = np.flatnonzero(ok)
+            poses = self.field_poses(xy[idx], np.broadcast_to(yaw, ok.shape)[idx])
             out[idx] = self.table.scores(ground, poses).numpy()
         return out
 

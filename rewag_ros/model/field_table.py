@@ -33,12 +33,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 import torch
 
 from rewag_ros.base.config import check_ranges, param
-from rewag_ros.base.errors import ModelError, ShapeError
+from rewag_ros.base.errors import ConfigError, ModelError, ShapeError
 from rewag_ros.model.warp_field import (
     FROZEN_CHANNELS,
     STRIDE,
@@ -49,6 +50,7 @@ from rewag_ros.model.warp_field import (
 )
 
 _CHUNK = 4096
+STORAGE = {'float16': torch.float16, 'bfloat16': torch.bfloat16}
 
 
 @dataclass(frozen=True)
@@ -61,9 +63,15 @@ class FieldTableConfig:
     norm_step_m: float = param(4.0, 'spacing of the poses whose norms are tabulated (m)',
                                (0.25, 100.0))
     norm_headings: int = param(16, 'heading bins of the tabulated norms', (1, 256))
+    storage: Literal['float16', 'bfloat16'] = param(
+        'float16', "type of the stored per-cell field: 'float16', or 'bfloat16', whose "
+        'per-frame product runs in bfloat16 (several times faster on CPUs with AVX512-BF16 '
+        'or AMX, slower on others)')
 
     def __post_init__(self):
         check_ranges(self)
+        if self.storage not in STORAGE:
+            raise ConfigError(f'storage {self.storage!r} unknown; valid: {list(STORAGE)}')
 
 
 class FieldTable:
@@ -100,8 +108,9 @@ class FieldTable:
             z = field.mlp(field.encode(taps).permute(1, 2, 0))           # (h, w, K * D)
         z = z.view(*z.shape[:2], fc.directions, fc.dims)
         m = self.margin
-        # stored in float16 (half the memory of a map); read back into float32 per use
-        self.z = torch.nn.functional.pad(z, (0, 0, 0, 0, m, m, m, m)).half().contiguous()
+        # stored in 16 bits (half the memory of a map); read back into float32 per use
+        self.z = torch.nn.functional.pad(z, (0, 0, 0, 0, m, m, m, m)) \
+            .to(STORAGE[cfg.storage]).contiguous()
         self.norms = self._norm_grid()                                   # (n, n, bins)
 
     @classmethod
@@ -120,7 +129,7 @@ class FieldTable:
                              f'{field_cfg.directions}, {field_cfg.dims}) and norms '
                              f'{(n, n, cfg.norm_headings)} for a {side} px aerial, got '
                              f'{tuple(z.shape)} and {tuple(norms.shape)}')
-        table.z = z.half().contiguous()
+        table.z = z.to(STORAGE[cfg.storage]).contiguous()
         table.norms = norms.float()
         return table
 
@@ -191,7 +200,8 @@ class FieldTable:
         j = (n // 2 + torch.round(poses[:, 0] / cfg.norm_step_m)).long().clamp_(0, n - 1)
         k = torch.round(poses[:, 2] % (2 * math.pi) / (2 * math.pi) * cfg.norm_headings) \
             .long() % cfg.norm_headings
-        return self.norms[i, j, k]
+        # one flat index_select: several times faster than indexing with three tensors
+        return self.norms.view(-1).index_select(0, (i * n + j) * cfg.norm_headings + k)
 
     @staticmethod
     def _check(poses) -> torch.Tensor:
@@ -222,19 +232,24 @@ class FieldTable:
         bins_used = used.nonzero()[:, 0]
         slot = torch.cumsum(used.long(), 0) - 1                          # bin -> its slot
         nb = len(bins_used)
-        win = self.z[y0:y1, x0:x1].index_select(2, bins_used).float()   # (h', w', K', D)
-        frame = (win.reshape(-1, dims) @ ground.T).view(-1)              # (h' w' K' C,)
+        win = self.z[y0:y1, x0:x1].index_select(2, bins_used)           # (h', w', K', D)
+        if win.dtype == torch.bfloat16:
+            frame = (win.reshape(-1, dims) @ ground.T.bfloat16()).view(-1)  # (h' w' K' C,)
+        else:
+            frame = (win.float().reshape(-1, dims) @ ground.T).view(-1)
         row, cell = (x1 - x0) * nb * cols, nb * cols
         col = torch.arange(cols)
         # flat offsets of every pattern: (headings, phases, phases, R, C)
         pattern = (self.off_y[:, :, None] * row + self.off_x[:, None] * cell
                    + (slot[self.bins_k] * cols + col)[:, None, None, None]).flatten(3)
         base = (cy - y0) * row + (cx - x0) * cell                        # (P,)
+        # int32 offsets move half the bytes of int64 (a window holds < 2^31 scalars)
+        kind = torch.int32 if frame.numel() < 2 ** 31 else torch.int64
         # index_select: several times faster than advanced indexing for these gathers
-        idx = pattern.view(-1, pattern.shape[-1]).index_select(
+        idx = pattern.view(-1, pattern.shape[-1]).to(kind).index_select(
             0, (hb * self.cfg.phases + b) * self.cfg.phases + a)         # (P, R * C)
-        idx += base[:, None]
-        num = frame.index_select(0, idx.view(-1)).view(idx.shape).sum(1)
+        idx += base.to(kind)[:, None]
+        num = frame.index_select(0, idx.view(-1)).view(idx.shape).float().sum(1)
         return num / (ground.norm() * self._norm(poses)).clamp_min(1e-9)
 
     @torch.no_grad()
