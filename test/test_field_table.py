@@ -2,6 +2,7 @@
 
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -13,7 +14,7 @@ from rewag_ros.base.errors import ConfigError, ModelError, ShapeError
 from rewag_ros.cli.main import main as rewag
 from rewag_ros.io.real_pairs import import_pairs
 from rewag_ros.model.backbone import build_backbone
-from rewag_ros.model.field_table import FieldTable, FieldTableConfig
+from rewag_ros.model.field_table import FieldTable, FieldTableConfig, storage_dtype
 from rewag_ros.model.warp_field import WarpField, WarpFieldConfig, band_rays, save_field
 
 
@@ -45,8 +46,9 @@ def test_the_table_sees_what_lies_ahead_in_the_middle_columns():
 def test_scores_are_the_cosine_with_the_descriptors_and_exact_on_the_grid(lite0):
     torch.manual_seed(0)
     field = WarpField(WarpFieldConfig(hidden=16, dims=8, color=False), lite0)
-    table = FieldTable(field, _textured(SIDE),
-                       FieldTableConfig(rows=3, norm_step_m=4.0, norm_headings=8))
+    table = FieldTable(field, _textured(SIDE), FieldTableConfig(rows=3, norm_step_m=4.0,
+                                                                norm_headings=8,
+                                                                storage='float16'))
     rng = np.random.default_rng(0)
     poses = np.c_[rng.uniform(-30, 30, (50, 2)), rng.uniform(0, 2 * math.pi, 50)]
     g = torch.from_numpy(rng.normal(size=(16, 8)).astype(np.float32))
@@ -68,6 +70,10 @@ def test_scores_are_the_cosine_with_the_descriptors_and_exact_on_the_grid(lite0)
     assert bf.z.dtype == torch.bfloat16 and table.z.dtype == torch.float16
     got = bf.scores(g, compass).numpy()
     assert np.abs(got - want).max() < 5e-3 and np.corrcoef(got, want)[0, 1] > 0.999
+    # 'auto': bfloat16 where the CPU computes it natively, else the portable float16
+    flags = Path('/proc/cpuinfo').read_text()
+    native = 'avx512_bf16' in flags or 'amx_bf16' in flags
+    assert storage_dtype('auto') == (torch.bfloat16 if native else torch.float16)
 
 
 def test_the_table_follows_the_field_it_tabulates(lite0):
@@ -96,8 +102,8 @@ def test_bad_tables_and_inputs_are_refused(lite0):
         FieldTableConfig(rows=0)
     with pytest.raises(ConfigError, match='norm_step_m'):
         FieldTableConfig(norm_step_m=0.0)
-    with pytest.raises(ConfigError, match=r"storage 'float32' unknown; valid: \['float16', "
-                                          r"'bfloat16'\]"):
+    with pytest.raises(ConfigError, match=r"storage 'float32' unknown; valid: \['auto', "
+                                          r"'float16', 'bfloat16'\]"):
         FieldTableConfig(storage='float32')
     with pytest.raises(ShapeError, match='taps'):
         FieldTable.from_taps(field, torch.zeros(10, 8, 8), 64)

@@ -31,8 +31,10 @@ centre, compass ``heading_rad`` (0 = north, clockwise).
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Literal
 
 import numpy as np
@@ -50,7 +52,23 @@ from rewag_ros.model.warp_field import (
 )
 
 _CHUNK = 4096
-STORAGE = {'float16': torch.float16, 'bfloat16': torch.bfloat16}
+STORAGE = {'auto': None, 'float16': torch.float16, 'bfloat16': torch.bfloat16}
+
+
+@functools.lru_cache(maxsize=1)
+def _cpu_has_bf16() -> bool:
+    try:
+        flags = Path('/proc/cpuinfo').read_text()
+    except OSError:              # not Linux: keep the portable float16
+        return False
+    return 'avx512_bf16' in flags or 'amx_bf16' in flags
+
+
+def storage_dtype(storage: str) -> torch.dtype:
+    """The torch dtype of a `FieldTableConfig.storage` (``'auto'`` resolved on this CPU)."""
+    if storage == 'auto':
+        return torch.bfloat16 if _cpu_has_bf16() else torch.float16
+    return STORAGE[storage]
 
 
 @dataclass(frozen=True)
@@ -63,10 +81,10 @@ class FieldTableConfig:
     norm_step_m: float = param(4.0, 'spacing of the poses whose norms are tabulated (m)',
                                (0.25, 100.0))
     norm_headings: int = param(16, 'heading bins of the tabulated norms', (1, 256))
-    storage: Literal['float16', 'bfloat16'] = param(
-        'float16', "type of the stored per-cell field: 'float16', or 'bfloat16', whose "
-        'per-frame product runs in bfloat16 (several times faster on CPUs with AVX512-BF16 '
-        'or AMX, slower on others)')
+    storage: Literal['auto', 'float16', 'bfloat16'] = param(
+        'auto', "type of the stored per-cell field: 'float16', or 'bfloat16', whose per-frame "
+        'product runs in bfloat16 (several times faster on CPUs with AVX512-BF16 or AMX, '
+        "slower on others); 'auto': bfloat16 on such a CPU, else float16")
 
     def __post_init__(self):
         check_ranges(self)
@@ -110,7 +128,7 @@ class FieldTable:
         m = self.margin
         # stored in 16 bits (half the memory of a map); read back into float32 per use
         self.z = torch.nn.functional.pad(z, (0, 0, 0, 0, m, m, m, m)) \
-            .to(STORAGE[cfg.storage]).contiguous()
+            .to(storage_dtype(cfg.storage)).contiguous()
         self.norms = self._norm_grid()                                   # (n, n, bins)
 
     @classmethod
@@ -129,7 +147,7 @@ class FieldTable:
                              f'{field_cfg.directions}, {field_cfg.dims}) and norms '
                              f'{(n, n, cfg.norm_headings)} for a {side} px aerial, got '
                              f'{tuple(z.shape)} and {tuple(norms.shape)}')
-        table.z = z.to(STORAGE[cfg.storage]).contiguous()
+        table.z = z.to(storage_dtype(cfg.storage)).contiguous()
         table.norms = norms.float()
         return table
 

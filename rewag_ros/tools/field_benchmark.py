@@ -35,7 +35,7 @@ from tqdm import tqdm
 
 from rewag_ros.base.config import to_dict
 from rewag_ros.localization.localizer import LocalizerConfig
-from rewag_ros.model.field_table import FieldTable, FieldTableConfig
+from rewag_ros.model.field_table import STORAGE, FieldTable, FieldTableConfig
 from rewag_ros.model.warp_field import WarpField, WarpFieldConfig, load_field
 from rewag_ros.tools.model_benchmark import median_ms
 
@@ -51,6 +51,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='side of the synthetic aerial (m)')
     parser.add_argument('--rows', type=int, default=FieldTableConfig.rows,
                         help='ray points per view column and pose')
+    parser.add_argument('--storage', choices=list(STORAGE), default=FieldTableConfig.storage,
+                        help='type of the stored per-cell field (default: %(default)s)')
     parser.add_argument('--repeats', type=int, default=11)
     parser.add_argument('--subset', type=int, default=300,
                         help='poses the exact field is timed on')
@@ -77,7 +79,7 @@ def run_benchmark(ns) -> dict:
     side = round(ns.area_m / cfg.aerial_mpp) // 16 * 16
     image = _aerial(side, cfg.color, rng)
     t = time.perf_counter()
-    table = FieldTable(field, image, FieldTableConfig(rows=ns.rows))
+    table = FieldTable(field, image, FieldTableConfig(rows=ns.rows, storage=ns.storage))
     build_s = time.perf_counter() - t
     v = cfg.view
     frame = rng.integers(0, 255, (1, v.height_px, v.width_px, 3)).astype(np.uint8)
