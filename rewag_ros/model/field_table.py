@@ -65,7 +65,7 @@ def _cpu_has_bf16() -> bool:
 
 
 def storage_dtype(storage: str) -> torch.dtype:
-    """The torch dtype of a `FieldTableConfig.storage` (``'auto'`` resolved on this CPU)."""
+    """Return the torch dtype of a `FieldTableConfig.storage` (``'auto'``: for this CPU)."""
     if storage == 'auto':
         return torch.bfloat16 if _cpu_has_bf16() else torch.float16
     return STORAGE[storage]
