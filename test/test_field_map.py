@@ -78,6 +78,10 @@ def test_map_frame_poses_are_the_fields_poses_of_the_covering_square(setup):
     g = torch.from_numpy(np.random.default_rng(1).normal(size=(16, 8)).astype(np.float32))
     want = direct.scores(g, fmap.field_poses(xy, yaw)).numpy()
     assert np.allclose(fmap.similarity(g, xy, yaw), want, atol=1e-5)
+    # headings count modulo a turn: ENU yaw -pi/2 (south) is compass heading pi
+    south = np.c_[xy - fmap.centre, np.full(len(xy), np.pi)]
+    assert np.allclose(fmap.similarity(g, xy, -np.pi / 2), direct.scores(g, south).numpy(),
+                       atol=1e-5)
     out = fmap.similarity(g, np.array([[-1.0, 5.0], [5.0, 181.0], [5.0, 5.0]]), 0.0)
     assert np.isnan(out[:2]).all() and np.isfinite(out[2])     # outside the DB's bounds: NaN
 

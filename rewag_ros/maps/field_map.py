@@ -94,8 +94,9 @@ class FieldMap:
         if xy.ndim != 2 or xy.shape[1] != 2:
             raise ShapeError(f'xy: expected (N, 2), got {xy.shape}')
         poses = np.empty((len(xy), 3), np.float32)
-        poses[:, :2] = xy - self.centre
-        poses[:, 2] = (np.pi / 2 - yaw) % (2 * np.pi)
+        np.subtract(xy, self.centre, out=poses[:, :2], casting='same_kind')
+        # not wrapped to [0, 2 pi): the table reads any heading modulo a turn
+        np.subtract(np.pi / 2, yaw, out=poses[:, 2], casting='same_kind')
         return poses
 
     def inside(self, xy) -> np.ndarray:
