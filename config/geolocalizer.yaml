@@ -6,7 +6,8 @@ geolocalizer:
   ros__parameters:
     # configure and activate on start-up (no lifecycle manager needed)
     autostart: true
-    # model weights (.safetensors); empty: the shipped default model
+    # model weights (.safetensors), or a warp field whose field map the DB holds (`rewag db
+    #   field`); empty: the shipped default model
     weights_path: ''
     # tile database directory; empty: the bundled demo database
     db_path: ''

@@ -19,6 +19,10 @@ It glues the particle filter, the pose-aware network and the tile database:
    particle crosses a tile edge (the set of four tiles is the same on both sides), for about
    four times the similarity cost.
 
+With a field map (`rewag_ros.maps.field_map`, ``field_map=``) ``model`` is a warp field's
+`FieldGround`: the frame's ground columns are computed once and every particle is scored at its
+own map-frame pose against the map (no tiles, no views); the rest of the update is the same.
+
 All timings of the last update are in `Localizer.last_timing` (seconds).
 """
 

@@ -54,7 +54,8 @@ class GeolocalizerConfig:
     """Node-only settings of the ``geolocalizer`` (the filter's are in `LocalizerConfig`)."""
 
     autostart: bool = _f(True, 'configure and activate on start-up (no lifecycle manager needed)')
-    weights_path: str = _f('', 'model weights (.safetensors); empty: the shipped default model')
+    weights_path: str = _f('', 'model weights (.safetensors), or a warp field whose field map the '
+                           'DB holds (`rewag db field`); empty: the shipped default model')
     db_path: str = _f('', 'tile database directory; empty: the bundled demo database')
     heading_source: Literal['imu', 'compass', 'magnetometer'] = _f(
         'compass', "heading from 'imu' (Imu orientation, ENU yaw), 'compass' (Float64 bearing) "
