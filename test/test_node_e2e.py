@@ -4,7 +4,8 @@ End to end: bag_player plays a simulated drive into a running geolocalizer (2 pr
 The node runs the shipped weights on the bundled demo tile DB and starts 150 m from the truth
 (a Gaussian of 100 m std): odometry alone keeps the estimate about that far off (134-148 m in
 `rewag eval` with a flat likelihood, ``--measurement-sigma 10``), so the bound below holds only
-if the satellite measurement localises the robot (3-5 m offline).
+if the satellite measurement localises the robot (3-5 m offline). The second test runs the
+shipped warp field through a field map of the area around the drive (2.9 m measured).
 """
 
 from __future__ import annotations
@@ -113,3 +114,56 @@ def test_bag_player_into_geolocalizer(tmp_path, request, drive_assets):
     assert float(d['latency_max_s']) < 5.0
     assert int(d['received.odom']) == len(bag.odom_t)
     assert int(d['received.imu']) == len(bag.imu_t) and 'received.compass' not in d
+
+
+@pytest.mark.flaky(reruns=2)
+def test_geolocalizer_with_warp_field_weights_localizes_through_the_field_map(
+        tmp_path, drive_assets):
+    """The node given the shipped warp field and a DB with its field map: same topics, near."""
+    from rewag_ros.base.paths import default_paths
+    from rewag_ros.cli.main import main as rewag
+    from rewag_ros.io.bag_reader import read_drive
+
+    weights, _, bag_dir = drive_assets
+    bag = read_drive(bag_dir, load_images=False)
+    world = str(default_paths()['demo_world'])
+    field = str(Path(weights).with_name('warp_field_default.safetensors'))
+    lo, hi = bag.gt_pose[:, :2].min(0) - 150.0, bag.gt_pose[:, :2].max(0) + 150.0
+    db = str(tmp_path / 'db')
+    assert rewag(['db', 'build', '--weights', str(weights), '--world', world, '--bounds',
+                  *map(str, (*lo, *hi)), '--out', db]) == 0
+    assert rewag(['db', 'field', '--weights', field, '--db', db, '--world', world]) == 0
+    start = init_mean(bag.gt_pose[0, :2], START_OFFSET_M, seed=0)
+    domain = private_domain()
+    lis = Listener(domain)
+    node = start_geolocalizer(domain, tmp_path, {
+        'weights_path': field, 'db_path': db, 'localizer.particles': 3000,
+        'localizer.init_mode': 'gaussian', 'localizer.init_mean': [float(v) for v in start],
+        'localizer.init_std_m': START_STD_M, 'diagnostics_period_s': 0.5})
+    player = None
+    try:
+        lis.subscribe(DiagnosticArray, '/diagnostics')
+        lis.subscribe(PoseWithCovarianceStamped, '/geolocalizer/pose', POSE_QOS)
+        assert lis.spin_until(lambda: diag_values(lis).get('state') == 'active', 60), \
+            node.output()
+        player = Proc(console('bag_player') + [str(bag_dir), '--rate', '2', '--wait-for',
+                                               '/camera/image_raw', '--wait-for', '/odom'],
+                      domain, tmp_path / 'player.log')
+        last_frame = float(bag.frame_t[-1])
+        assert lis.spin_until(lambda: player.p.poll() is not None, 90), player.output()
+        assert lis.spin_until(lambda: lis.got['/geolocalizer/pose'] and abs(cv.stamp_to_sec(
+            lis.got['/geolocalizer/pose'][-1][1].header.stamp) - last_frame) < 1e-6, 15), \
+            node.output()
+    finally:
+        if player is not None:
+            player.stop()
+        code = node.stop()
+        lis.close()
+    assert code == 0 and 'Traceback' not in node.output(), node.output()
+    poses = [m for _, m in lis.got['/geolocalizer/pose']]
+    assert len(poses) >= 0.5 * len(bag.frame_t)
+    mean, _cov = cv.pose_covariance_from_msg(poses[-1])
+    truth = bag.gt_at([cv.stamp_to_sec(poses[-1].header.stamp)])[0]
+    err = float(np.hypot(*(mean[:2] - truth[:2])))
+    print(f'e2e field: {len(poses)} poses for {len(bag.frame_t)} frames, final error {err:.1f} m')
+    assert err < FINAL_ERROR_M, (mean, truth)
