@@ -148,28 +148,67 @@ def test_node_factory_builds_a_field_localizer_from_field_weights(setup):
     assert geo is not None and math.isclose(loc.model.cfg.ground_hfov_deg, 90.0)
 
 
-def test_the_shipped_field_localizes_a_drive_on_an_unseen_world_from_a_uniform_start(tmp_path):
-    """End to end through the CLI: db build, db drivable, db field, sim drive, eval."""
-    import json
+MODELS = Path(__file__).resolve().parents[1] / 'models'
+FIELD = MODELS / 'warp_field_default.safetensors'
 
+
+@pytest.fixture(scope='module')
+def sim_scene(tmp_path_factory):
+    """Build an unseen 500 m world, its DB (+ road map, + field map) and a 600 m drive."""
     from rewag_ros.cli.main import main as rewag
     from rewag_ros.sim.drive import DriveConfig
     from rewag_ros.sim.drive import main as drive_main
     from rewag_ros.sim.world import World
 
-    models = Path(__file__).resolve().parents[1] / 'models'
-    field = str(models / 'warp_field_default.safetensors')
-    World.procedural(seed=7321, size_km=0.5).save(tmp_path / 'world')
-    drive_main(DriveConfig(seed=2, length_m=600.0, contact_sheet=False), tmp_path / 'world',
-               tmp_path / 'bag')
-    world, db = str(tmp_path / 'world'), str(tmp_path / 'db')
-    assert rewag(['db', 'build', '--weights', str(models / 'rewag_default.safetensors'),
+    root = tmp_path_factory.mktemp('fieldsim')
+    World.procedural(seed=7321, size_km=0.5).save(root / 'world')
+    drive_main(DriveConfig(seed=2, length_m=600.0, contact_sheet=False), root / 'world',
+               root / 'bag')
+    world, db = str(root / 'world'), str(root / 'db')
+    assert rewag(['db', 'build', '--weights', str(MODELS / 'rewag_default.safetensors'),
                   '--world', world, '--out', db]) == 0
     assert rewag(['db', 'drivable', '--world', world, '--db', db]) == 0
-    assert rewag(['db', 'field', '--weights', field, '--db', db, '--world', world]) == 0
-    assert rewag(['eval', '--weights', field, '--db', db, '--bag', str(tmp_path / 'bag'),
-                  '--init', 'uniform', '--out', str(tmp_path / 'ev')]) == 0
-    m = json.loads((tmp_path / 'ev' / 'metrics.json').read_text())
+    assert rewag(['db', 'field', '--weights', str(FIELD), '--db', db, '--world', world]) == 0
+    return root
+
+
+def test_the_shipped_field_localizes_a_drive_on_an_unseen_world_from_a_uniform_start(sim_scene):
+    """End to end through the CLI: db build, db drivable, db field, sim drive, eval."""
+    import json
+
+    from rewag_ros.cli.main import main as rewag
+    root = sim_scene
+    assert rewag(['eval', '--weights', str(FIELD), '--db', str(root / 'db'), '--bag',
+                  str(root / 'bag'), '--init', 'uniform', '--out', str(root / 'ev')]) == 0
+    m = json.loads((root / 'ev' / 'metrics.json').read_text())
     assert m['variant'] == 'field' and m['road_prior'] and m['steps'] == 61
     # measured: localized after 19 updates over the whole 540 m square, final error 7.7 m
     assert m['localized'] and m['localized_step'] <= 40 and m['final_error_m'] < 15.0, m
+
+
+def test_calibrate_fits_a_warp_field_on_drives_and_eval_uses_it(sim_scene, tmp_path, capsys):
+    import json
+    import shutil
+
+    from rewag_ros.cli.main import main as rewag
+    from rewag_ros.localization.calibration import Calibration, calibration_path
+    from rewag_ros.model.warp_field import load_field
+    root = sim_scene
+    weights = Path(shutil.copy(FIELD, tmp_path / 'field.safetensors'))
+    db, bag = str(root / 'db'), str(root / 'bag')
+    assert rewag(['calibrate', '--weights', str(weights), '--data', str(root),
+                  '--bag', bag, '--db', db]) != 0
+    assert 'calibrated on --bag drives alone' in capsys.readouterr().err
+    assert rewag(['calibrate', '--weights', str(weights)]) != 0
+    assert 'give --bag' in capsys.readouterr().err
+    assert rewag(['calibrate', '--weights', str(weights), '--bag', bag, '--db', db]) == 0
+    cal = Calibration.load(calibration_path(weights))
+    assert cal.model_identity == field_identity(load_field(weights))
+    # the field scores its true pose above near (15-45 m) and far (150-900 m) wrong poses
+    assert 0 < cal.sigma < 1 and cal.true_mean > cal.near_mean > cal.far_mean
+    assert 0 < cal.looks_per_update <= 1 and '--near-offset-m' in cal.command
+    assert calibration_path(weights).with_suffix('.png').is_file()
+    assert rewag(['eval', '--weights', str(weights), '--db', db, '--bag', bag,
+                  '--init', 'pose', '--out', str(tmp_path / 'ev')]) == 0
+    m = json.loads((tmp_path / 'ev' / 'metrics.json').read_text())
+    assert m['sigma_source'].startswith('calibration') and m['calibration'] is not None
