@@ -130,6 +130,7 @@ class FieldTable:
         self.z = torch.nn.functional.pad(z, (0, 0, 0, 0, m, m, m, m)) \
             .to(storage_dtype(cfg.storage)).contiguous()
         self.norms = self._norm_grid()                                   # (n, n, bins)
+        self._norm_floor()
 
     @classmethod
     def from_arrays(cls, field_cfg: WarpFieldConfig, side: int, z: torch.Tensor,
@@ -149,6 +150,7 @@ class FieldTable:
                              f'{tuple(z.shape)} and {tuple(norms.shape)}')
         table.z = z.to(storage_dtype(cfg.storage)).contiguous()
         table.norms = norms.float()
+        table._norm_floor()
         return table
 
     def _geometry(self, fc: WarpFieldConfig, cfg: FieldTableConfig, side: int) -> None:
@@ -211,6 +213,14 @@ class FieldTable:
                          for i in range(0, len(poses), _CHUNK)])
         return out.view(n, n, cfg.norm_headings)
 
+    def _norm_floor(self) -> None:
+        """Set the least norm a pose is divided by: a tenth of the grid's median."""
+        # A pose whose rays leave the aerial has a small norm, and the grid pose nearest to it
+        # may see even less (none at all): its column sums over that norm would not be a
+        # cosine. A floor keeps every score in [-1, 1] and such a pose's evidence small.
+        pos = self.norms[self.norms > 0]
+        self.floor = float(pos.median()) / 10 if pos.numel() else 1e-9
+
     def _norm(self, poses: torch.Tensor) -> torch.Tensor:
         """Read the grid norm nearest to each pose ``(P,)`` (poses off the grid: its edge)."""
         cfg, n = self.cfg, self.norms.shape[0]
@@ -219,7 +229,8 @@ class FieldTable:
         k = torch.round(poses[:, 2] % (2 * math.pi) / (2 * math.pi) * cfg.norm_headings) \
             .long() % cfg.norm_headings
         # one flat index_select: several times faster than indexing with three tensors
-        return self.norms.view(-1).index_select(0, (i * n + j) * cfg.norm_headings + k)
+        return self.norms.view(-1).index_select(0, (i * n + j) * cfg.norm_headings + k) \
+            .clamp_min_(self.floor)
 
     @staticmethod
     def _check(poses) -> torch.Tensor:
@@ -230,7 +241,7 @@ class FieldTable:
         """
         Cosine score of each pose: ``ground: (C, D)`` projected columns, ``poses: (P, 3)``.
 
-        Returns ``(P,)`` float32; 0 where the grid norm is 0 (rays off the aerial).
+        Returns ``(P,)`` float32 in [-1, 1]; near 0 where the rays leave the aerial.
         """
         fc = self.field_cfg
         cols, dims, bins = fc.columns, fc.dims, fc.directions
@@ -268,7 +279,7 @@ class FieldTable:
             0, (hb * self.cfg.phases + b) * self.cfg.phases + a)         # (P, R * C)
         idx += base.to(kind)[:, None]
         num = frame.index_select(0, idx.view(-1)).view(idx.shape).float().sum(1)
-        return num / (ground.norm() * self._norm(poses)).clamp_min(1e-9)
+        return (num / (ground.norm() * self._norm(poses)).clamp_min(1e-9)).clamp_(-1.0, 1.0)
 
     @torch.no_grad()
     def descriptors(self, poses) -> np.ndarray:
@@ -278,4 +289,4 @@ class FieldTable:
         Their dot product with an L2-normalised ground descriptor is `scores`.
         """
         poses = self._check(poses)
-        return (self._sums(poses) / self._norm(poses).clamp_min(1e-9)[:, None]).numpy()
+        return (self._sums(poses) / self._norm(poses)[:, None]).numpy()
