@@ -76,6 +76,21 @@ def test_scores_are_the_cosine_with_the_descriptors_and_exact_on_the_grid(lite0)
     assert storage_dtype('auto') == (torch.bfloat16 if native else torch.float16)
 
 
+def test_poses_looking_off_the_aerial_keep_a_bounded_score(lite0):
+    """Near an edge the grid pose's norm may be ~0 while the pose's own rays are not."""
+    torch.manual_seed(0)
+    field = WarpField(WarpFieldConfig(hidden=16, dims=8, color=False), lite0)
+    table = FieldTable(field, _textured(SIDE), FieldTableConfig(rows=3, norm_headings=8))
+    half = SIDE * field.cfg.aerial_mpp / 2
+    rng = np.random.default_rng(0)
+    poses = np.c_[rng.uniform(-half, half, 400), half - rng.uniform(0, 12, 400),
+                  rng.normal(0, 0.2, 400)]                    # at the north edge, facing out
+    g = torch.from_numpy(rng.normal(size=(16, 8)).astype(np.float32))
+    assert table.floor > 0 and np.abs(table.scores(g, poses).numpy()).max() < 0.9
+    table.floor = 1e-12                          # without the norm floor: not a cosine
+    assert np.abs(table.scores(g, poses).numpy()).max() == 1.0   # (clamped)
+
+
 def test_the_table_follows_the_field_it_tabulates(lite0):
     torch.manual_seed(0)
     field = WarpField(WarpFieldConfig(hidden=32, dims=16, color=False), lite0)
