@@ -90,7 +90,8 @@ geolocalizer:
       # heading noise per update as a fraction of a full turn
       heading_noise_frac: 0.01
       # sigma of the Gaussian measurement model on (1 - cosine similarity), per update; unset: the
-      #   weights' calibration (`rewag calibrate`), else 0.3 (empty/NaN: unset)
+      #   weights' calibration (`rewag calibrate`), else 0.3 (0.4 for a warp field) (empty/NaN:
+      #   unset)
       measurement_sigma: .nan
       # calibrated sigma: exponent t of the calibration's looks per update in sigma / sqrt(looks^t)
       #   (0: single-frame sigma, 1: fully tempered for correlated frames)

@@ -182,7 +182,8 @@ def test_the_shipped_field_localizes_a_drive_on_an_unseen_world_from_a_uniform_s
                   str(root / 'bag'), '--init', 'uniform', '--out', str(root / 'ev')]) == 0
     m = json.loads((root / 'ev' / 'metrics.json').read_text())
     assert m['variant'] == 'field' and m['road_prior'] and m['steps'] == 61
-    # measured: localized after 19 updates over the whole 540 m square, final error 7.7 m
+    assert (m['sigma'], m['sigma_source']) == (0.4, 'uncalibrated')   # the field's own default
+    # measured: localized after 14 updates over the whole 540 m square, final error 6.9 m
     assert m['localized'] and m['localized_step'] <= 40 and m['final_error_m'] < 15.0, m
 
 

@@ -5,7 +5,7 @@ The node runs the shipped weights on the bundled demo tile DB and starts 150 m f
 (a Gaussian of 100 m std): odometry alone keeps the estimate about that far off (134-148 m in
 `rewag eval` with a flat likelihood, ``--measurement-sigma 10``), so the bound below holds only
 if the satellite measurement localises the robot (3-5 m offline). The second test runs the
-shipped warp field through a field map of the area around the drive (2.9 m measured).
+shipped warp field through a field map of the area around the drive (1.4 m measured).
 """
 
 from __future__ import annotations

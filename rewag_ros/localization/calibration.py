@@ -224,16 +224,17 @@ UNCALIBRATED_SIGMA = 0.3      # per-update sigma when neither a calibration nor 
 
 
 def resolve_sigma(sigma: float | None, calibration: Calibration | None,
-                  tempering: float = 0.0) -> tuple[float, str]:
+                  tempering: float = 0.0, uncalibrated: float = UNCALIBRATED_SIGMA
+                  ) -> tuple[float, str]:
     """
     Return the per-update sigma of the filter and where it comes from.
 
     A hand-set ``sigma`` wins ('measurement_sigma'); else the calibration's
-    `Calibration.tempered_sigma` ``(tempering)`` ('calibration'); else `UNCALIBRATED_SIGMA`
-    ('uncalibrated').
+    `Calibration.tempered_sigma` ``(tempering)`` ('calibration'); else ``uncalibrated``
+    (`UNCALIBRATED_SIGMA` for the network; 'uncalibrated').
     """
     if sigma is not None and np.isfinite(sigma):
         return float(sigma), 'measurement_sigma'
     if calibration is not None:
         return calibration.tempered_sigma(tempering), 'calibration'
-    return UNCALIBRATED_SIGMA, 'uncalibrated'
+    return float(uncalibrated), 'uncalibrated'

@@ -34,12 +34,17 @@ import time
 import numpy as np
 
 from rewag_ros.base.errors import ConfigError, LocalizationError, ShapeError
-from rewag_ros.localization.calibration import Calibration, resolve_sigma
+from rewag_ros.localization.calibration import (
+    UNCALIBRATED_SIGMA,
+    Calibration,
+    resolve_sigma,
+)
 from rewag_ros.localization.localizer_config import INIT_MODES, LocalizerConfig
 from rewag_ros.localization.lock import LockConfig, LockMonitor, monitored_update
 from rewag_ros.localization.measurement import GaussianMeasurementModel
 from rewag_ros.localization.motion import MotionModel, OdometryAccumulator
 from rewag_ros.localization.particle_filter import Estimate, ParticleFilter
+from rewag_ros.model.field_ground import UNCALIBRATED_FIELD_SIGMA
 
 __all__ = ['INIT_MODES', 'LocalizationError', 'Localizer', 'LocalizerConfig']
 
@@ -68,8 +73,9 @@ class Localizer:
                               f'{model.cfg.tile_size_m} m')
         self.road_prior = self._road_prior(cfg, db)
         self.calibration = calibration
-        self.sigma, self.sigma_source = resolve_sigma(cfg.measurement_sigma, calibration,
-                                                      cfg.measurement_tempering)
+        self.sigma, self.sigma_source = resolve_sigma(
+            cfg.measurement_sigma, calibration, cfg.measurement_tempering,
+            UNCALIBRATED_FIELD_SIGMA if field_map is not None else UNCALIBRATED_SIGMA)
         self.measurement = GaussianMeasurementModel(self.sigma, cfg.measurement_outlier)
         self.motion = OdometryAccumulator()   # before the filter: its first draw needs it
         self.filter = ParticleFilter(

@@ -39,7 +39,8 @@ class LocalizerConfig:
         0.01, 'heading noise per update as a fraction of a full turn', (0.0, 1.0))
     measurement_sigma: float | None = param(
         None, 'sigma of the Gaussian measurement model on (1 - cosine similarity), per update; '
-        "unset: the weights' calibration (`rewag calibrate`), else 0.3", (1e-6, 10.0))
+        "unset: the weights' calibration (`rewag calibrate`), else 0.3 (0.4 for a warp field)",
+        (1e-6, 10.0))
     # between the single-frame sigma (over-counts correlated frames: a confident lock 150 m
     # along a street on a real layout) and the fully tempered one (localizes ~3x slower); 0.5
     # also avoids that lock, but the city then needs ~50 updates instead of ~40 (doc/results.md)

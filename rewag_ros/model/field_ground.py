@@ -28,6 +28,12 @@ from rewag_ros.model.config import ModelConfig
 from rewag_ros.model.preprocess import ground_crop_uint8
 from rewag_ros.model.warp_field import WarpField
 
+# Per-update sigma of a warp field without a calibration: on five simulator worlds (doc/model.md)
+# 0.4 localized 5 of 5 drives with and without a road map, 0.3 4-5 of 5 with more wrong locks,
+# and the fitted calibration (about 0.9: the field's true scores lie near 0.3, far from the
+# Gaussian's perfect match 1) 2 of 5.
+UNCALIBRATED_FIELD_SIGMA = 0.4
+
 
 def field_identity(field: WarpField) -> str:
     """``'warp-field-<hash>'`` of the field's config and trained tensors (not the backbone)."""
