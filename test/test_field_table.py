@@ -38,6 +38,14 @@ def test_the_table_sees_what_lies_ahead_in_the_middle_columns():
     right = FieldTable.from_taps(_probe_field(cfg), _taps_with_square(8.0, 12.0, 3.0), SIDE)
     r = _columns(right, (0.0, 0.0, 0.0))
     assert r[8:].sum() > 0 and r[:8].max() == 0
+    # the robot's camera height moves the ground rays: at half the field's 2.5 m every row
+    # is seen half as far ahead (rows at 37, 12, 7, 5 m -> 18, 6, 4, 3 m)
+    far = _taps_with_square(0.0, 12.0, 3.0)
+    assert FieldTable.from_taps(_probe_field(cfg), far, SIDE).descriptors(
+        np.zeros((1, 3), np.float32)).max() > 0
+    low = FieldTable.from_taps(_probe_field(cfg), far, SIDE,
+                               FieldTableConfig(camera_height_m=1.25))
+    assert low.descriptors(np.zeros((1, 3), np.float32)).max() == 0 and low.margin < table.margin
     fwd, side, bearing = band_rays(cfg.view, 4, cfg.columns)
     assert fwd.shape == (4, cfg.columns) and np.all(np.diff(fwd[:, 0]) < 0)
     assert np.allclose(np.tan(bearing), side / fwd)

@@ -31,6 +31,7 @@ centre, compass ``heading_rad`` (0 = north, clockwise).
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 from dataclasses import dataclass
@@ -81,6 +82,9 @@ class FieldTableConfig:
     norm_step_m: float = param(4.0, 'spacing of the poses whose norms are tabulated (m)',
                                (0.25, 100.0))
     norm_headings: int = param(16, 'heading bins of the tabulated norms', (1, 256))
+    camera_height_m: float | None = param(
+        None, "height of the robot's camera above the ground (m) for the ray patterns; unset: "
+        "the field's own view (its training camera)", (0.1, 100.0))
     storage: Literal['auto', 'float16', 'bfloat16'] = param(
         'auto', "type of the stored per-cell field: 'float16', or 'bfloat16', whose per-frame "
         'product runs in bfloat16 (several times faster on CPUs with AVX512-BF16 or AMX, '
@@ -157,7 +161,9 @@ class FieldTable:
         """Cell size, padding margin and the ray patterns of ``fc``'s view."""
         self.field_cfg, self.cfg, self.side = fc, cfg, side
         self.cell_m = STRIDE * fc.aerial_mpp
-        fwd, right, bearing = band_rays(fc.view, cfg.rows, fc.columns)   # a ray per column
+        view = fc.view if cfg.camera_height_m is None else \
+            dataclasses.replace(fc.view, camera_height_m=cfg.camera_height_m)
+        fwd, right, bearing = band_rays(view, cfg.rows, fc.columns)      # a ray per column
         self.margin = math.ceil(np.hypot(fwd, right).max() / self.cell_m) + 2
         self._patterns(fwd, right, bearing)
 
