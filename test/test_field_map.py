@@ -213,3 +213,39 @@ def test_calibrate_fits_a_warp_field_on_drives_and_eval_uses_it(sim_scene, tmp_p
                   '--init', 'pose', '--out', str(tmp_path / 'ev')]) == 0
     m = json.loads((tmp_path / 'ev' / 'metrics.json').read_text())
     assert m['sigma_source'].startswith('calibration') and m['calibration'] is not None
+
+
+def test_db_field_from_a_real_geotiff_lines_up_with_the_imagery(tmp_path):
+    """`rewag db field --imagery`: the map is the GeoTIFF's square in the DB's own frame."""
+    from test_tile_db import SPACENET
+
+    from rewag_ros.cli.main import main as rewag
+    from rewag_ros.io.imagery import GeoRaster
+    from rewag_ros.maps.tile_db import TileDatabase
+    from rewag_ros.model import ModelConfig, build_model, save_model
+    from rewag_ros.model.warp_field import load_field
+    tiny = save_model(build_model(ModelConfig(backbone='tiny'), seed=0),
+                      tmp_path / 't.safetensors')
+    db = tmp_path / 'atl'
+    assert rewag(['db', 'build', '--weights', str(tiny), '--imagery', str(SPACENET),
+                  '--out', str(db)]) == 0
+    assert rewag(['db', 'field', '--weights', str(FIELD), '--db', str(db), '--imagery',
+                  str(SPACENET)]) == 0
+    field = load_field(FIELD)
+    fmap = FieldMap.load(db, TileDatabase.open(db).bounds, field_identity(field))
+    xmin, ymin, xmax, ymax = fmap.bounds
+    half = fmap.table.side * 0.5 / 2
+    cx, cy = fmap.centre
+    with GeoRaster(SPACENET, origin=TileDatabase.open(db).geo_origin) as src:
+        square = src.render_satellite(cx - half, cy - half, cx + half, cy + half,
+                                      fmap.table.side)
+    direct = FieldTable(field, field_image(square, 0.5, 0.5, True))
+    rng = np.random.default_rng(0)
+    xy = np.c_[rng.uniform(xmin, xmax, 300), rng.uniform(ymin, ymax, 300)]
+    yaw = rng.uniform(-np.pi, np.pi, 300)
+    g = torch.randn(16, 112, generator=torch.Generator().manual_seed(0))
+    want = direct.scores(g, fmap.field_poses(xy, yaw)).numpy()
+    # the map renders in 512 px blocks: the GeoTIFF's resampling differs from one window's by
+    # one grey level on 0.2 % of the pixels
+    assert np.allclose(fmap.similarity(g, xy, yaw), want, atol=1e-3)
+    assert np.corrcoef(fmap.similarity(g, xy, yaw), want)[0, 1] > 0.999
