@@ -69,3 +69,8 @@ def test_calibrate_refuses_a_bag_without_its_db(scene, capsys):
     assert rewag(['calibrate', '--weights', str(weights), '--data', str(root / 'pairs'),
                   '--bag', str(root / 'bag'), '--out', str(root / 'x.calib.yaml')]) == 1
     assert '--bag needs --db' in capsys.readouterr().err
+    # network weights are calibrated on pairs: without --data, a one-line refusal
+    assert rewag(['calibrate', '--weights', str(weights), '--out',
+                  str(root / 'x.calib.yaml')]) == 1
+    assert '--data: give VIGOR-layout pairs' in capsys.readouterr().err
+    assert not (root / 'x.calib.yaml').exists()
