@@ -215,7 +215,7 @@ def test_calibrate_fits_a_warp_field_on_drives_and_eval_uses_it(sim_scene, tmp_p
     assert m['sigma_source'].startswith('calibration') and m['calibration'] is not None
 
 
-def test_db_field_from_a_real_geotiff_lines_up_with_the_imagery(tmp_path):
+def test_db_field_from_a_real_geotiff_lines_up_with_the_imagery(tmp_path, capsys):
     """`rewag db field --imagery`: the map is the GeoTIFF's square in the DB's own frame."""
     from test_tile_db import SPACENET
 
@@ -229,8 +229,13 @@ def test_db_field_from_a_real_geotiff_lines_up_with_the_imagery(tmp_path):
     db = tmp_path / 'atl'
     assert rewag(['db', 'build', '--weights', str(tiny), '--imagery', str(SPACENET),
                   '--out', str(db)]) == 0
+    assert rewag(['db', 'info', str(db)]) == 0
+    assert 'field map: none (add one' in capsys.readouterr().out
     assert rewag(['db', 'field', '--weights', str(FIELD), '--db', str(db), '--imagery',
                   str(SPACENET)]) == 0
+    assert rewag(['db', 'info', str(db)]) == 0
+    assert f'field map: {field_identity(load_field(FIELD))}, 960 px square' \
+        in capsys.readouterr().out
     field = load_field(FIELD)
     fmap = FieldMap.load(db, TileDatabase.open(db).bounds, field_identity(field))
     xmin, ymin, xmax, ymax = fmap.bounds

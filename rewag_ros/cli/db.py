@@ -105,6 +105,7 @@ def run(ns: argparse.Namespace) -> int:
             s = m['source']
             print(f'bands: {", ".join(map(str, s["bands"]))} ({", ".join(s["band_interp"])}) of '
                   f'{s["band_count"]} ({", ".join(s["all_band_interp"])})')
+        _field_info(ns.db)
         print(f'build: {m["build"].get("seconds", float("nan")):.1f} s, '
               f'{m["build"].get("tiles_per_second", float("nan")):.1f} tiles/s, '
               f'{m["build"]["bytes_embeddings"] / 2 ** 20:.1f} MB embeddings')
@@ -128,6 +129,24 @@ def resolve_config(ns: argparse.Namespace):
     cls = {'drivable': drivable.DrivableConfig,
            'field': field_map.FieldMapConfig}.get(ns.db_command, tile_db_builder.DbBuildConfig)
     return resolve(cls, ns)
+
+
+def _field_info(db: Path) -> None:
+    """Print the field map's summary (from its metadata only), or that there is none."""
+    import json
+
+    from safetensors import safe_open
+
+    from rewag_ros.maps.field_map import FILE_NAME
+    path = db / FILE_NAME
+    if not path.is_file():
+        print('field map: none (add one for warp-field weights with `rewag db field`)')
+        return
+    with safe_open(str(path), framework='pt') as f:
+        meta = f.metadata() or {}
+    table = json.loads(meta.get('table_config', '{}'))
+    print(f'field map: {meta.get("identity", "?")}, {meta.get("side_px", "?")} px square, '
+          f'{path.stat().st_size / 2 ** 20:.0f} MB, storage {table.get("storage", "?")}')
 
 
 def _field(ns: argparse.Namespace) -> int:
