@@ -133,6 +133,9 @@ def test_the_localizer_scores_each_particle_at_its_own_pose_through_the_map(setu
         bad = FieldGround(field)
         bad.identity = 'warp-field-other'
         Localizer(LocalizerConfig(particles=10), bad, db2, field_map=fmap2)
+    with pytest.raises(ConfigError, match='measurement_tiles: 1'):
+        Localizer(LocalizerConfig(particles=10, measurement_tiles=4), ground, db2,
+                  field_map=fmap2)
     with pytest.raises(ConfigError, match="variant 'rewag' requested"):
         Localizer(LocalizerConfig(particles=10, variant='rewag'), ground, db2, field_map=fmap2)
 

@@ -64,6 +64,10 @@ class Localizer:
             raise ConfigError(f'variant {cfg.variant!r} requested but the weights are a '
                               f'{variant!r} model; load the {cfg.variant} weights')
         if field_map is not None:
+            if cfg.measurement_tiles != 1:
+                raise ConfigError('measurement_tiles compares tile embeddings; a field map '
+                                  'scores each particle at its own pose: set '
+                                  'measurement_tiles: 1')
             if field_map.identity != model.identity:
                 raise ConfigError(f'the field map was built with {field_map.identity}, the '
                                   f'weights are {model.identity}; rebuild it with '
