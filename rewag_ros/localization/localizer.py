@@ -64,14 +64,7 @@ class Localizer:
             raise ConfigError(f'variant {cfg.variant!r} requested but the weights are a '
                               f'{variant!r} model; load the {cfg.variant} weights')
         if field_map is not None:
-            if cfg.measurement_tiles != 1:
-                raise ConfigError('measurement_tiles compares tile embeddings; a field map '
-                                  'scores each particle at its own pose: set '
-                                  'measurement_tiles: 1')
-            if field_map.identity != model.identity:
-                raise ConfigError(f'the field map was built with {field_map.identity}, the '
-                                  f'weights are {model.identity}; rebuild it with '
-                                  '`rewag db field`')
+            field_map.check_use(model.identity, cfg.measurement_tiles)
         elif abs(db.tile_size_m - float(model.cfg.tile_size_m)) > 1e-9:
             raise ConfigError(f'tile DB has {db.tile_size_m} m tiles, the model expects '
                               f'{model.cfg.tile_size_m} m')

@@ -86,6 +86,15 @@ class FieldMap:
                            cfg.table)
         return cls(table, (cx, cy), (xmin, ymin, xmax, ymax), field_identity(field_model))
 
+    def check_use(self, identity: str, measurement_tiles: int = 1) -> None:
+        """Refuse a field of another ``identity``, or a Localizer comparing several tiles."""
+        if identity != self.identity:
+            raise ConfigError(f'the field map was built with {self.identity}, the weights are '
+                              f'{identity}; rebuild it with `rewag db field`')
+        if measurement_tiles != 1:
+            raise ConfigError('measurement_tiles compares tile embeddings; a field map scores '
+                              'each particle at its own pose: set measurement_tiles: 1')
+
     # ---- scoring -------------------------------------------------------------------------
     def field_poses(self, xy, yaw) -> np.ndarray:
         """Map-frame ``xy (N, 2)`` and ENU ``yaw (N,)`` -> the field's poses ``(N, 3)``."""
