@@ -72,9 +72,7 @@ def run(ns: argparse.Namespace) -> int:
         offsets = S.wrong_offsets(ns.hypotheses, *ns.offset_m, seed=ns.seed)
         for bag in ns.bag:
             s_true, s_wrong = S.drive_samples(loc, bag, offsets, loc.cfg.update_min_d)
-            ll = -np.square(1.0 - np.column_stack([s_true, s_wrong])) / (2 * sigma ** 2)
-            d = ll[:, :1] - ll[:, 1:]                         # (K, J) truth minus hypothesis
-            sequences += [d[np.isfinite(d[:, j]), j] for j in range(d.shape[1])]
+            sequences += _sequences(s_true, s_wrong, sigma)
             drive_true.append(s_true)
             drive_far.append(s_wrong.ravel())
     command = 'rewag calibrate ' + shlex.join(_argv(ns))
@@ -138,15 +136,21 @@ def _field(ns: argparse.Namespace) -> int:
     sigma = C.fit_sigma(np.concatenate(true))
     sequences = []
     for s_true, s_wrong in zip(true, s_far):
-        ll = -np.square(1.0 - np.column_stack([s_true, s_wrong])) / (2 * sigma ** 2)
-        d = ll[:, :1] - ll[:, 1:]
-        sequences += [d[np.isfinite(d[:, j]), j] for j in range(d.shape[1])]
+        sequences += _sequences(s_true, s_wrong, sigma)
     sims = {'true': np.concatenate(true), 'near': np.concatenate(s_near).ravel(),
             'far': np.concatenate(s_far).ravel()}
     cal = C.fit(sims['true'], sims['near'], sims['far'], sequences,
                 model_identity=ground.identity,
                 command='rewag calibrate ' + shlex.join(_argv(ns)))
     return _write(cal, sims, sequences, ns)
+
+
+def _sequences(s_true, s_wrong, sigma: float) -> list:
+    """Per hypothesis, the finite log-likelihood differences truth minus it along a drive."""
+    import numpy as np
+    ll = -np.square(1.0 - np.column_stack([s_true, s_wrong])) / (2 * sigma ** 2)
+    d = ll[:, :1] - ll[:, 1:]                                 # (K, J) truth minus hypothesis
+    return [d[np.isfinite(d[:, j]), j] for j in range(d.shape[1])]
 
 
 def _argv(ns: argparse.Namespace) -> list[str]:
