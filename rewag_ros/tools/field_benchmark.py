@@ -127,7 +127,7 @@ def _updates(field, table, g, clouds, heading, ns) -> dict:
     from rewag_ros.maps.field_map import FieldMap
     from rewag_ros.model import ModelConfig, build_model
     from rewag_ros.model.field_ground import FieldGround
-    from rewag_ros.tools.filter_benchmark import synthetic_db
+    from rewag_ros.tools.filter_benchmark import synthetic_db, timed_updates
     net = build_model(ModelConfig(backbone='tiny'), seed=ns.seed)   # only the DB's grid
     n = int(table.side * field.cfg.aerial_mpp // net.cfg.tile_size_m)
     out = {}
@@ -141,16 +141,12 @@ def _updates(field, table, g, clouds, heading, ns) -> dict:
         loc.add_odometry(0.0, 0.0, 0.0, 0.0)
         yaw = math.pi / 2 - heading                                      # compass -> ENU
         for name in ('12_tiles_240x180m', 'converged_sigma_20m'):
-            parts = []
-            for k in range(ns.repeats + 1):                              # the first: warm-up
+            def reset(xy=centre + clouds[name]):
                 loc.set_heading(0.0, float(yaw[0]))
-                loc.filter.xy[:] = centre + clouds[name]
+                loc.filter.xy[:] = xy
                 loc.filter.yaw[:] = yaw
                 loc.filter.log_w[:] = -math.log(ns.particles)
-                loc.last_timing = {}
-                loc.update_with_base(g[None])
-                if k:
-                    parts.append(dict(loc.last_timing))
+            parts = timed_updates(loc, g[None], reset, ns.repeats)
             out[name] = {key.replace('_s', ''): float(np.median([p[key] for p in parts]) * 1e3)
                          for key in ('update_s', 'predict_s', 'similarity_s', 'filter_s')}
     return out

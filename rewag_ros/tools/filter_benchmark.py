@@ -84,6 +84,18 @@ def synthetic_db(out: Path, model, n: int, seed: int = 0):
     return db, time.perf_counter() - t0, full
 
 
+def timed_updates(loc, base, reset, repeats: int) -> list[dict]:
+    """``loc.last_timing`` of ``repeats`` updates with ``base``, each after ``reset()``."""
+    parts = []
+    for k in range(repeats + 1):  # first one is a warm-up
+        reset()
+        loc.last_timing = {}
+        loc.update_with_base(base)
+        if k:
+            parts.append(dict(loc.last_timing))
+    return parts
+
+
 def _median_ms(fn, repeats: int) -> float:
     times = []
     for _ in range(repeats):
@@ -121,13 +133,9 @@ def run_benchmark(ns) -> dict:
         centre = np.array(db.bounds[2:]) / 2
         fast = {}
         for name, std in (('spread_900m', 900.0), ('converged_20m', 20.0)):
-            parts = []
-            for k in range(ns.repeats + 1):  # first one is a warm-up
+            def reset(std=std):
                 loc.filter.initialize_gaussian(centre, np.eye(2) * std ** 2)
-                loc.last_timing = {}
-                loc.update_with_base(base)
-                if k:
-                    parts.append(dict(loc.last_timing))
+            parts = timed_updates(loc, base, reset, ns.repeats)
             ms = float(np.median([p['update_s'] for p in parts]) * 1e3)
             fast[name] = {'update_ms': ms,
                           'unique_tiles': float(np.median([p['unique_tiles'] for p in parts])),
