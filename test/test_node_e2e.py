@@ -53,6 +53,21 @@ def drive_assets(tmp_path_factory):
     return weights, db, Path(bag)
 
 
+def _play_to_the_last_pose(lis, node, bag_dir, last_frame: float, domain, tmp_path) -> None:
+    """Play the bag at rate 2 into the node; return when its pose of the last frame arrived."""
+    player = Proc(console('bag_player') + [str(bag_dir), '--rate', '2', '--wait-for',
+                                           '/camera/image_raw', '--wait-for', '/odom'],
+                  domain, tmp_path / 'player.log')
+    try:
+        assert lis.spin_until(lambda: player.p.poll() is not None, 90), player.output()
+        assert player.p.returncode == 0, player.output()
+        assert lis.spin_until(lambda: lis.got['/geolocalizer/pose'] and abs(cv.stamp_to_sec(
+            lis.got['/geolocalizer/pose'][-1][1].header.stamp) - last_frame) < 1e-6, 15), \
+            node.output()
+    finally:
+        player.stop()
+
+
 # Multi-process DDS timing on a shared 2-core CPU: one rerun absorbs a scheduling hiccup.
 @pytest.mark.flaky(reruns=2)
 def test_bag_player_into_geolocalizer(tmp_path, request, drive_assets):
@@ -71,7 +86,6 @@ def test_bag_player_into_geolocalizer(tmp_path, request, drive_assets):
         'particle_cloud_type': 'pose_array',   # test_node_tf checks the nav2 ParticleCloud
         'heading_source': 'imu',           # the other node tests use the compass
         'diagnostics_period_s': 0.5})
-    player = None
     try:
         lis.subscribe(DiagnosticArray, '/diagnostics')
         lis.subscribe(PoseWithCovarianceStamped, '/geolocalizer/pose', POSE_QOS)
@@ -79,20 +93,10 @@ def test_bag_player_into_geolocalizer(tmp_path, request, drive_assets):
         lis.subscribe(NavSatFix, '/geolocalizer/fix')
         assert lis.spin_until(lambda: diag_values(lis).get('state') == 'active', 30), \
             node.output()
-        player = Proc(console('bag_player') + [str(bag_dir), '--rate', '2', '--wait-for',
-                                               '/camera/image_raw', '--wait-for', '/odom'],
-                      domain, tmp_path / 'player.log')
-        last_frame = float(bag.frame_t[-1])
-        assert lis.spin_until(lambda: player.p.poll() is not None, 90), player.output()
-        assert player.p.returncode == 0, player.output()
-        assert lis.spin_until(lambda: lis.got['/geolocalizer/pose'] and abs(cv.stamp_to_sec(
-            lis.got['/geolocalizer/pose'][-1][1].header.stamp) - last_frame) < 1e-6, 15), \
-            node.output()
+        _play_to_the_last_pose(lis, node, bag_dir, float(bag.frame_t[-1]), domain, tmp_path)
         lis.spin_for(1.0)
         d = diag_values(lis)
     finally:
-        if player is not None:
-            player.stop()
         code = node.stop()
         lis.close()
     assert code == 0 and 'Traceback' not in node.output(), node.output()
@@ -140,23 +144,13 @@ def test_geolocalizer_with_warp_field_weights_localizes_through_the_field_map(
         'weights_path': field, 'db_path': db, 'localizer.particles': 3000,
         'localizer.init_mode': 'gaussian', 'localizer.init_mean': [float(v) for v in start],
         'localizer.init_std_m': START_STD_M, 'diagnostics_period_s': 0.5})
-    player = None
     try:
         lis.subscribe(DiagnosticArray, '/diagnostics')
         lis.subscribe(PoseWithCovarianceStamped, '/geolocalizer/pose', POSE_QOS)
         assert lis.spin_until(lambda: diag_values(lis).get('state') == 'active', 60), \
             node.output()
-        player = Proc(console('bag_player') + [str(bag_dir), '--rate', '2', '--wait-for',
-                                               '/camera/image_raw', '--wait-for', '/odom'],
-                      domain, tmp_path / 'player.log')
-        last_frame = float(bag.frame_t[-1])
-        assert lis.spin_until(lambda: player.p.poll() is not None, 90), player.output()
-        assert lis.spin_until(lambda: lis.got['/geolocalizer/pose'] and abs(cv.stamp_to_sec(
-            lis.got['/geolocalizer/pose'][-1][1].header.stamp) - last_frame) < 1e-6, 15), \
-            node.output()
+        _play_to_the_last_pose(lis, node, bag_dir, float(bag.frame_t[-1]), domain, tmp_path)
     finally:
-        if player is not None:
-            player.stop()
         code = node.stop()
         lis.close()
     assert code == 0 and 'Traceback' not in node.output(), node.output()
