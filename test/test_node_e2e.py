@@ -150,6 +150,8 @@ def test_geolocalizer_with_warp_field_weights_localizes_through_the_field_map(
         assert lis.spin_until(lambda: diag_values(lis).get('state') == 'active', 60), \
             node.output()
         _play_to_the_last_pose(lis, node, bag_dir, float(bag.frame_t[-1]), domain, tmp_path)
+        lis.spin_for(1.0)
+        d = diag_values(lis)      # frames used / superseded, latency: said when it fails
     finally:
         code = node.stop()
         lis.close()
@@ -160,4 +162,4 @@ def test_geolocalizer_with_warp_field_weights_localizes_through_the_field_map(
     truth = bag.gt_at([cv.stamp_to_sec(poses[-1].header.stamp)])[0]
     err = float(np.hypot(*(mean[:2] - truth[:2])))
     print(f'e2e field: {len(poses)} poses for {len(bag.frame_t)} frames, final error {err:.1f} m')
-    assert err < FINAL_ERROR_M, (mean, truth)
+    assert err < FINAL_ERROR_M, (mean, truth, d)
