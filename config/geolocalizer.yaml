@@ -55,6 +55,9 @@ geolocalizer:
     warn_throttle_s: 5.0
     # torch CPU threads for the network (1 is fastest on a small, busy CPU)
     torch_threads: 1
+    # a frame waits up to this long (wall-clock s) for odometry stamped at or after it, so its
+    #   update moves the particles all the way to it; 0 measures it at once
+    odom_wait_s: 0.5
     # a stamp this much older than the previous one is a time jump (reset baseline)
     time_jump_tolerance_s: 0.5
     # 'raw' (sensor_msgs/Image on image_topic) or 'compressed' (JPEG/PNG

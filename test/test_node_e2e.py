@@ -101,7 +101,8 @@ def test_bag_player_into_geolocalizer(tmp_path, request, drive_assets):
         lis.close()
     assert code == 0 and 'Traceback' not in node.output(), node.output()
     poses = [m for _, m in lis.got['/geolocalizer/pose']]
-    assert len(poses) >= 0.5 * len(bag.frame_t)   # newest-only: a loaded CPU may skip some
+    # newest-only: a loaded CPU may supersede a few; the first has no heading yet
+    assert len(poses) >= 0.9 * len(bag.frame_t), d
     t = cv.stamp_to_sec(poses[-1].header.stamp)
     mean, _cov = cv.pose_covariance_from_msg(poses[-1])
     truth = bag.gt_at([t])[0]
@@ -157,7 +158,7 @@ def test_geolocalizer_with_warp_field_weights_localizes_through_the_field_map(
         lis.close()
     assert code == 0 and 'Traceback' not in node.output(), node.output()
     poses = [m for _, m in lis.got['/geolocalizer/pose']]
-    assert len(poses) >= 0.5 * len(bag.frame_t)
+    assert len(poses) >= 0.9 * len(bag.frame_t), d
     mean, _cov = cv.pose_covariance_from_msg(poses[-1])
     truth = bag.gt_at([cv.stamp_to_sec(poses[-1].header.stamp)])[0]
     err = float(np.hypot(*(mean[:2] - truth[:2])))

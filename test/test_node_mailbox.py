@@ -18,13 +18,53 @@ from rewag_ros.nodes.scheduler import (
     InitialPose,
     Mailbox,
     Odom,
+    OdometryGate,
     Reinitialize,
     ResetBaseline,
+    Work,
 )
 
 
-def _frame(t: float) -> Frame:
-    return Frame(np.zeros((4, 4, 3), np.uint8), None, t, time.monotonic())
+def _frame(t: float, received: float | None = None) -> Frame:
+    received = time.monotonic() if received is None else received
+    return Frame(np.zeros((4, 4, 3), np.uint8), None, t, received)
+
+
+def test_gate_holds_the_frame_until_odometry_reaches_its_stamp():
+    """Events up to the stamp go before the update, later ones after; the frame waits."""
+    gate = OdometryGate(wait_s=1.0)
+    early = [Odom(0.9, 0, 0, 0), Heading(0.95, 0.1, 'compass'), CameraYaw(0.2, None)]
+    assert gate.add(Work(early, _frame(1.0, received=10.0), False)) is None
+    assert gate.timeout(10.2, idle=0.5) == pytest.approx(0.5)
+    assert gate.timeout(10.7, idle=0.5) == pytest.approx(0.3)   # the deadline, not idle
+    before, frame, after = gate.release(10.2)
+    assert before == early and frame is None and after == []    # applied now, frame held
+    late = [Odom(1.0, 1, 0, 0), Odom(1.1, 2, 0, 0), Heading(1.1, 0.2, 'compass')]
+    gate.add(Work(late, None, False))
+    before, frame, after = gate.release(10.3)
+    assert before == late[:1] and frame.stamp_s == 1.0 and after == late[1:]
+    assert not gate.late
+    assert gate.release(10.4) == ([], None, [])
+    assert gate.timeout(10.4, idle=0.5) == 0.5
+
+
+def test_gate_releases_after_wait_s_and_a_newer_frame_keeps_the_deadline():
+    """No odometry: released late after wait_s; replacing the held frame returns it."""
+    gate = OdometryGate(wait_s=1.0)
+    gate.add(Work([Odom(0.5, 0, 0, 0)], _frame(1.0, received=10.0), False))
+    assert gate.release(10.5)[1] is None
+    replaced = gate.add(Work([], _frame(2.0, received=10.8), False))
+    assert replaced.stamp_s == 1.0                  # the caller counts it superseded
+    assert gate.release(10.9)[1] is None
+    assert gate.timeout(10.9, idle=0.5) == pytest.approx(0.1)   # from the first frame's receipt
+    before, frame, after = gate.release(11.0)
+    assert before == [] and frame.stamp_s == 2.0 and after == [] and gate.late
+    gate.add(Work([], _frame(3.0, received=20.0), False))
+    assert gate.release(20.0, force=True)[1].stamp_s == 3.0     # a no-motion request
+    assert not gate.late
+    zero = OdometryGate(wait_s=0.0)                 # odom_wait_s 0: measured at once
+    zero.add(Work([], _frame(1.0, received=5.0), False))
+    assert zero.release(5.0)[1] is not None and not zero.late
 
 
 def test_events_come_out_in_order_with_only_the_newest_frame():

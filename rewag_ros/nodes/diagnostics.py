@@ -57,6 +57,7 @@ class Health:
         self.filter_updates = 0
         self.nomotion_updates = 0
         self.time_jumps = 0
+        self.frames_odom_late = 0     # measured after odom_wait_s without odometry at the stamp
         self.reinitializations = 0
         self.latency_s: deque = deque(maxlen=window)
         self.update_s: deque = deque(maxlen=window)
@@ -146,6 +147,7 @@ class Health:
                 'filter_updates': self.filter_updates,
                 'nomotion_updates': self.nomotion_updates,
                 'time_jumps': self.time_jumps,
+                'frames_odom_late': self.frames_odom_late,
                 'reinitializations': self.reinitializations,
                 'received_total': int(sum(self.received.values())),
                 'used_total': int(sum(self.used.values())),

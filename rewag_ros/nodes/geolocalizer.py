@@ -2,15 +2,15 @@
 ``geolocalizer``: lifecycle node running the ReWAG particle filter on live camera + odometry.
 
 A thin adapter over `rewag_ros.localization.localizer.Localizer` (the same update code path as
-``rewag eval``): subscription callbacks validate and convert messages (`conversions`) and hand
-them to one worker thread (`scheduler.Mailbox`), which applies odometry/heading, runs a filter
-update on the NEWEST frame once the robot moved ``localizer.update_min_d`` / turned
-``localizer.update_min_a`` (or on ``~/request_nomotion_update``) and publishes ``~/pose``,
-``~/particles`` and ``~/fix``. Callbacks never wait for an update. ``/diagnostics`` reports rates,
-latency, ESS, spread and what became of every received message, per input kind: used,
-superseded, rejected (with the reason) or skipped (with the reason: ``no_heading``,
-``too_little_motion``, ``inactive``). Topics, parameters and services are documented in
-``doc/node.md``; the input side is `rewag_ros.nodes.inputs`.
+``rewag eval``): subscription callbacks validate and convert messages (`conversions`) and hand them
+to one worker thread (`scheduler.Mailbox`), which applies odometry/heading, runs a filter update on
+the NEWEST frame (once odometry reached its stamp, ``odom_wait_s``) once the robot moved
+``localizer.update_min_d`` / turned ``localizer.update_min_a`` (or on
+``~/request_nomotion_update``) and publishes ``~/pose``, ``~/particles`` and ``~/fix``. Callbacks
+never wait for an update. ``/diagnostics`` reports rates, latency, ESS, spread and what became of
+every received message, per input kind: used, superseded, rejected (with the reason) or skipped
+(with the reason: ``no_heading``, ``too_little_motion``, ``inactive``). Topics, parameters and
+services are documented in ``doc/node.md``; the input side is `rewag_ros.nodes.inputs`.
 
 Lifecycle: *configure* reads and validates the parameters, loads the weights and the tile DB
 and creates the ROS interfaces; *activate* starts processing. ``autostart`` (default true) walks
@@ -29,8 +29,7 @@ import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseWithCovarianceStamped
-from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.qos import (
@@ -63,6 +62,7 @@ from rewag_ros.nodes.scheduler import (
     InitialPose,
     Mailbox,
     Odom,
+    OdometryGate,
     Reinitialize,
     ResetBaseline,
     Work,
@@ -102,12 +102,9 @@ class Geolocalizer(InputSubscriptions, LifecycleNode):
         self._worker: threading.Thread | None = None
         self._mail: Mailbox | None = None
         self._throttle = Throttle(self.get_parameter('warn_throttle_s').value)
-        self._cb_inputs = MutuallyExclusiveCallbackGroup()
-        self._cb_misc = MutuallyExclusiveCallbackGroup()
         self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         period = float(self.get_parameter('diagnostics_period_s').value)
-        self._diag_timer = self.create_timer(period, self._publish_diagnostics,
-                                             callback_group=self._cb_misc)
+        self._diag_timer = self.create_timer(period, self._publish_diagnostics)
         if self.get_parameter('autostart').value:
             self.trigger_configure()
             if self.health.state == 'inactive':
@@ -209,8 +206,7 @@ class Geolocalizer(InputSubscriptions, LifecycleNode):
             self._entities.append(('lifecycle_publisher', p))
         for name, cb in (('~/reinitialize_global_localization', self._srv_reinit),
                          ('~/request_nomotion_update', self._srv_nomotion)):
-            self._entities.append(('service', self.create_service(
-                Empty, name, cb, callback_group=self._cb_misc)))
+            self._entities.append(('service', self.create_service(Empty, name, cb)))
         self._tf, tf_missing = None, ''
         if cfg.tf_broadcast:
             self._tf, tf_missing = transforms.map_odom_broadcaster(
@@ -233,17 +229,32 @@ class Geolocalizer(InputSubscriptions, LifecycleNode):
 
     # ------------------------------------------------------------------ worker
     def _work(self) -> None:
-        while (work := self._mail.wait(timeout=0.5)) is not None:
-            for ev in work.events:
-                try:
-                    self._apply(ev)
-                except Exception as exc:  # noqa: BLE001 - bad input must never kill the node
-                    if ev.kind is not None:
-                        self._reject(ev.kind, 'apply_error', f'{type(exc).__name__}: {exc}')
-                    continue
-                self.health.use(ev.kind)
-            if work.frame is not None or work.nomotion:
-                self._take(work)
+        gate = OdometryGate(self.cfg.odom_wait_s)
+        while (work := self._mail.wait(gate.timeout(time.monotonic(), 0.5))) is not None:
+            if gate.add(work) is not None:
+                self.health.supersede('image')
+            before, frame, after = gate.release(time.monotonic(), force=work.nomotion)
+            self._apply_events(before)
+            if frame is not None or work.nomotion:
+                if frame is not None and gate.late:
+                    self.health.frames_odom_late += 1
+                    if self._throttle.ready('image.odom_late'):
+                        self.get_logger().warning(
+                            f'frame {frame.stamp_s:.3f} s measured without odometry up to its '
+                            f'stamp after {self.cfg.odom_wait_s:.2f} s: odometry late, or its '
+                            'clock behind the camera\'s')
+                self._take(Work([], frame, work.nomotion))
+            self._apply_events(after)
+
+    def _apply_events(self, events: list) -> None:
+        for ev in events:
+            try:
+                self._apply(ev)
+            except Exception as exc:  # noqa: BLE001 - bad input must never kill the node
+                if ev.kind is not None:
+                    self._reject(ev.kind, 'apply_error', f'{type(exc).__name__}: {exc}')
+                continue
+            self.health.use(ev.kind)
 
     def _apply(self, ev) -> None:
         loc = self.localizer
@@ -346,7 +357,10 @@ def main(args: list[str] | None = None) -> None:
     node, executor, code = None, None, 0
     try:
         node = Geolocalizer()
-        executor = MultiThreadedExecutor(num_threads=3)
+        # one thread: callbacks only validate and hand off (the filter has its own thread);
+        # rclpy's MultiThreadedExecutor spins on a busy callback group, and under load the
+        # odometry queue then fell seconds behind the camera frames
+        executor = SingleThreadedExecutor()
         executor.add_node(node)
         executor.spin()
     except ConfigureFailed:   # its one error line is logged already

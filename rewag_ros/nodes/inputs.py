@@ -70,8 +70,7 @@ class InputSubscriptions:
     def _subscribe_inputs(self, cfg) -> None:
         """Create the subscriptions ``cfg`` (a `GeolocalizerConfig`) asks for."""
         def sub(msg_type, topic, cb, qos=INPUT_QOS):
-            s = self.create_subscription(msg_type, topic, cb, qos,
-                                         callback_group=self._cb_inputs)
+            s = self.create_subscription(msg_type, topic, cb, qos)
             self._entities.append(('subscription', s))
 
         self._camera = None           # CameraModel from the newest valid CameraInfo

@@ -91,6 +91,10 @@ class GeolocalizerConfig:
     torch_threads: int = _f(
         1, 'torch CPU threads for the network (1 is fastest on a small, busy CPU)',
         (1, 256))
+    odom_wait_s: float = _f(
+        0.5, 'a frame waits up to this long (wall-clock s) for odometry stamped at or after it, '
+             'so its update moves the particles all the way to it; 0 measures it at once',
+        (0.0, 10.0))
     time_jump_tolerance_s: float = _f(
         0.5, 'a stamp this much older than the previous one is a time jump (reset baseline)',
         (0.0, 3600.0))

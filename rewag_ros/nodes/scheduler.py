@@ -1,12 +1,15 @@
 """
 Hand-off between the node's subscription callbacks and its filter worker thread.
 
-Callbacks never touch the filter: they validate messages and push typed events here, in O(1).
-The worker thread drains the events in arrival order (odometry, heading, camera mounting yaw,
-re-initialisations) and takes only the NEWEST camera frame: a frame replaced before the worker
-got to it is handed back to the caller (counted as superseded), so a slow update never builds a
-queue and latency stays bounded. Each event names the input ``kind`` it came from (the
-diagnostics counter key), or None for events that are not messages (service calls, resets).
+Callbacks never touch the filter: they validate messages and push typed events here, in O(1). The
+worker thread drains the events in arrival order (odometry, heading, camera mounting yaw,
+re-initialisations) and takes only the NEWEST camera frame: a frame replaced before the worker got
+to it is handed back to the caller (counted as superseded), so a slow update never builds a queue
+and latency stays bounded. `OdometryGate` then holds that frame until odometry stamped at or after
+it has arrived (or a wall-clock wait ran out), so the motion of an update always reaches its frame,
+whichever of the two topics the executor served first. Each event names the input ``kind`` it came
+from (the diagnostics counter key), or None for events that are not messages (service calls,
+resets).
 """
 
 from __future__ import annotations
@@ -149,3 +152,59 @@ class Mailbox:
             frame, self._frame = self._frame, None
             nomotion, self._nomotion = self._nomotion, False
             return Work(events, frame, nomotion)
+
+
+class OdometryGate:
+    """
+    Holds the newest frame until odometry reaches its stamp, or for at most ``wait_s``.
+
+    The worker feeds it each `Work`; `release` splits the queued events at the held frame's
+    stamp: ``before`` (applied ahead of the update, motion up to the frame), the frame (or None
+    while it still waits) and ``after`` (applied once the frame was measured).
+    """
+
+    def __init__(self, wait_s: float):
+        self.wait_s = float(wait_s)
+        self._events: list = []
+        self._frame: Frame | None = None
+        self._since = 0.0                     # receipt of the first frame of this wait
+        self._odom_t: float | None = None     # stamp of the newest odometry seen
+        self.late = False                     # the released frame waited out wait_s
+
+    def add(self, work: Work) -> Frame | None:
+        """Queue ``work``'s events and frame; return the held frame it replaced, if any."""
+        for ev in work.events:
+            if isinstance(ev, Odom):
+                self._odom_t = ev.t
+        self._events.extend(work.events)
+        replaced = None
+        if work.frame is not None:
+            replaced, self._frame = self._frame, work.frame
+            if replaced is None:    # a newer frame keeps the deadline: frames never starve
+                self._since = work.frame.received
+        return replaced
+
+    def timeout(self, now: float, idle: float) -> float:
+        """How long the worker may block: ``idle``, or less while a frame waits."""
+        if self._frame is None:
+            return idle
+        return min(idle, max(0.0, self._since + self.wait_s - now))
+
+    def release(self, now: float, force: bool = False) -> tuple[list, Frame | None, list]:
+        """``(before, frame, after)``; ``force`` (a no-motion request) releases at once."""
+        frame = self._frame
+        if frame is None:
+            events, self._events = self._events, []
+            return events, None, []
+        cut = next((i for i, ev in enumerate(self._events)
+                    if getattr(ev, 't', None) is not None and ev.t > frame.stamp_s),
+                   len(self._events))
+        before, rest = self._events[:cut], self._events[cut:]
+        reached = self._odom_t is not None and self._odom_t >= frame.stamp_s
+        waited = now - self._since >= self.wait_s
+        if not (reached or waited or force):
+            self._events = rest
+            return before, None, []
+        self._events, self._frame = [], None
+        self.late = self.wait_s > 0 and not (reached or force)   # 0: no wait asked for
+        return before, frame, rest
