@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from rewag_ros.base.errors import ConfigError, GeometryError, RegistryError, ShapeError
+from rewag_ros.localization import resampling
 from rewag_ros.localization.measurement import GaussianMeasurementModel
 from rewag_ros.localization.motion import MotionModel
 from rewag_ros.localization.particle_filter import ParticleFilter
@@ -258,3 +259,22 @@ def test_cluster_estimate_reports_the_heaviest_mode_with_the_whole_clouds_covari
     assert one_mode.estimate().converged
     with pytest.raises(RegistryError, match='valid choices: cluster, mean'):
         make_filter(BOUNDS, 10, estimate='mode')
+
+
+def test_estimate_moments_match_their_definitions():
+    """Mean, covariance about it, circular heading and its variance, against plain formulas."""
+    pf = make_filter(BOUNDS, 3000, seed=5, converged_spread_m=60.0, estimate='mean')
+    rng = np.random.default_rng(5)
+    pf.xy = rng.normal(400.0, [30.0, 80.0], (3000, 2))
+    pf.yaw = np.pi + rng.normal(0.0, 0.4, 3000)           # straddles the +-pi wrap
+    pf.log_w = resampling.normalize_log_weights(rng.normal(0.0, 1.0, 3000))
+    est = pf.estimate()
+    w = np.exp(pf.log_w)
+    mean = w @ pf.xy
+    d = pf.xy - mean
+    np.testing.assert_allclose(est.mean, mean, rtol=1e-12)
+    np.testing.assert_allclose(est.cov, (d * w[:, None]).T @ d, rtol=1e-9)
+    yaw = np.arctan2(w @ np.sin(pf.yaw), w @ np.cos(pf.yaw))
+    assert abs(np.angle(np.exp(1j * (est.yaw - yaw)))) < 1e-5
+    dev = np.angle(np.exp(1j * (pf.yaw - yaw)))
+    assert est.yaw_var == pytest.approx(w @ dev ** 2, rel=1e-4)

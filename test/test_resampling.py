@@ -76,3 +76,24 @@ def test_determinism_and_errors():
         resampling.systematic(np.array([0.0, np.nan]), np.random.default_rng(0))
     with pytest.raises(RegistryError, match='systematic'):
         resampling.resample('bogus', np.zeros(3), np.random.default_rng(0))
+
+
+def test_systematic_equals_the_search_over_its_pointers():
+    """The O(N) copy counts give the indices of searching each pointer (u + k) / M in the CDF."""
+    for seed in range(300):
+        g = np.random.default_rng(seed)
+        n = int(g.integers(1, 2000))
+        m = n if seed % 2 else int(g.integers(1, 2000))
+        log_w = g.normal(0.0, [0.0, 0.1, 3.0, 30.0][seed % 4], n)
+        if seed % 5 == 0:
+            log_w[g.random(n) < 0.5] = -np.inf
+        if not np.isfinite(log_w).any():
+            log_w[0] = 0.0
+        w = resampling.weights_from_log(log_w)
+        u = np.random.default_rng(seed).random()
+        cdf = np.cumsum(w)
+        cdf[-1] = 1.0
+        ref = np.minimum(np.searchsorted(cdf, (u + np.arange(m)) / m, side='right'), n - 1)
+        got = resampling.systematic(log_w, np.random.default_rng(seed), m)
+        assert got.dtype == np.int64 and np.array_equal(got, ref), seed
+        assert np.all(w[got] > 0)                         # never a particle of zero weight

@@ -37,18 +37,21 @@ def point_weights(name: str, xy: np.ndarray, w: np.ndarray, cell_m: float) -> np
         raise ShapeError(f'point_weights: need xy (N, 2) and w (N,), got {xy.shape}, {w.shape}')
     if name == 'mean' or xy.shape[0] == 0:
         return w
-    ij = np.floor(xy / cell_m).astype(np.int64)
-    ij[:, 0] -= ij[:, 0].min()
-    ij[:, 1] -= ij[:, 1].min()
-    ny = int(ij[:, 1].max()) + 1
-    key = ij[:, 0] * ny + ij[:, 1]
+    # cell indices per column, as whole floats (exact below 2**53): no (N, 2) int temporaries
+    i = np.floor(xy[:, 0] / cell_m)
+    j = np.floor(xy[:, 1] / cell_m)
+    i -= i.min()
+    j -= j.min()
+    ny = int(j.max()) + 1
+    key = (i * ny + j).astype(np.int64)
     if int(key.max()) < DENSE_CELLS:   # a tile DB's extent: one bincount, no sort
         k = int(np.argmax(np.bincount(key, weights=w)))
-        best = np.array([k // ny, k % ny])
+        bi, bj = k // ny, k % ny
     else:                              # particles spread far beyond it: only occupied cells
         _, inv = np.unique(key, return_inverse=True)
-        best = ij[np.flatnonzero(inv == np.argmax(np.bincount(inv, weights=w)))[0]]
-    near = (np.abs(ij[:, 0] - best[0]) <= 1) & (np.abs(ij[:, 1] - best[1]) <= 1)
+        first = np.flatnonzero(inv == np.argmax(np.bincount(inv, weights=w)))[0]
+        bi, bj = i[first], j[first]
+    near = (np.abs(i - bi) <= 1) & (np.abs(j - bj) <= 1)
     kept = np.where(near, w, 0.0)
     total = kept.sum()
     return kept / total if total > 0 else w

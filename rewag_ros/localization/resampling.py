@@ -56,8 +56,12 @@ def log_mean_exp(log_l) -> float:
 
 def effective_sample_size(log_w) -> float:
     """Kish's effective sample size ``1 / sum(w_i^2)`` of log-weights ``(N,)``; in ``[1, N]``."""
-    w = weights_from_log(log_w)
-    return float(1.0 / np.sum(w * w))
+    log_w = _check_log_weights(log_w)
+    top = np.max(log_w)
+    if not np.isfinite(top):
+        return float(log_w.shape[0])        # all -inf: uniform, as normalize_log_weights
+    e = np.exp(log_w - top)                 # one exp: (sum e)^2 / sum e^2 needs no division
+    return float(np.sum(e) ** 2 / np.dot(e, e))
 
 
 def _pointers_to_indices(w: np.ndarray, pointers: np.ndarray) -> np.ndarray:
@@ -71,8 +75,13 @@ def systematic(log_w, rng: np.random.Generator, m: int | None = None) -> np.ndar
     """Systematic resampling: pointers ``(u + k) / M``, ``u ~ U[0, 1)``; ``(M,)`` indices."""
     w = weights_from_log(log_w)
     m = w.shape[0] if m is None else int(m)
-    pointers = (rng.random() + np.arange(m)) / m
-    return _pointers_to_indices(w, pointers)
+    u = rng.random()
+    cdf = np.cumsum(w)
+    cdf[-1] = 1.0
+    # evenly spaced pointers: #{k : (u + k) / M < cdf_i} = ceil(M cdf_i - u), so the copies of
+    # each particle follow from the CDF in O(N), without searching for every pointer
+    below = np.clip(np.ceil(cdf * m - u), 0, m).astype(np.int64)
+    return np.repeat(np.arange(w.shape[0], dtype=np.int64), np.diff(below, prepend=0))
 
 
 def stratified(log_w, rng: np.random.Generator, m: int | None = None) -> np.ndarray:
