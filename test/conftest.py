@@ -23,7 +23,8 @@ FULL_ONLY = frozenset({
     'test_bag_player.py', 'test_calibrate_cli.py', 'test_dds_loopback.py',
     'test_drivable_osm.py', 'test_eval.py', 'test_eval_robot.py', 'test_filter_benchmark.py',
     'test_model_shipped.py', 'test_model_sim_geometry.py', 'test_node.py', 'test_node_burst.py',
-    'test_node_e2e.py', 'test_node_fuzz.py', 'test_node_robot_inputs.py', 'test_node_tf.py',
+    'test_node_e2e.py', 'test_node_fuzz.py', 'test_node_odometry_gate.py',
+    'test_node_robot_inputs.py', 'test_node_tf.py',
     'test_train.py', 'test_train_ddp.py',
     'test_ideal_posterior.py::test_eval_ideal_posterior_with_the_shipped_model',
     'test_train_heads.py::test_frozen_backbone_training_resume_and_cache',
@@ -50,6 +51,13 @@ def pytest_collection_modifyitems(config, items):
         if name in FULL_ONLY or name.startswith(FULL_ONLY_PREFIXES) or \
                 f'{name}::{item.originalname}' in FULL_ONLY:
             item.add_marker(pytest.mark.full)
+
+
+@pytest.fixture(scope='module')
+def tiny_assets(tmp_path_factory):
+    """Random-init tiny model + a 10x10-tile DB (600 m square), built once per test module."""
+    from ros_helpers import make_tiny_assets
+    return make_tiny_assets(tmp_path_factory.mktemp('tiny_assets'))
 
 
 @pytest.fixture(autouse=True)

@@ -17,7 +17,6 @@ from rclpy.qos import qos_profile_sensor_data
 from ros_helpers import (
     Listener,
     diag_values,
-    make_tiny_assets,
     private_domain,
     start_geolocalizer,
 )
@@ -29,20 +28,14 @@ from rewag_ros.nodes import conversions as cv
 from rewag_ros.nodes.geolocalizer import POSE_QOS
 
 
-@pytest.fixture(scope='module')
-def assets(tmp_path_factory):
-    """Random-init tiny model + a 10x10-tile DB (600 m square)."""
-    return make_tiny_assets(tmp_path_factory.mktemp('tiny_assets'))
-
-
 def _cloud(listener) -> np.ndarray:
     msg = listener.got['/geolocalizer/particles'][-1][1]
     return np.array([[p.position.x, p.position.y] for p in msg.poses])
 
 
-def test_initialpose_reinitialize_and_nomotion_update(tmp_path, request, assets):
+def test_initialpose_reinitialize_and_nomotion_update(tmp_path, request, tiny_assets):
     """An initialpose re-seeds; reinitialize spreads; request_nomotion_update runs one update."""
-    weights, db = assets
+    weights, db = tiny_assets
     domain = private_domain()
     lis = Listener(domain)
     node = start_geolocalizer(domain, tmp_path, {
@@ -121,9 +114,9 @@ def test_initialpose_reinitialize_and_nomotion_update(tmp_path, request, assets)
     assert 'Traceback' not in node.output()
 
 
-def test_bad_parameters_fail_configure_clearly(tmp_path, request, assets):
+def test_bad_parameters_fail_configure_clearly(tmp_path, request, tiny_assets):
     """Bad values fail configure naming each; fixed at runtime, the node configures."""
-    weights, db = assets
+    weights, db = tiny_assets
     domain = private_domain()
     lis = Listener(domain)
     node = start_geolocalizer(domain, tmp_path, {
@@ -154,9 +147,9 @@ def test_bad_parameters_fail_configure_clearly(tmp_path, request, assets):
         lis.close()
 
 
-def test_autostart_configure_failure_exits_nonzero(tmp_path, assets):
+def test_autostart_configure_failure_exits_nonzero(tmp_path, tiny_assets):
     """A missing weights file: one clear error line, then exit status 1 within 10 s."""
-    _, db = assets
+    _, db = tiny_assets
     t0 = time.monotonic()
     node = start_geolocalizer(private_domain(), tmp_path, {
         'weights_path': str(tmp_path / 'missing.safetensors'), 'db_path': str(db)})
@@ -171,13 +164,13 @@ def test_autostart_configure_failure_exits_nonzero(tmp_path, assets):
     assert 'missing.safetensors' in errors[0] and 'Traceback' not in out, out
 
 
-def test_road_prior_parameter_and_off_road_initialpose_warning(tmp_path, request, assets):
+def test_road_prior_parameter_and_off_road_initialpose_warning(tmp_path, request, tiny_assets):
     """With road_prior: always the cloud starts on the roads; an off-road pose is kept, logged."""
     import shutil
 
     from rewag_ros.maps.drivable import DrivableConfig, from_segments
 
-    weights, db = assets
+    weights, db = tiny_assets
     db_copy = tmp_path / 'db_roads'
     shutil.copytree(db, db_copy)
     # one 20 m wide east-west road at y = 300 across the 600 m square

@@ -11,7 +11,6 @@ from geometry_msgs.msg import PoseWithCovarianceStamped
 from ros_helpers import (
     Listener,
     diag_values,
-    make_tiny_assets,
     private_domain,
     sensor_publishers,
     start_geolocalizer,
@@ -25,17 +24,11 @@ from rewag_ros.nodes.geolocalizer import POSE_QOS
 HZ, SECONDS = 30.0, 3.0
 
 
-@pytest.fixture(scope='module')
-def assets(tmp_path_factory):
-    """Random-init tiny model + a 10x10-tile DB (600 m square)."""
-    return make_tiny_assets(tmp_path_factory.mktemp('tiny_assets'))
-
-
 # Multi-process DDS timing on a shared 2-core CPU: one rerun absorbs a scheduling hiccup.
 @pytest.mark.flaky(reruns=2)
-def test_burst_uses_newest_frame_with_bounded_latency(tmp_path, request, assets):
+def test_burst_uses_newest_frame_with_bounded_latency(tmp_path, request, tiny_assets):
     """90 frames at 30 Hz, 150k particles (> 2 frame periods per update): never queued."""
-    weights, db = assets
+    weights, db = tiny_assets
     domain = private_domain()
     lis = Listener(domain)
     node = start_geolocalizer(domain, tmp_path, {

@@ -13,7 +13,6 @@ from ros_helpers import (
     Listener,
     assert_accounted,
     diag_values,
-    make_tiny_assets,
     private_domain,
     start_geolocalizer,
     wait_until_received,
@@ -29,12 +28,6 @@ from rewag_ros.tools.fuzz_messages import malformations
 N_FUZZ = 1100
 
 
-@pytest.fixture(scope='module')
-def assets(tmp_path_factory):
-    """Random-init tiny model + a 10x10-tile DB (600 m square)."""
-    return make_tiny_assets(tmp_path_factory.mktemp('tiny_assets'))
-
-
 def _change(lis, transition_id):
     req = ChangeState.Request()
     req.transition = Transition(id=transition_id)
@@ -44,14 +37,14 @@ def _change(lis, transition_id):
 
 # Multi-process DDS timing on a shared 2-core CPU: one rerun absorbs a scheduling hiccup.
 @pytest.mark.flaky(reruns=2)
-def test_fuzz_then_valid_drive(tmp_path, request, assets):
+def test_fuzz_then_valid_drive(tmp_path, request, tiny_assets):
     """
     Every malformation is rejected and counted by reason; afterwards the node still tracks.
 
     Over the whole run every received message is accounted for, per input kind: received =
     used + superseded + rejected + skipped.
     """
-    weights, db = assets
+    weights, db = tiny_assets
     domain = private_domain()
     lis = Listener(domain)
     node = start_geolocalizer(domain, tmp_path, {

@@ -9,7 +9,6 @@ from geometry_msgs.msg import PoseWithCovarianceStamped
 from ros_helpers import (
     Listener,
     diag_values,
-    make_tiny_assets,
     private_domain,
     sensor_publishers,
     start_geolocalizer,
@@ -23,21 +22,15 @@ from rewag_ros.nodes.geolocalizer import POSE_QOS
 WAIT_S = 3.0        # odom_wait_s: long, so the held frame's wait is seen on a busy CPU
 
 
-@pytest.fixture(scope='module')
-def assets(tmp_path_factory):
-    """Random-init tiny model + a 10x10-tile DB (600 m square)."""
-    return make_tiny_assets(tmp_path_factory.mktemp('tiny_assets'))
-
-
 def _pose_at(lis: Listener, t: float) -> bool:
     return any(abs(cv.stamp_to_sec(m.header.stamp) - t) < 1e-6
                for _, m in lis.got['/geolocalizer/pose'])
 
 
 @pytest.mark.flaky(reruns=2)   # multi-process DDS timing on a shared 2-core CPU
-def test_frame_waits_for_its_odometry_then_for_at_most_odom_wait_s(tmp_path, assets):
+def test_frame_waits_for_its_odometry_then_for_at_most_odom_wait_s(tmp_path, tiny_assets):
     """Frame at t=1 s before odometry 6 m on: held, then used; with no odometry: late."""
-    weights, db = assets
+    weights, db = tiny_assets
     domain = private_domain()
     lis = Listener(domain)
     node = start_geolocalizer(domain, tmp_path, {

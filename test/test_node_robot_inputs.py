@@ -14,7 +14,6 @@ from ros_helpers import (
     Listener,
     assert_accounted,
     diag_values,
-    make_tiny_assets,
     private_domain,
     start_geolocalizer,
 )
@@ -27,12 +26,6 @@ from rewag_ros.nodes.geolocalizer import POSE_QOS
 
 W, H = 160, 120
 ROLL, PITCH, DECL, MOUNT = 0.25, -0.2, 0.1, 0.3   # tilt 14/-11 deg: uncompensated 10 deg off
-
-
-@pytest.fixture(scope='module')
-def assets(tmp_path_factory):
-    """Random-init tiny model + a 10x10-tile DB (600 m square)."""
-    return make_tiny_assets(tmp_path_factory.mktemp('tiny_assets'))
 
 
 def _camera_info(hfov_deg: float) -> CameraInfo:
@@ -76,7 +69,7 @@ def _tf_static(yaw: float):
 
 
 @pytest.mark.parametrize('mount_from', ['parameter', 'tf_static'])
-def test_compressed_distorted_magnetometer_mounted_camera(tmp_path, assets, mount_from):
+def test_compressed_distorted_magnetometer_mounted_camera(tmp_path, tiny_assets, mount_from):
     """
     The pose's yaw is the base's: tilt-compensated, declination applied, camera mount removed.
 
@@ -85,7 +78,7 @@ def test_compressed_distorted_magnetometer_mounted_camera(tmp_path, assets, moun
     """
     if mount_from == 'tf_static':
         pytest.importorskip('tf2_msgs.msg', reason='tf2_msgs is not built')
-    weights, db = assets
+    weights, db = tiny_assets
     domain = private_domain()
     lis = Listener(domain)
     node = start_geolocalizer(domain, tmp_path, {
