@@ -53,6 +53,25 @@ def pytest_collection_modifyitems(config, items):
             item.add_marker(pytest.mark.full)
 
 
+_ABSORBED: list[str] = []     # 'node id: error lines' of failures that a rerun absorbed
+
+
+def pytest_runtest_logreport(report):
+    """Keep the error lines of each failure that a rerun absorbed (printed at the end)."""
+    if report.outcome == 'rerun':
+        lines = str(report.longrepr).splitlines()
+        err = [ln.strip() for ln in lines if ln.startswith('E ')][:6] or lines[-1:]
+        _ABSORBED.append(f'{report.nodeid}: ' + ' | '.join(err)[:2000])
+
+
+def pytest_terminal_summary(terminalreporter):
+    """Print the failures behind reruns: the cause of a flaky test must show in CI's log."""
+    if _ABSORBED:
+        terminalreporter.section('failures absorbed by a rerun')
+        for line in _ABSORBED:
+            terminalreporter.write_line(line)
+
+
 @pytest.fixture(scope='module')
 def tiny_assets(tmp_path_factory):
     """Random-init tiny model + a 10x10-tile DB (600 m square), built once per test module."""
