@@ -65,7 +65,6 @@ from rewag_ros.nodes.scheduler import (
     OdometryGate,
     Reinitialize,
     ResetBaseline,
-    Work,
 )
 
 POSE_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
@@ -243,7 +242,7 @@ class Geolocalizer(InputSubscriptions, LifecycleNode):
                             f'frame {frame.stamp_s:.3f} s measured without odometry up to its '
                             f'stamp after {self.cfg.odom_wait_s:.2f} s: odometry late, or its '
                             'clock behind the camera\'s')
-                self._take(Work([], frame, work.nomotion))
+                self._take(frame, work.nomotion)
             self._apply_events(after)
 
     def _apply_events(self, events: list) -> None:
@@ -284,26 +283,26 @@ class Geolocalizer(InputSubscriptions, LifecycleNode):
             self.health.reinitializations += 1
             self._publish_cloud(cv.sec_to_stamp(self._last_image_t or 0.0))
 
-    def _take(self, work: Work) -> None:
+    def _take(self, new: Frame | None, nomotion: bool) -> None:
         """Update with the newest frame, or count it skipped (each frame ends counted once)."""
-        if work.frame is not None:
-            self._held = (work.frame, '')
+        if new is not None:
+            self._held = (new, '')
         # a frame is measured when it arrives (or again on a no-motion request), never later
         # with newer odometry: that would count one image twice under a stale stamp
-        if self._held is None or (work.frame is None and not work.nomotion):
+        if self._held is None or (new is None and not nomotion):
             return
         frame, outcome = self._held
         loc = self.localizer
         reason = ('inactive' if not self._active else 'no_heading'
                   if not loc.motion.has_heading else None
-                  if work.nomotion or loc.should_update() else 'too_little_motion')
+                  if nomotion or loc.should_update() else 'too_little_motion')
         if reason is not None:
             if not outcome:
                 self.health.skip('image', reason)
                 self._held = (frame, reason)
             return
         try:
-            self._update(frame, work.nomotion)
+            self._update(frame, nomotion)
         except Exception as exc:  # noqa: BLE001 - bad input must never kill the node
             if not outcome:
                 self._reject('image', 'update_error', f'{type(exc).__name__}: {exc}')
