@@ -64,10 +64,14 @@ def effective_sample_size(log_w) -> float:
     return float(np.sum(e) ** 2 / np.dot(e, e))
 
 
-def _pointers_to_indices(w: np.ndarray, pointers: np.ndarray) -> np.ndarray:
+def _cdf(w: np.ndarray) -> np.ndarray:
     cdf = np.cumsum(w)
     cdf[-1] = 1.0  # guard against round-off so every pointer < 1 finds an index
-    idx = np.searchsorted(cdf, pointers, side='right')
+    return cdf
+
+
+def _pointers_to_indices(w: np.ndarray, pointers: np.ndarray) -> np.ndarray:
+    idx = np.searchsorted(_cdf(w), pointers, side='right')
     return np.minimum(idx, w.shape[0] - 1).astype(np.int64)
 
 
@@ -76,8 +80,7 @@ def systematic(log_w, rng: np.random.Generator, m: int | None = None) -> np.ndar
     w = weights_from_log(log_w)
     m = w.shape[0] if m is None else int(m)
     u = rng.random()
-    cdf = np.cumsum(w)
-    cdf[-1] = 1.0
+    cdf = _cdf(w)
     # evenly spaced pointers: #{k : (u + k) / M < cdf_i} = ceil(M cdf_i - u), so the copies of
     # each particle follow from the CDF in O(N), without searching for every pointer
     below = np.clip(np.ceil(cdf * m - u), 0, m).astype(np.int64)
