@@ -116,6 +116,45 @@ def test_the_table_follows_the_field_it_tabulates(lite0):
     assert same.mean() > 0.8 and other.mean() < 0.5          # measured 0.90 and 0.06
 
 
+def test_poses_are_read_at_their_cell_phase_heading_and_norm_as_defined(lite0):
+    # `_locate` computes these with shifts and floor-subtraction for speed; the plain
+    # definitions, in float64 where float32 rounding does not matter
+    field = WarpField(WarpFieldConfig(hidden=16, color=False, dims=32), lite0)
+    table = FieldTable(field, _textured(96))
+    cfg, mpp, side = table.cfg, field.cfg.aerial_mpp, table.side
+    rng = np.random.default_rng(3)
+    half = side * mpp / 2
+    cell = 8 * mpp
+    poses = np.c_[rng.uniform(-half - 5, half + 5, (4000, 2)), rng.uniform(-9, 9, 4000)]
+    poses[:3800, :2] *= 0.95 * half / (half + 5)                    # most inside the aerial
+    # edges of cells and of phases, and headings far from the bin edges by < 1e-4 of a bin
+    edges = (np.arange(-4, 5) * cell / cfg.phases)[:, None] + np.array([-1e-4, 0.0, 1e-4])
+    poses = np.r_[poses, np.c_[edges.ravel(), -edges.ravel(),
+                               (np.arange(27) + 0.3) * 2 * np.pi / cfg.headings]]
+    poses = poses.astype(np.float32)
+    cy, cx, b, a, hb, ni = (v.numpy().astype(np.int64) for v in table._locate(
+        torch.from_numpy(poses)))
+    p = poses.astype(np.float64)
+    u = np.clip(side / 2 + p[:, 0] / mpp, 0, side - 1e-3) / 8
+    v = np.clip(side / 2 - p[:, 1] / mpp, 0, side - 1e-3) / 8
+    # float32 may round the exact edges either way; poses off the aerial are clamped to it
+    ok = np.abs(u * cfg.phases - np.round(u * cfg.phases)) > 1e-3
+    ok &= np.abs(v * cfg.phases - np.round(v * cfg.phases)) > 1e-3
+    assert ok.sum() > 3700
+    np.testing.assert_array_equal(cx[ok], np.floor(u[ok]) + table.margin)
+    np.testing.assert_array_equal(cy[ok], np.floor(v[ok]) + table.margin)
+    np.testing.assert_array_equal(a[ok], np.floor((u[ok] % 1) * cfg.phases))
+    np.testing.assert_array_equal(b[ok], np.floor((v[ok] % 1) * cfg.phases))
+    np.testing.assert_array_equal(hb, np.round(p[:, 2] % (2 * np.pi) / (2 * np.pi)
+                                               * cfg.headings) % cfg.headings)
+    n = table.norm_side
+    i = np.clip(n // 2 - np.round(p[:, 1] / cfg.norm_step_m), 0, n - 1)
+    j = np.clip(n // 2 + np.round(p[:, 0] / cfg.norm_step_m), 0, n - 1)
+    k = np.round(p[:, 2] % (2 * np.pi) / (2 * np.pi) * cfg.norm_headings) % cfg.norm_headings
+    tie = np.abs(np.abs(p[:, :2] / cfg.norm_step_m % 1) - 0.5).min(1) < 1e-4
+    np.testing.assert_array_equal(ni[~tie], ((i * n + j) * cfg.norm_headings + k)[~tie])
+
+
 def test_bad_tables_and_inputs_are_refused(lite0):
     img = _textured(64)
     with pytest.raises(ModelError, match='column_mix'):
@@ -128,6 +167,8 @@ def test_bad_tables_and_inputs_are_refused(lite0):
     with pytest.raises(ConfigError, match=r"storage 'float32' unknown; valid: \['auto', "
                                           r"'float16', 'bfloat16'\]"):
         FieldTableConfig(storage='float32')
+    with pytest.raises(ConfigError, match='phases 3: must be a power of two'):
+        FieldTableConfig(phases=3)
     with pytest.raises(ShapeError, match='taps'):
         FieldTable.from_taps(field, torch.zeros(10, 8, 8), 64)
     table = FieldTable(field, img)

@@ -78,7 +78,8 @@ class FieldTableConfig:
 
     rows: int = param(4, 'ray points per view column and pose', (1, 64))
     headings: int = param(64, 'heading bins of the precomputed ray patterns', (4, 1024))
-    phases: int = param(4, 'positions per cell side of the precomputed ray patterns', (1, 32))
+    phases: int = param(4, 'positions per cell side of the precomputed ray patterns (a power '
+                        'of two)', (1, 32))
     norm_step_m: float = param(4.0, 'spacing of the poses whose norms are tabulated (m)',
                                (0.25, 100.0))
     norm_headings: int = param(16, 'heading bins of the tabulated norms', (1, 256))
@@ -94,6 +95,9 @@ class FieldTableConfig:
         check_ranges(self)
         if self.storage not in STORAGE:
             raise ConfigError(f'storage {self.storage!r} unknown; valid: {list(STORAGE)}')
+        if self.phases & (self.phases - 1):
+            raise ConfigError(f'phases {self.phases}: must be a power of two (1, 2, 4, 8, 16 or '
+                              f'32), so a pose splits into its cell and phase by bit shifts')
 
 
 class FieldTable:
@@ -144,7 +148,7 @@ class FieldTable:
         table = cls.__new__(cls)
         table._geometry(field_cfg, cfg, side)
         cells = -(-side // STRIDE) + 2 * table.margin
-        n = int(side * field_cfg.aerial_mpp / 2 // cfg.norm_step_m) * 2 + 1
+        n = table.norm_side
         if z.ndim != 4 or min(z.shape[:2]) < cells \
                 or tuple(z.shape[2:]) != (field_cfg.directions, field_cfg.dims) \
                 or tuple(norms.shape) != (n, n, cfg.norm_headings):
@@ -165,6 +169,8 @@ class FieldTable:
             dataclasses.replace(fc.view, camera_height_m=cfg.camera_height_m)
         fwd, right, bearing = band_rays(view, cfg.rows, fc.columns)      # a ray per column
         self.margin = math.ceil(np.hypot(fwd, right).max() / self.cell_m) + 2
+        # poses of the norm grid per side, centred on the aerial's centre
+        self.norm_side = int(side * fc.aerial_mpp / 2 // cfg.norm_step_m) * 2 + 1
         self._patterns(fwd, right, bearing)
 
     def _patterns(self, fwd, right, bearing) -> None:
@@ -181,18 +187,39 @@ class FieldTable:
                      * fc.directions).astype(np.int64) % fc.directions
         self.bins_k = torch.from_numpy(k)                                # (headings, C)
 
+    def _locate(self, poses: torch.Tensor):
+        """
+        Poses ``(P, 3)`` -> where the table reads them, all int32 ``(P,)``.
+
+        Returns the padded cell row and column, the phase row and column inside the cell, the
+        heading bin of the ray patterns and the flat index of the nearest grid norm (poses off
+        the grid: its edge).
+        """
+        # Written for speed (30,000 poses per update): every step runs on contiguous
+        # columns, int64 division and float remainder (each several times the cost of a
+        # multiply) are replaced by shifts and floor-subtraction.
+        cfg, mpp, side, ph = self.cfg, self.field_cfg.aerial_mpp, self.side, self.cfg.phases
+        east, north, heading = poses.T.contiguous()
+        # position in 1/phases of a cell (exactly floor(u) * phases + phase for the
+        # power-of-two phases the config allows)
+        fx = ((side / 2 + east / mpp).clamp_(0, side - 1e-3) * (ph / STRIDE)).int()
+        fy = ((side / 2 - north / mpp).clamp_(0, side - 1e-3) * (ph / STRIDE)).int()
+        shift = ph.bit_length() - 1
+        turn = heading * (1 / (2 * math.pi))
+        turn -= turn.floor()                                             # [0, 1)
+        hb = (turn * cfg.headings).round_().int()
+        hb.masked_fill_(hb == cfg.headings, 0)
+        n = self.norm_side
+        i = (n // 2 - (north / cfg.norm_step_m).round_()).clamp_(0, n - 1).int()
+        j = (n // 2 + (east / cfg.norm_step_m).round_()).clamp_(0, n - 1).int()
+        k = (turn * cfg.norm_headings).round_().int()
+        k.masked_fill_(k == cfg.norm_headings, 0)
+        return ((fy >> shift) + self.margin, (fx >> shift) + self.margin, fy & (ph - 1),
+                fx & (ph - 1), hb, (i * n + j) * cfg.norm_headings + k)
+
     def _cells(self, poses: torch.Tensor):
         """Poses ``(P, 3)`` -> padded cell row, col, phase row, phase col, heading bin ``(P,)``."""
-        cfg = self.cfg
-        px = (self.side / 2 + poses[:, 0] / self.field_cfg.aerial_mpp).clamp(0, self.side - 1e-3)
-        py = (self.side / 2 - poses[:, 1] / self.field_cfg.aerial_mpp).clamp(0, self.side - 1e-3)
-        u, v = px / STRIDE, py / STRIDE
-        iu, iv = u.floor(), v.floor()
-        a = ((u - iu) * cfg.phases).long().clamp_(0, cfg.phases - 1)
-        b = ((v - iv) * cfg.phases).long().clamp_(0, cfg.phases - 1)
-        hb = torch.round(poses[:, 2] % (2 * math.pi) / (2 * math.pi) * cfg.headings).long() \
-            % cfg.headings
-        return iv.long() + self.margin, iu.long() + self.margin, b, a, hb
+        return self._locate(poses)[:5]
 
     def _points(self, poses: torch.Tensor):
         """Poses ``(P, 3)`` -> padded cell rows, cols, bins of their ray points, ``(P, R, C)``."""
@@ -209,8 +236,7 @@ class FieldTable:
     def _norm_grid(self) -> torch.Tensor:
         """Norm of the column sums at every grid pose: ``(n, n, bins)``, row 0 = north."""
         cfg = self.cfg
-        half = self.side * self.field_cfg.aerial_mpp / 2
-        n = int(half // cfg.norm_step_m) * 2 + 1
+        n = self.norm_side
         ax = (np.arange(n) - n // 2) * cfg.norm_step_m
         nn, ee, hh = np.meshgrid(-ax, ax, np.arange(cfg.norm_headings) * 2 * math.pi
                                  / cfg.norm_headings, indexing='ij')
@@ -227,16 +253,12 @@ class FieldTable:
         pos = self.norms[self.norms > 0]
         self.floor = float(pos.median()) / 10 if pos.numel() else 1e-9
 
-    def _norm(self, poses: torch.Tensor) -> torch.Tensor:
-        """Read the grid norm nearest to each pose ``(P,)`` (poses off the grid: its edge)."""
-        cfg, n = self.cfg, self.norms.shape[0]
-        i = (n // 2 - torch.round(poses[:, 1] / cfg.norm_step_m)).long().clamp_(0, n - 1)
-        j = (n // 2 + torch.round(poses[:, 0] / cfg.norm_step_m)).long().clamp_(0, n - 1)
-        k = torch.round(poses[:, 2] % (2 * math.pi) / (2 * math.pi) * cfg.norm_headings) \
-            .long() % cfg.norm_headings
+    def _norm(self, poses: torch.Tensor, index: torch.Tensor | None = None) -> torch.Tensor:
+        """Read the grid norm nearest to each pose ``(P,)``; ``index``: `_locate`'s, if known."""
+        if index is None:
+            index = self._locate(poses)[5]
         # one flat index_select: several times faster than indexing with three tensors
-        return self.norms.view(-1).index_select(0, (i * n + j) * cfg.norm_headings + k) \
-            .clamp_min_(self.floor)
+        return self.norms.view(-1).index_select(0, index).clamp_min_(self.floor)
 
     @staticmethod
     def _check(poses) -> torch.Tensor:
@@ -256,7 +278,7 @@ class FieldTable:
             raise ShapeError(f'ground: expected ({cols}, {dims}) columns, got '
                              f'{tuple(ground.shape)}')
         poses = self._check(poses)
-        cy, cx, b, a, hb = self._cells(poses)
+        cy, cx, b, a, hb, norm_index = self._locate(poses)
         m = self.margin
         y0, y1 = int(cy.min()) - m, int(cy.max()) + m + 1              # window in use
         x0, x1 = int(cx.min()) - m, int(cx.max()) + m + 1
@@ -277,15 +299,17 @@ class FieldTable:
         # flat offsets of every pattern: (headings, phases, phases, R, C)
         pattern = (self.off_y[:, :, None] * row + self.off_x[:, None] * cell
                    + (slot[self.bins_k] * cols + col)[:, None, None, None]).flatten(3)
-        base = (cy - y0) * row + (cx - x0) * cell                        # (P,)
         # int32 offsets move half the bytes of int64 (a window holds < 2^31 scalars)
         kind = torch.int32 if frame.numel() < 2 ** 31 else torch.int64
+        base = ((cy - y0) * row + (cx - x0) * cell).to(kind)            # (P,)
         # index_select: several times faster than advanced indexing for these gathers
         idx = pattern.view(-1, pattern.shape[-1]).to(kind).index_select(
             0, (hb * self.cfg.phases + b) * self.cfg.phases + a)         # (P, R * C)
-        idx += base.to(kind)[:, None]
-        num = frame.index_select(0, idx.view(-1)).view(idx.shape).float().sum(1)
-        return (num / (ground.norm() * self._norm(poses)).clamp_min(1e-9)).clamp_(-1.0, 1.0)
+        idx += base[:, None]
+        num = torch.sum(frame.index_select(0, idx.view(-1)).view(idx.shape), 1,
+                        dtype=torch.float32)
+        norm = self._norm(poses, norm_index)
+        return (num / (ground.norm() * norm).clamp_min(1e-9)).clamp_(-1.0, 1.0)
 
     @torch.no_grad()
     def descriptors(self, poses) -> np.ndarray:
