@@ -15,6 +15,7 @@ from rewag_ros.cli.main import main as rewag
 from rewag_ros.io.real_pairs import import_pairs
 from rewag_ros.model.backbone import build_backbone
 from rewag_ros.model.field_table import FieldTable, FieldTableConfig, storage_dtype
+from rewag_ros.model.score_kernel import gather_scores
 from rewag_ros.model.warp_field import WarpField, WarpFieldConfig, band_rays, save_field
 
 
@@ -71,6 +72,14 @@ def test_scores_are_the_cosine_with_the_descriptors_and_exact_on_the_grid(lite0)
     compass = np.c_[poses[:, :2], 1.0 + rng.normal(0, 0.06, 50)]
     want = table.descriptors(compass) @ (g.flatten() / g.norm()).numpy()
     assert np.allclose(table.scores(g, compass).numpy(), want, atol=1e-5)
+    # the window holds only the cells that the poses' headings reach, whichever way they
+    # face, for tight clouds and for poses at (and clamped beyond) the aerial's edges
+    half = SIDE * field.cfg.aerial_mpp / 2
+    for heading in np.arange(8) * math.pi / 4 + 0.1:
+        for spread, centre in ((1.0, (0.0, 0.0)), (1.0, (half, -half)), (half, (0.0, 0.0))):
+            tight = np.c_[rng.normal(centre, spread, (30, 2)), rng.normal(heading, 0.05, 30)]
+            ref = table.descriptors(tight) @ (g.flatten() / g.norm()).numpy()
+            assert np.allclose(table.scores(g, tight).numpy(), ref, atol=1e-5)
     # bfloat16 storage (its per-frame product in bfloat16): the same scores to a few 1e-3
     bf = FieldTable(field, _textured(SIDE), FieldTableConfig(rows=3, norm_step_m=4.0,
                                                              norm_headings=8,
@@ -176,6 +185,15 @@ def test_bad_tables_and_inputs_are_refused(lite0):
         table.scores(torch.zeros(16, 32), np.zeros((3, 2)))
     with pytest.raises(ShapeError, match='ground'):
         table.scores(torch.zeros(16, 31), np.zeros((3, 3)))
+    g = torch.randn(16, 32)
+    with pytest.raises(ShapeError, match=r'three \(P,\) columns, got shapes \[\(3,\), \(2,\)'):
+        table.score_columns(g, np.zeros(3), np.zeros(2), np.zeros(3))
+    with pytest.raises(ShapeError, match='finite'):
+        table.score_columns(g, np.zeros(3), np.zeros(3), np.array([0.0, np.nan, 0.0]))
+    assert table.scores(g, np.zeros((0, 3))).shape == (0,)
+    with pytest.raises(ShapeError, match='gather_scores'):
+        gather_scores(np.zeros(3, np.int32), np.zeros(2, np.int32), np.zeros((4, 8), np.int32),
+                      np.zeros(9, np.float32), np.ones(3, np.float32), 1.0)
 
 
 def test_eval_pairs_through_the_table(tmp_path, lite0, capsys):

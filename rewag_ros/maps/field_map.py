@@ -122,14 +122,19 @@ class FieldMap:
         """
         ground = torch.as_tensor(ground).reshape(-1, ground.shape[-1])
         xy = np.asarray(xy, dtype=np.float64)
+        if xy.ndim != 2 or xy.shape[1] != 2:
+            raise ShapeError(f'xy: expected (N, 2), got {xy.shape}')
+        yaw = np.broadcast_to(np.asarray(yaw, dtype=np.float64), xy.shape[:1])
         ok = self.inside(xy)
         out = np.full(len(ok), np.nan)
-        if ok.all():                     # the usual case: no copies of the subset
-            out[:] = self.table.scores(ground, self.field_poses(xy, yaw)).numpy()
-        elif ok.any():
-            idx = np.flatnonzero(ok)
-            poses = self.field_poses(xy[idx], np.broadcast_to(yaw, ok.shape)[idx])
-            out[idx] = self.table.scores(ground, poses).numpy()
+        if not ok.all():                 # the usual case is all inside: no copies then
+            xy, yaw = xy[ok], yaw[ok]
+        if len(xy):
+            # columns, not a (N, 3) array: the table reads them so (no cast-and-transpose)
+            # and, as in `field_poses`, the heading is not wrapped
+            out[ok] = self.table.score_columns(ground, xy[:, 0] - self.centre[0],
+                                               xy[:, 1] - self.centre[1],
+                                               np.pi / 2 - yaw).numpy()
         return out
 
     # ---- storage ---------------------------------------------------------------------------

@@ -43,6 +43,7 @@ import torch
 
 from rewag_ros.base.config import check_ranges, param
 from rewag_ros.base.errors import ConfigError, ModelError, ShapeError
+from rewag_ros.model.score_kernel import compile_kernel, gather_scores
 from rewag_ros.model.warp_field import (
     FROZEN_CHANNELS,
     STRIDE,
@@ -163,6 +164,9 @@ class FieldTable:
 
     def _geometry(self, fc: WarpFieldConfig, cfg: FieldTableConfig, side: int) -> None:
         """Cell size, padding margin and the ray patterns of ``fc``'s view."""
+        # every table is built to be scored: compile the scoring loop with it, not in the
+        # first update (about a second, once per process)
+        compile_kernel()
         self.field_cfg, self.cfg, self.side = fc, cfg, side
         self.cell_m = STRIDE * fc.aerial_mpp
         view = fc.view if cfg.camera_height_m is None else \
@@ -186,10 +190,20 @@ class FieldTable:
         k = np.round((h[:, None] + bearing[0][None]) % (2 * math.pi) / (2 * math.pi)
                      * fc.directions).astype(np.int64) % fc.directions
         self.bins_k = torch.from_numpy(k)                                # (headings, C)
+        # reach of each heading's patterns in cells, (headings, 4): rows up / down, columns
+        # left / right of the pose's own cell, so a frame computes only the cells ahead
+        self.reach = torch.stack([self.off_y.flatten(1).amin(1), self.off_y.flatten(1).amax(1),
+                                  self.off_x.flatten(1).amin(1), self.off_x.flatten(1).amax(1)],
+                                 1)
 
     def _locate(self, poses: torch.Tensor):
+        """Poses ``(P, 3)`` -> `_locate_columns` of their east, north and heading columns."""
+        # numpy transposes a (P, 3) array several times faster than torch
+        return self._locate_columns(*torch.from_numpy(np.ascontiguousarray(poses.numpy().T)))
+
+    def _locate_columns(self, east: torch.Tensor, north: torch.Tensor, heading: torch.Tensor):
         """
-        Poses ``(P, 3)`` -> where the table reads them, all int32 ``(P,)``.
+        Contiguous float32 ``(P,)`` columns -> where the table reads the poses, int32 ``(P,)``.
 
         Returns the padded cell row and column, the phase row and column inside the cell, the
         heading bin of the ray patterns and the flat index of the nearest grid norm (poses off
@@ -199,7 +213,6 @@ class FieldTable:
         # columns, int64 division and float remainder (each several times the cost of a
         # multiply) are replaced by shifts and floor-subtraction.
         cfg, mpp, side, ph = self.cfg, self.field_cfg.aerial_mpp, self.side, self.cfg.phases
-        east, north, heading = poses.T.contiguous()
         # position in 1/phases of a cell (exactly floor(u) * phases + phase for the
         # power-of-two phases the config allows)
         fx = ((side / 2 + east / mpp).clamp_(0, side - 1e-3) * (ph / STRIDE)).int()
@@ -253,10 +266,12 @@ class FieldTable:
         pos = self.norms[self.norms > 0]
         self.floor = float(pos.median()) / 10 if pos.numel() else 1e-9
 
-    def _norm(self, poses: torch.Tensor, index: torch.Tensor | None = None) -> torch.Tensor:
-        """Read the grid norm nearest to each pose ``(P,)``; ``index``: `_locate`'s, if known."""
-        if index is None:
-            index = self._locate(poses)[5]
+    def _norm(self, poses: torch.Tensor) -> torch.Tensor:
+        """Read the grid norm nearest to each pose ``(P,)``."""
+        return self._norm_at(self._locate(poses)[5])
+
+    def _norm_at(self, index: torch.Tensor) -> torch.Tensor:
+        """Grid norms at `_locate`'s flat ``index`` ``(P,)``, at least the floor."""
         # one flat index_select: several times faster than indexing with three tensors
         return self.norms.view(-1).index_select(0, index).clamp_min_(self.floor)
 
@@ -271,45 +286,73 @@ class FieldTable:
 
         Returns ``(P,)`` float32 in [-1, 1]; near 0 where the rays leave the aerial.
         """
+        poses = check_poses(poses)
+        return self._scores(ground, np.ascontiguousarray(poses.T))
+
+    @torch.no_grad()
+    def score_columns(self, ground: torch.Tensor, east, north, heading) -> torch.Tensor:
+        """
+        `scores` of poses given as three ``(P,)`` columns (east_m, north_m, heading_rad).
+
+        Saves the filter building and transposing a ``(P, 3)`` array every update.
+        """
+        cols = np.empty((3, len(east)), np.float32)
+        for row, v in zip(cols, (east, north, heading)):
+            if np.shape(v) != (len(east),):
+                raise ShapeError(f'score_columns: expected three (P,) columns, got shapes '
+                                 f'{[np.shape(c) for c in (east, north, heading)]}')
+            row[:] = v
+        if not np.isfinite(cols).all():
+            raise ShapeError('score_columns: poses must be finite')
+        return self._scores(ground, cols)
+
+    def _scores(self, ground: torch.Tensor, cols: np.ndarray) -> torch.Tensor:
+        """`scores` of ``cols: (3, P)`` float32, contiguous."""
         fc = self.field_cfg
-        cols, dims, bins = fc.columns, fc.dims, fc.directions
+        ncol, dims, bins = fc.columns, fc.dims, fc.directions
         ground = torch.as_tensor(ground, dtype=torch.float32)
-        if ground.shape != (cols, dims):
-            raise ShapeError(f'ground: expected ({cols}, {dims}) columns, got '
+        if ground.shape != (ncol, dims):
+            raise ShapeError(f'ground: expected ({ncol}, {dims}) columns, got '
                              f'{tuple(ground.shape)}')
-        poses = self._check(poses)
-        cy, cx, b, a, hb, norm_index = self._locate(poses)
-        m = self.margin
-        y0, y1 = int(cy.min()) - m, int(cy.max()) + m + 1              # window in use
-        x0, x1 = int(cx.min()) - m, int(cx.max()) + m + 1
-        # only the direction bins the poses' rays read: with a compass, 2-3 of 8
+        if cols.shape[1] == 0:
+            return torch.zeros(0)
+        cy, cx, b, a, hb, norm_index = self._locate_columns(*torch.from_numpy(cols))
+        # only the direction bins the poses' rays read (with a compass, 2-3 of 8), and only
+        # the window of cells they reach (with a compass, little behind the poses)
         hb_used = torch.bincount(hb, minlength=self.cfg.headings).nonzero()[:, 0]
+        up, down, left, right = self.reach[hb_used].T
+        y0, y1 = int(cy.min()) + int(up.min()), int(cy.max()) + int(down.max()) + 1
+        x0, x1 = int(cx.min()) + int(left.min()), int(cx.max()) + int(right.max()) + 1
+        if y0 < 0 or x0 < 0 or y1 > self.z.shape[0] or x1 > self.z.shape[1]:
+            # the padding margin rules this out; the compiled loop must never read outside
+            raise ModelError(f'field table: window rows {y0}:{y1}, columns {x0}:{x1} leave '
+                             f'the padded table {tuple(self.z.shape[:2])}')
         used = torch.zeros(bins, dtype=torch.bool)
         used[self.bins_k[hb_used].flatten()] = True
         bins_used = used.nonzero()[:, 0]
         slot = torch.cumsum(used.long(), 0) - 1                          # bin -> its slot
         nb = len(bins_used)
-        win = self.z[y0:y1, x0:x1].index_select(2, bins_used)           # (h', w', K', D)
+        # per-bin slices stacked: faster than index_select over the third dimension
+        win = torch.stack([self.z[y0:y1, x0:x1, k] for k in bins_used.tolist()], 2)
+        # win: (h', w', K', D)
         if win.dtype == torch.bfloat16:
             frame = (win.reshape(-1, dims) @ ground.T.bfloat16()).view(-1)  # (h' w' K' C,)
         else:
             frame = (win.float().reshape(-1, dims) @ ground.T).view(-1)
-        row, cell = (x1 - x0) * nb * cols, nb * cols
-        col = torch.arange(cols)
+        row, cell = (x1 - x0) * nb * ncol, nb * ncol
+        col = torch.arange(ncol)
         # flat offsets of every pattern: (headings, phases, phases, R, C)
         pattern = (self.off_y[:, :, None] * row + self.off_x[:, None] * cell
-                   + (slot[self.bins_k] * cols + col)[:, None, None, None]).flatten(3)
-        # int32 offsets move half the bytes of int64 (a window holds < 2^31 scalars)
-        kind = torch.int32 if frame.numel() < 2 ** 31 else torch.int64
-        base = ((cy - y0) * row + (cx - x0) * cell).to(kind)            # (P,)
-        # index_select: several times faster than advanced indexing for these gathers
-        idx = pattern.view(-1, pattern.shape[-1]).to(kind).index_select(
-            0, (hb * self.cfg.phases + b) * self.cfg.phases + a)         # (P, R * C)
-        idx += base[:, None]
-        num = torch.sum(frame.index_select(0, idx.view(-1)).view(idx.shape), 1,
-                        dtype=torch.float32)
-        norm = self._norm(poses, norm_index)
-        return (num / (ground.norm() * norm).clamp_min(1e-9)).clamp_(-1.0, 1.0)
+                   + (slot[self.bins_k] * ncol + col)[:, None, None, None]).flatten(3)
+        if frame.numel() >= 2 ** 31:
+            raise ModelError(f'field table: a window of {frame.numel()} scalars does not fit '
+                             f'int32 offsets; score the poses in smaller groups')
+        base = ((cy - y0) * row + (cx - x0) * cell).numpy()              # (P,) int32
+        key = ((hb * self.cfg.phases + b) * self.cfg.phases + a).numpy()
+        pattern = pattern.view(-1, pattern.shape[-1]).to(torch.int32).numpy()  # (K, R * C)
+        norm = self._norm_at(norm_index).numpy()
+        return torch.from_numpy(gather_scores(base, key, pattern, frame.float().numpy(), norm,
+                                              float(ground.norm())))
 
     @torch.no_grad()
     def descriptors(self, poses) -> np.ndarray:
