@@ -7,7 +7,8 @@ geolocalizer:
     # configure and activate on start-up (no lifecycle manager needed)
     autostart: true
     # model weights (.safetensors), or a warp field whose field map the DB holds (`rewag db
-    #   field`); empty: the shipped default model
+    #   field`); empty: the shipped warp field if the DB holds a field map, else the shipped
+    #   default network
     weights_path: ''
     # tile database directory; empty: the bundled demo database
     db_path: ''

@@ -175,6 +175,25 @@ def sim_scene(tmp_path_factory):
     return root
 
 
+def test_unset_weights_take_the_shipped_field_where_the_db_holds_a_field_map(sim_scene, setup):
+    from rewag_ros.model.warp_field import load_field
+    from rewag_ros.nodes.localizer_factory import build_localizer, resolve_paths
+    from rewag_ros.nodes.parameters import GeolocalizerConfig
+    db = sim_scene / 'db'
+    assert resolve_paths('', str(db))[0].name == 'warp_field_default.safetensors'
+    loc, _ = build_localizer(GeolocalizerConfig(db_path=str(db)), LocalizerConfig(particles=50))
+    assert loc.field_map is not None and loc.model.identity == field_identity(load_field(FIELD))
+    # a database without a field map (the bundled demo one): the shipped network
+    weights, demo = resolve_paths('', '')
+    assert weights.name == 'rewag_default.safetensors' and not (demo / FILE_NAME).exists()
+    # a map built with another field: refused, saying which weights to set
+    _, _, other, _, _ = setup
+    with pytest.raises(DatabaseError, match='weights_path is unset .* Set weights_path to the '
+                                            'field that built the map'):
+        build_localizer(GeolocalizerConfig(db_path=str(other.path)),
+                        LocalizerConfig(particles=50))
+
+
 def test_the_shipped_field_localizes_a_drive_on_an_unseen_world_from_a_uniform_start(sim_scene):
     """End to end through the CLI: db build, db drivable, db field, sim drive, eval."""
     import json

@@ -10,6 +10,8 @@ from __future__ import annotations
 from pathlib import Path
 
 PACKAGE = 'rewag_ros'
+# a warp field tabulated over a tile database, stored in its folder (`rewag db field`)
+FIELD_MAP_FILE = 'field_map.safetensors'
 _REPO_ROOT = Path(__file__).resolve().parents[2]
 
 
@@ -30,6 +32,7 @@ def default_paths() -> dict[str, Path]:
     return {
         'config': root / 'config' / 'geolocalizer.yaml',
         'model': root / 'models' / 'rewag_default.safetensors',
+        'field': root / 'models' / 'warp_field_default.safetensors',
         'demo_db': root / 'data' / 'demo' / 'db',
         'demo_world': root / 'data' / 'demo' / 'world',
     }

@@ -32,12 +32,13 @@ from safetensors.torch import save_file
 
 from rewag_ros.base.config import check_ranges, dump_config, from_dict, param, to_dict
 from rewag_ros.base.errors import ConfigError, DatabaseError, ModelError, ShapeError
+from rewag_ros.base.paths import FIELD_MAP_FILE
 from rewag_ros.model.field_ground import field_identity
 from rewag_ros.model.field_table import FieldTable, FieldTableConfig
 from rewag_ros.model.warp_field import WarpField, WarpFieldConfig, field_image
 from rewag_ros.model.weights import read_safetensors
 
-FILE_NAME = 'field_map.safetensors'
+FILE_NAME = FIELD_MAP_FILE
 CONFIG_NAME = 'field_map.yaml'
 FORMAT = 'rewag-field-map-1'
 

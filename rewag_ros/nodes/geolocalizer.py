@@ -130,8 +130,11 @@ class Geolocalizer(InputSubscriptions, LifecycleNode):
             if errors:
                 raise ConfigError(' | '.join(errors))
             t0 = time.monotonic()
-            resolve_paths(cfg.weights_path, cfg.db_path)   # fail fast, before torch loads
+            # fail fast, before torch loads
+            weights, db = resolve_paths(cfg.weights_path, cfg.db_path)
             self.localizer, self.geo = build_localizer(cfg, loc_cfg)
+            scoring = 'field map' if self.localizer.field_map is not None else 'tile embeddings'
+            self.get_logger().info(f'weights {weights} ({scoring}), tile DB {db}')
             self.get_logger().info(f'loaded model + tile DB in {time.monotonic() - t0:.1f} s; '
                                    f'{self.localizer.estimate().n_particles} particles; road '
                                    f"prior {'on' if self.localizer.road_prior else 'off'} "

@@ -5,7 +5,9 @@ Network weights score particles against the DB's tile embeddings; warp-field wei
 (`rewag warp-field train`) against the DB's field map (`rewag db field`).
 
 The only place where the node constructs the ROS-free layers (model, maps, localization).
-Empty paths mean the shipped defaults (`rewag_ros.base.paths.default_paths`).
+Empty paths mean the shipped defaults (`rewag_ros.base.paths.default_paths`): the bundled
+demo database, and the shipped network, or the shipped warp field when the database holds a
+field map (a user who built one for real imagery gets the model that works on it).
 """
 
 from __future__ import annotations
@@ -14,14 +16,22 @@ from pathlib import Path
 
 from rewag_ros.base.errors import ConfigError, DatabaseError, ModelError
 from rewag_ros.base.geodesy import LocalTangentPlane
-from rewag_ros.base.paths import default_paths
+from rewag_ros.base.paths import FIELD_MAP_FILE, default_paths
 
 
 def resolve_paths(weights_path: str, db_path: str) -> tuple[Path, Path]:
-    """Parameter strings -> (weights file, DB directory); empty -> shipped defaults."""
+    """
+    Parameter strings -> (weights file, DB directory); empty -> shipped defaults.
+
+    Empty ``weights_path``: the shipped warp field if the database holds a field map, else the
+    shipped network.
+    """
     defaults = default_paths()
-    weights = Path(weights_path).expanduser() if weights_path else defaults['model']
     db = Path(db_path).expanduser() if db_path else defaults['demo_db']
+    if weights_path:
+        weights = Path(weights_path).expanduser()
+    else:
+        weights = defaults['field' if (db / FIELD_MAP_FILE).is_file() else 'model']
     if not weights.is_file():
         raise ConfigError(f'weights_path: {weights} does not exist (train with `rewag train` '
                           'or point weights_path at a .safetensors file)')
@@ -47,7 +57,14 @@ def build_localizer(node_cfg, loc_cfg):
     if is_field_file(weights):
         # a warp field: particles are scored through the DB's field map (`rewag db field`)
         from rewag_ros.maps.field_map import open_field
-        ground, db, fmap = open_field(weights, db_dir)
+        try:
+            ground, db, fmap = open_field(weights, db_dir)
+        except DatabaseError as exc:
+            if node_cfg.weights_path:
+                raise
+            raise DatabaseError(f'weights_path is unset and {db_dir} holds a field map, so the '
+                                f'shipped warp field {weights} was used: {exc}. Set '
+                                f'weights_path to the field that built the map') from exc
         localizer = Localizer(loc_cfg, ground, db, find_calibration(weights, ground.identity),
                               field_map=fmap)
         return localizer, _plane(db)

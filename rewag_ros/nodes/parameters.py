@@ -55,7 +55,8 @@ class GeolocalizerConfig:
 
     autostart: bool = _f(True, 'configure and activate on start-up (no lifecycle manager needed)')
     weights_path: str = _f('', 'model weights (.safetensors), or a warp field whose field map the '
-                           'DB holds (`rewag db field`); empty: the shipped default model')
+                           'DB holds (`rewag db field`); empty: the shipped warp field if the '
+                           'DB holds a field map, else the shipped default network')
     db_path: str = _f('', 'tile database directory; empty: the bundled demo database')
     heading_source: Literal['imu', 'compass', 'magnetometer'] = _f(
         'compass', "heading from 'imu' (Imu orientation, ENU yaw), 'compass' (Float64 bearing) "
