@@ -5,12 +5,13 @@ A pose's score is a sum of ``R`` scalars of the frame's table at fixed offsets f
 own cell (its ray pattern), over its grid norm. In torch that loop is four passes over a
 ``(P, R)`` array of 4-byte offsets and 2-byte values (about 40 MB of traffic for 30,000
 poses); compiled, it reads each pattern row and scalar once and writes one float per pose,
-about twice as fast on one core.
+and the scores of 30,000 poses take about 2 ms less on one core (4.4-5.8 against 6.3-8.5 ms).
 
 `gather_scores` is compiled by numba on its first call and cached on disk (``cache=True``:
-next to this module, or in the user's cache directory where that is not writable), so only
-the first process after an install pays the compilation (about a second); numba itself is
-imported then too, so processes that never score a field do not load it.
+next to this module, or in the user's cache directory where that is not writable; where
+neither is, in every process), so only the first process after an install pays the
+compilation (about a second); numba itself is imported then too, so processes that never
+score a field do not load it.
 """
 
 from __future__ import annotations
@@ -25,7 +26,10 @@ from rewag_ros.base.errors import ShapeError
 @functools.lru_cache(maxsize=1)
 def _compiled():
     import numba
-    return numba.njit(cache=True, nogil=True)(_gather)
+    try:
+        return numba.njit(cache=True, nogil=True)(_gather)
+    except RuntimeError:         # no writable cache location: compile in every process
+        return numba.njit(nogil=True)(_gather)
 
 
 def _gather(base, key, pattern, frame, norm, scale, out):
