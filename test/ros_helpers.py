@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -61,6 +63,27 @@ class Listener(live_run.Listener):
 def start_geolocalizer(domain: int, tmp: Path, params: dict, name: str = 'geo') -> Proc:
     """Start the geolocalizer process with ``params`` (dotted names) in a params file."""
     return live_run.start_geolocalizer(domain, tmp, params, name, cwd=REPO, pythonpath=REPO)
+
+
+@contextmanager
+def geolocalizer_session(tmp: Path, params: dict, name: str = 'geo'
+                         ) -> Iterator[tuple[int, Listener, Proc]]:
+    """
+    Yield ``(domain, listener, node)``: a private domain, its listener and a geolocalizer.
+
+    On leaving, the node is stopped and the listener closed (also on a failure inside); after
+    a body that passed, the node must have exited with 0 and without a traceback.
+    """
+    domain = private_domain()
+    lis = Listener(domain)
+    node = start_geolocalizer(domain, tmp, params, name)
+    try:
+        yield domain, lis, node
+    finally:
+        code = node.stop()
+        lis.close()
+    out = node.output()
+    assert code == 0 and 'Traceback' not in out, out
 
 
 diag_values = live_run.latest_diagnostics

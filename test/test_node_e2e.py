@@ -18,12 +18,10 @@ from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseArray, PoseWithCovarianceStamped
 from rclpy.qos import qos_profile_sensor_data
 from ros_helpers import (
-    Listener,
     Proc,
     console,
     diag_values,
-    private_domain,
-    start_geolocalizer,
+    geolocalizer_session,
 )
 from sensor_msgs.msg import NavSatFix
 
@@ -77,16 +75,14 @@ def test_bag_player_into_geolocalizer(tmp_path, request, drive_assets):
     weights, db, bag_dir = drive_assets
     bag = read_drive(bag_dir, load_images=False)
     start = init_mean(bag.gt_pose[0, :2], START_OFFSET_M, seed=0)
-    domain = private_domain()
-    lis = Listener(domain)
-    node = start_geolocalizer(domain, tmp_path, {
+    params = {
         'weights_path': str(weights), 'db_path': str(db), 'localizer.particles': 3000,
         'localizer.init_mode': 'gaussian', 'localizer.init_mean': [float(v) for v in start],
         'localizer.init_std_m': START_STD_M, 'max_published_particles': 200,
         'particle_cloud_type': 'pose_array',   # test_node_tf checks the nav2 ParticleCloud
         'heading_source': 'imu',           # the other node tests use the compass
-        'diagnostics_period_s': 0.5})
-    try:
+        'diagnostics_period_s': 0.5}
+    with geolocalizer_session(tmp_path, params) as (domain, lis, node):
         lis.subscribe(DiagnosticArray, '/diagnostics')
         lis.subscribe(PoseWithCovarianceStamped, '/geolocalizer/pose', POSE_QOS)
         lis.subscribe(PoseArray, '/geolocalizer/particles', qos_profile_sensor_data)
@@ -96,10 +92,6 @@ def test_bag_player_into_geolocalizer(tmp_path, request, drive_assets):
         _play_to_the_last_pose(lis, node, bag_dir, float(bag.frame_t[-1]), domain, tmp_path)
         lis.spin_for(1.0)
         d = diag_values(lis)
-    finally:
-        code = node.stop()
-        lis.close()
-    assert code == 0 and 'Traceback' not in node.output(), node.output()
     poses = [m for _, m in lis.got['/geolocalizer/pose']]
     # newest-only: a loaded CPU may supersede a few; the first has no heading yet
     assert len(poses) >= 0.9 * len(bag.frame_t), d
@@ -139,13 +131,11 @@ def test_geolocalizer_with_warp_field_weights_localizes_through_the_field_map(
                   *map(str, (*lo, *hi)), '--out', db]) == 0
     assert rewag(['db', 'field', '--weights', field, '--db', db, '--world', world]) == 0
     start = init_mean(bag.gt_pose[0, :2], START_OFFSET_M, seed=0)
-    domain = private_domain()
-    lis = Listener(domain)
-    node = start_geolocalizer(domain, tmp_path, {
+    params = {
         'weights_path': field, 'db_path': db, 'localizer.particles': 3000,
         'localizer.init_mode': 'gaussian', 'localizer.init_mean': [float(v) for v in start],
-        'localizer.init_std_m': START_STD_M, 'diagnostics_period_s': 0.5})
-    try:
+        'localizer.init_std_m': START_STD_M, 'diagnostics_period_s': 0.5}
+    with geolocalizer_session(tmp_path, params) as (domain, lis, node):
         lis.subscribe(DiagnosticArray, '/diagnostics')
         lis.subscribe(PoseWithCovarianceStamped, '/geolocalizer/pose', POSE_QOS)
         assert lis.spin_until(lambda: diag_values(lis).get('state') == 'active', 60), \
@@ -153,10 +143,6 @@ def test_geolocalizer_with_warp_field_weights_localizes_through_the_field_map(
         _play_to_the_last_pose(lis, node, bag_dir, float(bag.frame_t[-1]), domain, tmp_path)
         lis.spin_for(1.0)
         d = diag_values(lis)      # frames used / superseded, latency: said when it fails
-    finally:
-        code = node.stop()
-        lis.close()
-    assert code == 0 and 'Traceback' not in node.output(), node.output()
     poses = [m for _, m in lis.got['/geolocalizer/pose']]
     assert len(poses) >= 0.9 * len(bag.frame_t), d
     mean, _cov = cv.pose_covariance_from_msg(poses[-1])

@@ -10,11 +10,9 @@ from lifecycle_msgs.msg import Transition
 from lifecycle_msgs.srv import ChangeState
 from nav_msgs.msg import Odometry
 from ros_helpers import (
-    Listener,
     assert_accounted,
     diag_values,
-    private_domain,
-    start_geolocalizer,
+    geolocalizer_session,
     wait_until_received,
 )
 from sensor_msgs.msg import Image
@@ -45,12 +43,10 @@ def test_fuzz_then_valid_drive(tmp_path, request, tiny_assets):
     used + superseded + rejected + skipped.
     """
     weights, db = tiny_assets
-    domain = private_domain()
-    lis = Listener(domain)
-    node = start_geolocalizer(domain, tmp_path, {
+    params = {
         'weights_path': str(weights), 'db_path': str(db), 'localizer.particles': 2000,
-        'diagnostics_period_s': 0.2, 'warn_throttle_s': 2.0})
-    try:
+        'diagnostics_period_s': 0.2, 'warn_throttle_s': 2.0}
+    with geolocalizer_session(tmp_path, params) as (_, lis, node):
         lis.subscribe(DiagnosticArray, '/diagnostics')
         lis.subscribe(PoseWithCovarianceStamped, '/geolocalizer/pose', POSE_QOS)
         img = lis.publisher(Image, '/camera/image_raw', 100)
@@ -119,11 +115,7 @@ def test_fuzz_then_valid_drive(tmp_path, request, tiny_assets):
         assert lis.spin_until(lambda: diag_values(lis).get('in_flight_total') == '0', 10)
         lis.spin_for(0.5)
         d = diag_values(lis)
-    finally:
-        code = node.stop()
-        lis.close()
     out = node.output()
-    assert code == 0 and 'Traceback' not in out, out
     # 11 frames; newest-only may skip several while an update runs on a loaded CPU
     assert len(lis.got['/geolocalizer/pose']) - n_pose0 >= 2
     mean, _cov = cv.pose_covariance_from_msg(lis.got['/geolocalizer/pose'][-1][1])

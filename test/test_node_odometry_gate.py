@@ -9,9 +9,8 @@ from geometry_msgs.msg import PoseWithCovarianceStamped
 from ros_helpers import (
     Listener,
     diag_values,
-    private_domain,
+    geolocalizer_session,
     sensor_publishers,
-    start_geolocalizer,
     wait_until_received,
 )
 from std_msgs.msg import Float64
@@ -31,14 +30,12 @@ def _pose_at(lis: Listener, t: float) -> bool:
 def test_frame_waits_for_its_odometry_then_for_at_most_odom_wait_s(tmp_path, tiny_assets):
     """Frame at t=1 s before odometry 6 m on: held, then used; with no odometry: late."""
     weights, db = tiny_assets
-    domain = private_domain()
-    lis = Listener(domain)
-    node = start_geolocalizer(domain, tmp_path, {
+    params = {
         'weights_path': str(weights), 'db_path': str(db), 'localizer.particles': 2000,
         'localizer.update_min_d': 5.0, 'localizer.init_mode': 'gaussian',
         'localizer.init_mean': [300.0, 300.0], 'localizer.init_std_m': 20.0,
-        'odom_wait_s': WAIT_S, 'diagnostics_period_s': 0.2})
-    try:
+        'odom_wait_s': WAIT_S, 'diagnostics_period_s': 0.2}
+    with geolocalizer_session(tmp_path, params) as (_, lis, node):
         lis.subscribe(DiagnosticArray, '/diagnostics')
         lis.subscribe(PoseWithCovarianceStamped, '/geolocalizer/pose', POSE_QOS)
         img, odom, compass = sensor_publishers(lis, node)
@@ -68,10 +65,6 @@ def test_frame_waits_for_its_odometry_then_for_at_most_odom_wait_s(tmp_path, tin
             (node.output(), diag_values(lis))
         lis.spin_for(0.6)
         d2 = diag_values(lis)
-    finally:
-        code = node.stop()
-        lis.close()
-    assert code == 0 and 'Traceback' not in node.output(), node.output()
 
     def delta(a, b, key):
         return int(b.get(key, 0)) - int(a.get(key, 0))

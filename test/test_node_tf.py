@@ -25,6 +25,7 @@ from ros_helpers import (
     Proc,
     console,
     diag_values,
+    geolocalizer_session,
     make_tiny_assets,
     private_domain,
     start_geolocalizer,
@@ -162,13 +163,11 @@ def test_map_to_odom_on_tf_matches_pose_on_every_update(tmp_path, assets):
 def test_pose_array_option_and_no_tf(tmp_path):
     """particle_cloud_type pose_array still publishes a PoseArray; tf_broadcast false: no /tf."""
     weights, db = make_tiny_assets(tmp_path)
-    domain = private_domain()
-    lis = Listener(domain)
-    node = start_geolocalizer(domain, tmp_path, {
+    params = {
         'weights_path': str(weights), 'db_path': str(db), 'localizer.particles': 500,
         'max_published_particles': 50, 'particle_cloud_type': 'pose_array',
-        'tf_broadcast': False, 'diagnostics_period_s': 0.2})
-    try:
+        'tf_broadcast': False, 'diagnostics_period_s': 0.2}
+    with geolocalizer_session(tmp_path, params) as (_, lis, node):
         lis.subscribe(DiagnosticArray, '/diagnostics')
         lis.subscribe(PoseArray, '/geolocalizer/particles', qos_profile_sensor_data)
         assert lis.spin_until(lambda: diag_values(lis).get('state') == 'active', 30), \
@@ -178,10 +177,6 @@ def test_pose_array_option_and_no_tf(tmp_path):
         # the cloud of the activation may have gone before discovery: ask for a fresh one
         lis.call(Empty, '/geolocalizer/reinitialize_global_localization')
         assert lis.spin_until(lambda: lis.got['/geolocalizer/particles'], 10), node.output()
-    finally:
-        code = node.stop()
-        lis.close()
-    assert code == 0 and 'Traceback' not in node.output(), node.output()
     assert len(lis.got['/geolocalizer/particles'][-1][1].poses) == 50
 
 
@@ -193,22 +188,16 @@ def test_missing_messages_warn_once_and_node_runs(tmp_path, monkeypatch):
         (shadow / pkg / '__init__.py').write_text(f'raise ImportError("no {pkg} here")\n')
     monkeypatch.setenv('PYTHONPATH', str(shadow))
     weights, db = make_tiny_assets(tmp_path)
-    domain = private_domain()
-    lis = Listener(domain)
-    node = start_geolocalizer(domain, tmp_path, {
+    params = {
         'weights_path': str(weights), 'db_path': str(db), 'localizer.particles': 500,
-        'diagnostics_period_s': 0.2})
-    try:
+        'diagnostics_period_s': 0.2}
+    with geolocalizer_session(tmp_path, params) as (_, lis, node):
         lis.subscribe(DiagnosticArray, '/diagnostics')
         assert lis.spin_until(lambda: diag_values(lis).get('state') == 'active', 30), \
             node.output()
         assert _hash(lis, '/geolocalizer/particles')[0] == 'geometry_msgs/msg/PoseArray'
         assert lis.node.get_publishers_info_by_topic('/tf') == []
-    finally:
-        code = node.stop()
-        lis.close()
     out = node.output()
-    assert code == 0 and 'Traceback' not in out, out
     warnings = [ln for ln in out.splitlines() if 'not importable' in ln]
     assert len(warnings) == 1, out
     assert 'tf2_msgs' in warnings[0] and 'nav2_msgs' in warnings[0] and 'make setup' in warnings[0]
