@@ -99,15 +99,20 @@ class FieldMap:
     # ---- scoring -------------------------------------------------------------------------
     def field_poses(self, xy, yaw) -> np.ndarray:
         """Map-frame ``xy (N, 2)`` and ENU ``yaw (N,)`` -> the field's poses ``(N, 3)``."""
+        return np.stack(self._field_columns(*self._checked(xy, yaw)), 1).astype(np.float32)
+
+    @staticmethod
+    def _checked(xy, yaw) -> tuple[np.ndarray, np.ndarray]:
+        """``xy (N, 2)`` and ``yaw`` (one or ``(N,)``) as float64, or `ShapeError`."""
         xy = np.asarray(xy, dtype=np.float64)
-        yaw = np.broadcast_to(np.asarray(yaw, dtype=np.float64), xy.shape[:1])
         if xy.ndim != 2 or xy.shape[1] != 2:
             raise ShapeError(f'xy: expected (N, 2), got {xy.shape}')
-        poses = np.empty((len(xy), 3), np.float32)
-        np.subtract(xy, self.centre, out=poses[:, :2], casting='same_kind')
+        return xy, np.broadcast_to(np.asarray(yaw, dtype=np.float64), xy.shape[:1])
+
+    def _field_columns(self, xy: np.ndarray, yaw: np.ndarray) -> tuple:
+        """Map the checked ``xy``, ``yaw`` to the field's east, north and heading ``(N,)``."""
         # not wrapped to [0, 2 pi): the table reads any heading modulo a turn
-        np.subtract(np.pi / 2, yaw, out=poses[:, 2], casting='same_kind')
-        return poses
+        return xy[:, 0] - self.centre[0], xy[:, 1] - self.centre[1], np.pi / 2 - yaw
 
     def inside(self, xy) -> np.ndarray:
         """Whether points ``(N, 2)`` lie within the database's bounds: bool ``(N,)``."""
@@ -122,20 +127,15 @@ class FieldMap:
         NaN outside the database's bounds.
         """
         ground = torch.as_tensor(ground).reshape(-1, ground.shape[-1])
-        xy = np.asarray(xy, dtype=np.float64)
-        if xy.ndim != 2 or xy.shape[1] != 2:
-            raise ShapeError(f'xy: expected (N, 2), got {xy.shape}')
-        yaw = np.broadcast_to(np.asarray(yaw, dtype=np.float64), xy.shape[:1])
+        xy, yaw = self._checked(xy, yaw)
         ok = self.inside(xy)
         out = np.full(len(ok), np.nan)
-        if not ok.all():                 # the usual case is all inside: no copies then
-            xy, yaw = xy[ok], yaw[ok]
-        if len(xy):
-            # columns, not a (N, 3) array: the table reads them so (no cast-and-transpose)
-            # and, as in `field_poses`, the heading is not wrapped
-            out[ok] = self.table.score_columns(ground, xy[:, 0] - self.centre[0],
-                                               xy[:, 1] - self.centre[1],
-                                               np.pi / 2 - yaw).numpy()
+        # columns, not a (N, 3) array: the table reads them so (no cast-and-transpose)
+        if ok.all():                     # the usual case: no copies of the subset
+            out[:] = self.table.score_columns(ground, *self._field_columns(xy, yaw)).numpy()
+        elif ok.any():
+            out[ok] = self.table.score_columns(
+                ground, *self._field_columns(xy[ok], yaw[ok])).numpy()
         return out
 
     # ---- storage ---------------------------------------------------------------------------
