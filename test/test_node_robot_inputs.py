@@ -11,11 +11,9 @@ from geometry_msgs.msg import PoseArray, PoseWithCovarianceStamped
 from nav_msgs.msg import Odometry
 from rclpy.qos import qos_profile_sensor_data
 from ros_helpers import (
-    Listener,
     assert_accounted,
     diag_values,
-    private_domain,
-    start_geolocalizer,
+    geolocalizer_session,
 )
 from sensor_msgs.msg import CameraInfo, CompressedImage, Imu, MagneticField
 
@@ -79,16 +77,14 @@ def test_compressed_distorted_magnetometer_mounted_camera(tmp_path, tiny_assets,
     if mount_from == 'tf_static':
         pytest.importorskip('tf2_msgs.msg', reason='tf2_msgs is not built')
     weights, db = tiny_assets
-    domain = private_domain()
-    lis = Listener(domain)
-    node = start_geolocalizer(domain, tmp_path, {
+    params = {
         'weights_path': str(weights), 'db_path': str(db), 'localizer.particles': 2000,
         'diagnostics_period_s': 0.2, 'image_transport': 'compressed',
         'heading_source': 'magnetometer', 'magnetic_declination_rad': DECL,
         'camera_yaw_rad': MOUNT if mount_from == 'parameter' else -0.5,
-        'localizer.update_min_d': 2.0, 'particle_cloud_type': 'pose_array'})
+        'localizer.update_min_d': 2.0, 'particle_cloud_type': 'pose_array'}
     yaw = 0.7
-    try:
+    with geolocalizer_session(tmp_path, params) as (_, lis, node):
         lis.subscribe(DiagnosticArray, '/diagnostics')
         lis.subscribe(PoseWithCovarianceStamped, '/geolocalizer/pose', POSE_QOS)
         lis.subscribe(PoseArray, '/geolocalizer/particles', qos_profile_sensor_data)
@@ -136,11 +132,7 @@ def test_compressed_distorted_magnetometer_mounted_camera(tmp_path, tiny_assets,
                               and int(diag_values(lis).get('used.camera_info', 0)) >= 20, 10)
         lis.spin_for(0.5)
         d = diag_values(lis)
-    finally:
-        code = node.stop()
-        lis.close()
     out = node.output()
-    assert code == 0 and 'Traceback' not in out, out
     mean, cov = cv.pose_covariance_from_msg(lis.got['/geolocalizer/pose'][-1][1])
     assert mean[2] == pytest.approx(yaw, abs=0.06), (mean, d)   # not yaw + MOUNT, not tilted
     assert 0.0 < cov[2, 2] < 0.05
