@@ -16,7 +16,13 @@ from rewag_ros.io.real_pairs import import_pairs
 from rewag_ros.model.backbone import build_backbone
 from rewag_ros.model.field_table import FieldTable, FieldTableConfig, storage_dtype
 from rewag_ros.model.score_kernel import gather_scores
-from rewag_ros.model.warp_field import WarpField, WarpFieldConfig, band_rays, save_field
+from rewag_ros.model.warp_field import (
+    WarpField,
+    WarpFieldConfig,
+    band_rays,
+    field_image,
+    save_field,
+)
 
 
 @pytest.fixture(scope='module')
@@ -216,6 +222,47 @@ def test_eval_pairs_through_the_table(tmp_path, lite0, capsys):
         with pytest.raises(SystemExit):
             rewag(['eval-pairs', *bad, '--weights', str(w), '--data', str(tmp_path / 'cv'),
                    '--out', str(tmp_path / 'x')])
+
+
+def test_eval_pairs_cascade_reorders_the_tables_best_by_the_teacher(tmp_path, lite0):
+    from rewag_ros.evaluation import view_warp_pairs as vwp
+    from rewag_ros.model.view_warp import ViewWarpMatcher
+    torch.manual_seed(0)
+    field = WarpField(WarpFieldConfig(hidden=16), lite0)
+    with torch.no_grad():
+        field.projection.copy_(torch.eye(112))
+    w = save_field(field, tmp_path / 'f.safetensors')
+    import_pairs('cvusa', _cvusa(tmp_path / 'src', aerial=128), tmp_path / 'cv', 0.25)
+    runs = {}
+    for k in (0, 1, 3):
+        out = tmp_path / f'ev{k}'
+        args = ['--rerank', str(k)] if k else []
+        assert rewag(['eval-pairs', '--matcher', 'warp-field-table', '--weights', str(w),
+                      '--data', str(tmp_path / 'cv'), '--headings', '0,180', '--out', str(out),
+                      *args]) == 0
+        runs[k] = json.loads((out / 'metrics.json').read_text())
+    # the teacher alone: the view-warp matcher on the field's backbone, aerials resampled to
+    # the field's aerial_mpp in colour (as a field map stores them)
+    cfg = field.cfg
+
+    def stored(matcher, tiles, mpp):
+        return vwp.WarpedGallery(matcher, [field_image(t, m, cfg.aerial_mpp, True)
+                                           for t, m in zip(tiles, mpp)],
+                                 [cfg.aerial_mpp] * len(tiles))
+    teacher = json.loads(vwp.evaluate(
+        tmp_path / 'cv', tmp_path / 'evt', cfg.view, headings=[0.0, 180.0], progress=False,
+        matcher=ViewWarpMatcher(cfg.view, backbone=field.backbone),
+        gallery_factory=stored).read_text())
+    keys = ('r@1', 'r@5', 'median_rank', 'hit_rate')
+    # K = all 3 aerials: the teacher's ranking; K = 1: the table's ranking, the teacher's poses
+    assert all(runs[3][k] == teacher[k] for k in keys + ('pose_acc',)), (runs[3], teacher)
+    assert all(runs[1][k] == runs[0][k] for k in keys), [(runs[1][k], runs[0][k]) for k in keys]
+    assert runs[0]['hit_rate'] == runs[0]['r@1']          # no ties in the table's scores
+    assert runs[1]['pose_acc'] == teacher['pose_acc']
+    assert (runs[3]['matcher'], runs[3]['rerank']) == ('warp-field-table+teacher@3', 3)
+    with pytest.raises(SystemExit):
+        rewag(['eval-pairs', '--matcher', 'warp-field', '--rerank', '2', '--weights', str(w),
+               '--data', str(tmp_path / 'cv'), '--out', str(tmp_path / 'x')])
 
 
 def test_bench_field_writes_its_medians(tmp_path, capsys):

@@ -36,6 +36,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--table-rows', type=int, default=None,
                         help='warp-field-table only: ray points per view column and pose '
                              '(default: FieldTableConfig.rows, 4)')
+    parser.add_argument('--rerank', type=int, default=None,
+                        help="warp-field-table only: re-order each query's K best aerials by "
+                             "the field's teacher (the view-warp matcher) on the aerial as a "
+                             "field map stores it: the filter's mode check as a cascade "
+                             '(default 0: the table alone)')
     parser.add_argument('--split', default='same_area_balanced_test.txt',
                         help='split file name under splits/<City>/')
     parser.add_argument('--seed', type=int, default=0, help='seed of the query headings')
@@ -60,8 +65,13 @@ def _check(ns: argparse.Namespace) -> None:
     """Refuse options that do not apply to the chosen matcher (argparse error, exit 2)."""
     problem = None
     rows = getattr(ns, 'table_rows', None)
+    rerank = getattr(ns, 'rerank', None)
     if rows is not None and ns.matcher != 'warp-field-table':
         problem = '--table-rows applies to --matcher warp-field-table only'
+    elif rerank is not None and ns.matcher != 'warp-field-table':
+        problem = '--rerank applies to --matcher warp-field-table only'
+    elif rerank is not None and rerank < 0:
+        problem = f'--rerank must be >= 0, got {rerank}'
     elif rows is not None and not 1 <= rows <= 64:
         problem = f'--table-rows must be in [1, 64], got {rows}'
     elif ns.matcher == 'network':
@@ -115,8 +125,10 @@ def run(ns: argparse.Namespace) -> int:
                  else FieldTableConfig(rows=ns.table_rows))
         path = evaluate_field_table(ns.weights, ns.data, ns.out, split=ns.split,
                                     seed=ns.seed, max_queries=ns.max_queries,
-                                    headings=ns.headings, table=table)
-        label = f'warp-field-table ({ns.weights}, {table.rows} rows)'
+                                    headings=ns.headings, table=table,
+                                    rerank=ns.rerank or 0)
+        label = (f'warp-field-table ({ns.weights}, {table.rows} rows'
+                 + (f', teacher re-ranks the best {ns.rerank})' if ns.rerank else ')'))
     else:
         from rewag_ros.train.evaluation import main
         path = main(ns.weights, ns.data, ns.out, variant=ns.variant, split=ns.split,

@@ -68,6 +68,16 @@ class WarpedGallery:
         return np.stack([self._cache[k] for k in keys])
 
 
+def _scorer(gallery, crop: np.ndarray, g: np.ndarray):
+    """Return the gallery's own ``scorer`` for this query, else dot products with ``g``."""
+    if hasattr(gallery, 'scorer'):
+        return gallery.scorer(crop, g)
+
+    def dot(tiles, east: float, north: float, bearing_deg: float) -> np.ndarray:
+        return gallery.descriptors(tiles, east, north, bearing_deg) @ g
+    return dot
+
+
 def _contact_sheet(rows: list[tuple[np.ndarray, np.ndarray]], path: Path) -> Path:
     """Write query crops (left) next to their warped true aerials (right), one pair a row."""
     sheet = np.concatenate([np.concatenate([g, a], 1) for g, a in rows], 0)
@@ -84,7 +94,10 @@ def evaluate(data_root, out, cfg: ViewWarpConfig | None = None, split: str = SPL
 
     ``matcher`` gives ``cfg`` and ``descriptor(crop)``; ``gallery_factory(matcher, tiles, mpp)``
     (default: the view-warp gallery) gives ``descriptors(tiles, east, north, bearing_deg)`` and
-    ``view(...)`` for the contact sheet. ``name`` and ``extra`` go into metrics.json.
+    ``view(...)`` for the contact sheet. A gallery with a ``scorer(crop, g)`` method scores
+    through the function it returns, ``(tiles, east, north, bearing_deg) -> (len(tiles),)``
+    (a cascade), instead of descriptor dot products. ``name`` and ``extra`` go into
+    metrics.json.
     """
     cfg = cfg or ViewWarpConfig()
     roots = [Path(r) for r in (data_root if isinstance(data_root, (list, tuple))
@@ -118,10 +131,11 @@ def evaluate(data_root, out, cfg: ViewWarpConfig | None = None, split: str = SPL
         i, bearing = int(qpano[q]), float(qbear[q])
         crop = panorama_crop(data.panos[i], bearing, crop_cfg)
         g = matcher.descriptor(crop)
+        score = _scorer(gallery, crop, g)
         east, north = (float(v) for v in data.offsets_m[i, 0])
         containing = data.tile_ids[i]
         pos_t = int(containing[0])
-        sim = gallery.descriptors(everything, east, north, bearing) @ g                # (T,)
+        sim = score(everything, east, north, bearing)                                 # (T,)
         ranks.append(int((sim > sim[pos_t]).sum()))
         hits.append(bool(np.isin(int(sim.argmax()), containing)))
         pos_s.append(sim[pos_t])
@@ -132,12 +146,13 @@ def evaluate(data_root, out, cfg: ViewWarpConfig | None = None, split: str = SPL
         ang = rng.uniform(0.0, 2 * math.pi)
         we = east + POSE_TEST_SHIFT_M * math.cos(ang)
         wn = north + POSE_TEST_SHIFT_M * math.sin(ang)
-        wrong = gallery.descriptors([pos_t], we, wn, bearing)[0] @ g
-        pose_ok.append(_tie_score(sim[pos_t] - wrong))
+        # both poses of the pose test scored alike, as one-tile lists
+        pose_ok.append(_tie_score(score([pos_t], east, north, bearing)[0]
+                                  - score([pos_t], we, wn, bearing)[0]))
         if t > 1:                # the same test on another tile: a pose prior passes it
             other = (pos_t + int(other_rng.integers(1, t))) % t
-            prior_ok.append(_tie_score(sim[other]
-                                       - gallery.descriptors([other], we, wn, bearing)[0] @ g))
+            prior_ok.append(_tie_score(score([other], east, north, bearing)[0]
+                                       - score([other], we, wn, bearing)[0]))
         if len(sheet) < 4 and (not sheet or i != sheet[-1][0]):
             sheet.append((i, crop, gallery.view(pos_t, east, north, bearing)))
     rank = np.array(ranks)

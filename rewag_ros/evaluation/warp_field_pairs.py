@@ -16,6 +16,11 @@ to the full view-warp matcher is the projection's.
 `evaluate_field_table` (``--matcher warp-field-table``) scores the same field the way the
 filter can afford, through a `rewag_ros.model.field_table.FieldTable` per aerial (the MLP per
 cell, a few points per view column read through precomputed ray patterns, a tabulated norm).
+With ``rerank`` K it is the filter's cascade (`rewag_ros.localization.mode_check`): the
+table's K best aerials of a query are re-ordered by the field's teacher, the view-warp matcher
+on the field's backbone, on each aerial as a field map stores it (RGB at the field's
+``aerial_mpp``), ahead of the rest; the pose test's two poses are the teacher's too (one-tile
+lists: K >= 1 takes the tile).
 """
 
 from __future__ import annotations
@@ -27,9 +32,10 @@ import numpy as np
 import torch
 
 from rewag_ros.base.config import to_dict
+from rewag_ros.base.errors import ConfigError
 from rewag_ros.evaluation.view_warp_pairs import SPLIT, WarpedGallery, evaluate
 from rewag_ros.model.field_table import FieldTable, FieldTableConfig
-from rewag_ros.model.view_warp import aerial_view
+from rewag_ros.model.view_warp import ViewWarpMatcher, aerial_view
 from rewag_ros.model.warp_field import WarpField, field_image, load_field
 
 
@@ -99,6 +105,32 @@ class _TableGallery(_FieldGallery):
         return np.stack(out)
 
 
+class _CascadeGallery(_TableGallery):
+    """`_TableGallery` whose ``scorer`` re-ranks the table's ``rerank`` best by the teacher."""
+
+    def __init__(self, matcher: _FieldMatcher, tiles: list[np.ndarray], mpp: list[float],
+                 table_cfg: FieldTableConfig, rerank: int):
+        super().__init__(matcher, tiles, mpp, table_cfg)
+        cfg = self.field.cfg
+        self.rerank = rerank
+        self.teacher = ViewWarpMatcher(cfg.view, backbone=self.field.backbone)
+        stored = [field_image(t, m, cfg.aerial_mpp, True) for t, m in zip(tiles, mpp)]
+        self.warped = WarpedGallery(self.teacher, stored, [cfg.aerial_mpp] * len(tiles))
+
+    def scorer(self, crop: np.ndarray, g: np.ndarray):
+        """Scores ``(len(tiles),)``: the re-ranked ones above the rest, in the teacher's order."""
+        gt = self.teacher.descriptor(crop)
+
+        def score(tiles, east: float, north: float, bearing_deg: float) -> np.ndarray:
+            tiles = np.asarray(tiles)
+            s = self.descriptors(tiles, east, north, bearing_deg) @ g
+            top = np.argsort(-s, kind='stable')[:self.rerank]
+            # cosines are <= 1: 2 + a cosine ranks every re-ranked tile above the others
+            s[top] = 2.0 + self.warped.descriptors(tiles[top], east, north, bearing_deg) @ gt
+            return s
+        return score
+
+
 def evaluate_field(weights: str | Path, data_root, out, split: str = SPLIT, seed: int = 0,
                    max_queries: int = 0, headings=None, field: WarpField | None = None,
                    progress: bool = True) -> Path:
@@ -136,16 +168,23 @@ def evaluate_field_teacher(weights: str | Path, data_root, out, split: str = SPL
 def evaluate_field_table(weights: str | Path, data_root, out, split: str = SPLIT,
                          seed: int = 0, max_queries: int = 0, headings=None,
                          table: FieldTableConfig | None = None,
-                         field: WarpField | None = None, progress: bool = True) -> Path:
-    """Evaluate the field at ``weights`` through a `FieldTable` per tile."""
+                         field: WarpField | None = None, progress: bool = True,
+                         rerank: int = 0) -> Path:
+    """Evaluate the field at ``weights`` through a `FieldTable` per tile (+ ``rerank``)."""
     table = table or FieldTableConfig()
+    if rerank < 0:
+        raise ConfigError(f'rerank must be >= 0 (0: the table alone), got {rerank}')
     if field is None:
         field = load_field(weights)
 
     def gallery(matcher, tiles, mpp):
+        if rerank:
+            return _CascadeGallery(matcher, tiles, mpp, table, rerank)
         return _TableGallery(matcher, tiles, mpp, table)
 
+    name = f'warp-field-table+teacher@{rerank}' if rerank else 'warp-field-table'
     return evaluate(data_root, out, field.cfg.view, split=split, seed=seed,
                     max_queries=max_queries, headings=headings, matcher=_FieldMatcher(field),
-                    progress=progress, gallery_factory=gallery, name='warp-field-table',
-                    extra={'weights': str(weights), 'table': to_dict(table)})
+                    progress=progress, gallery_factory=gallery, name=name,
+                    extra={'weights': str(weights), 'table': to_dict(table),
+                           'rerank': int(rerank)})

@@ -21,7 +21,8 @@ It glues the particle filter, the pose-aware network and the tile database:
 
 With a field map (`rewag_ros.maps.field_map`, ``field_map=``) ``model`` is a warp field's
 `FieldGround`: the frame's ground columns are computed once and every particle is scored at its
-own map-frame pose against the map (no tiles, no views); the rest of the update is the same.
+own map-frame pose against the map (no tiles, no views); the rest of the update is the same,
+but for a `rewag_ros.localization.mode_check.ModeCheck` of the cloud's few heaviest places.
 
 All timings of the last update are in `Localizer.last_timing` (seconds).
 """
@@ -42,8 +43,10 @@ from rewag_ros.localization.calibration import (
 from rewag_ros.localization.localizer_config import INIT_MODES, LocalizerConfig
 from rewag_ros.localization.lock import LockConfig, LockMonitor, monitored_update
 from rewag_ros.localization.measurement import GaussianMeasurementModel
+from rewag_ros.localization.mode_check import ModeCheck
 from rewag_ros.localization.motion import MotionModel, OdometryAccumulator
 from rewag_ros.localization.particle_filter import Estimate, ParticleFilter
+from rewag_ros.localization.tile_dedup import TileDedup
 from rewag_ros.model.field_ground import UNCALIBRATED_FIELD_SIGMA
 
 __all__ = ['INIT_MODES', 'LocalizationError', 'Localizer', 'LocalizerConfig']
@@ -92,8 +95,10 @@ class Localizer:
         self.last_update_t: float | None = None
         self.last_timing: dict[str, float] = {}
         self.last_similarity: np.ndarray | None = None
-        self._mark: np.ndarray | None = None
-        self._lut: np.ndarray | None = None
+        self._dedup = TileDedup(db.num_tiles)      # distinct tile ids without a sort
+        self.mode_check = (ModeCheck(model, field_map, cfg.mode_check_modes,
+                                     cfg.mode_check_sigma, db.tile_size_m)
+                           if field_map is not None and cfg.mode_check_modes else None)
         self.initialize()
 
     @staticmethod
@@ -307,26 +312,18 @@ class Localizer:
                 torch.from_numpy(inv)).numpy()
         return sim
 
-    def _dedup(self, ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """
-        Distinct tile ids ``(U,)`` (sorted) and each id's index into them ``(n,)``.
-
-        Same result as ``np.unique(ids, return_inverse=True)`` in O(n + T) with two
-        preallocated lookup tables instead of a sort.
-        """
-        if self._mark is None:
-            self._mark = np.zeros(self.db.num_tiles, np.bool_)
-            self._lut = np.zeros(self.db.num_tiles, np.int64)
-        self._mark[ids] = True
-        uniq = np.flatnonzero(self._mark)
-        self._mark[uniq] = False
-        self._lut[uniq] = np.arange(uniq.size)
-        return uniq, self._lut[ids]
-
     def ground_base(self, image_rgb: np.ndarray, K: np.ndarray | None):
         """Run the ground backbone once on an ``(H, W, 3)`` uint8 RGB frame -> base features."""
+        return self._base(self.ground_view(image_rgb, K))
+
+    def _base(self, view: np.ndarray):
         import torch
 
+        with torch.no_grad():
+            return self.model.ground_base(view[None])
+
+    def ground_view(self, image_rgb: np.ndarray, K: np.ndarray | None):
+        """Check an ``(H, W, 3)`` uint8 RGB frame and ``K`` and crop it to the model's view."""
         image_rgb = np.asarray(image_rgb)
         if image_rgb.ndim != 3 or image_rgb.shape[2] != 3 or image_rgb.dtype != np.uint8:
             raise ShapeError(f'image must be (H, W, 3) uint8 RGB, got {image_rgb.shape} '
@@ -335,15 +332,18 @@ class Localizer:
             K = np.asarray(K, dtype=float)
             if K.shape != (3, 3) or not np.all(np.isfinite(K)):
                 raise ShapeError(f'K must be a finite (3, 3) matrix, got {K.shape}')
-        with torch.no_grad():
-            return self.model.ground_base(self.model.prepare_ground(image_rgb, K)[None])
+        return self.model.prepare_ground(image_rgb, K)
 
-    def update_with_base(self, base, t: float | None = None) -> Estimate:
-        """Predict with the pending motion, then weight the particles by one frame's ``base``."""
+    def update_with_base(self, base, t: float | None = None, view=None) -> Estimate:
+        """Predict, then weight the particles by a frame's ``base`` (+ `ModeCheck` of ``view``)."""
         t0 = time.perf_counter()
         self._predict()
         t1 = time.perf_counter()
         ll = self.log_likelihood(base)
+        if self.mode_check is not None and view is not None:
+            f = self.filter
+            ll = ll + self.mode_check.log_likelihood(view, f.xy, f.yaw, f.log_w + ll)
+            self.last_timing['mode_check_s'] = time.perf_counter() - t1
         t2 = time.perf_counter()
         cal = self.calibration
         ratio = None if cal is None else cal.log_ratio(self.last_similarity)
@@ -363,9 +363,10 @@ class Localizer:
             raise LocalizationError('no heading received yet (compass / IMU): cannot update')
         self.last_timing = {}
         t0 = time.perf_counter()
-        base = self.ground_base(image_rgb, K)
+        view = self.ground_view(image_rgb, K)
+        base = self._base(view)
         t1 = time.perf_counter()
-        est = self.update_with_base(base, t)
+        est = self.update_with_base(base, t, view)
         self.last_timing.update(base_s=t1 - t0, total_s=time.perf_counter() - t0)
         return est
 

@@ -54,6 +54,13 @@ class LocalizerConfig:
     measurement_tiles: int = param(
         1, 'tiles compared per particle: 1 (its own tile) or 4 (+ the 3 neighbours whose '
         'footprint holds it, similarities averaged)', (1, 4))
+    mode_check_modes: int = param(
+        0, "with a field map: the heaviest tile-sized cells of the cloud re-scored per update "
+        "by the field's teacher (the view-warp matcher) on the map's imagery, about 25 ms a "
+        'cell, none once one cell holds 99 % of the weight (0: off; else 2-32)', (0, 32))
+    mode_check_sigma: float = param(
+        0.15, 'sigma of the Gaussian measurement model on (1 - teacher cosine) of the mode '
+        'check', (1e-3, 10.0))
     update_min_d: float = param(5.0, 'filter update after this much translation (m)',
                                 (0.0, 1000.0))
     update_min_a: float = param(0.35, 'filter update after this much rotation (rad)',
@@ -117,6 +124,9 @@ class LocalizerConfig:
         check_init_sampler(self.init_sampler)   # early: the node validates parameters with it
         if self.estimate not in ESTIMATES:
             raise ConfigError(f'estimate {self.estimate!r} unknown; valid: {list(ESTIMATES)}')
+        if self.mode_check_modes == 1:
+            raise ConfigError('mode_check_modes: 1 compares one place with nothing; set 0 '
+                              '(off) or 2-32')
         if self.measurement_tiles not in MEASUREMENT_TILES:
             raise ConfigError(f'measurement_tiles must be one of {list(MEASUREMENT_TILES)}, '
                               f'got {self.measurement_tiles}')

@@ -11,9 +11,11 @@ works on real imagery (doc/model.md).
   covers the bounds, so a field map is as large as the database's longer side squared
   (about 145 MB per km² at 112 dims); ``max_side_m`` bounds it.
 * **Stored** as ``field_map.safetensors`` in the database folder: the table (``z`` in float16,
-  the norm grid), and in its metadata the field's and the table's config, the field's
-  identity and the database's bounds. Written atomically (a ``.partial`` file renamed), and
-  ``field_map.yaml`` beside it holds the resolved config.
+  the norm grid), the rendered imagery (``aerial``, RGB at the field's ``aerial_mpp``: 12 MB
+  per km² at 0.5 m/px, what `view_at` warps for a
+  `rewag_ros.localization.mode_check.ModeCheck`), and in its metadata the field's and the
+  table's config, the field's identity and the database's bounds. Written atomically (a
+  ``.partial`` file renamed), and ``field_map.yaml`` beside it holds the resolved config.
 * **Scored** in the map frame: particle ``(x, y)`` (ENU, metres) and ENU ``yaw`` become the
   field's ``(east, north)`` from the square's centre and compass heading ``pi/2 - yaw``.
 """
@@ -35,6 +37,7 @@ from rewag_ros.base.errors import ConfigError, DatabaseError, ModelError, ShapeE
 from rewag_ros.base.paths import FIELD_MAP_FILE
 from rewag_ros.model.field_ground import field_identity
 from rewag_ros.model.field_table import FieldTable, FieldTableConfig
+from rewag_ros.model.view_warp import aerial_view
 from rewag_ros.model.warp_field import WarpField, WarpFieldConfig, field_image
 from rewag_ros.model.weights import read_safetensors
 
@@ -59,8 +62,11 @@ class FieldMapConfig:
 class FieldMap:
     """A `FieldTable` of the square around a database's bounds (see module docstring)."""
 
-    def __init__(self, table: FieldTable, centre, bounds, identity: str):
+    def __init__(self, table: FieldTable, centre, bounds, identity: str,
+                 aerial: np.ndarray | None = None):
         self.table = table
+        # (S, S, 3) uint8 north-up RGB of the table's square, or None (a map without imagery)
+        self.aerial = aerial
         self.centre = np.asarray(centre, dtype=np.float64)               # (2,) map frame
         self.bounds = tuple(float(b) for b in bounds)                    # xmin, ymin, xmax, ymax
         self.identity = identity
@@ -85,7 +91,7 @@ class FieldMap:
         _note('field map: tabulating the field (MLP on every cell, then the norm grid)')
         table = FieldTable(field_model, field_image(img, mpp, mpp, field_model.cfg.color),
                            cfg.table)
-        return cls(table, (cx, cy), (xmin, ymin, xmax, ymax), field_identity(field_model))
+        return cls(table, (cx, cy), (xmin, ymin, xmax, ymax), field_identity(field_model), img)
 
     def check_use(self, identity: str, measurement_tiles: int = 1) -> None:
         """Refuse a field of another ``identity``, or a Localizer comparing several tiles."""
@@ -113,6 +119,21 @@ class FieldMap:
         """Map the checked ``xy``, ``yaw`` to the field's east, north and heading ``(N,)``."""
         # not wrapped to [0, 2 pi): the table reads any heading modulo a turn
         return xy[:, 0] - self.centre[0], xy[:, 1] - self.centre[1], np.pi / 2 - yaw
+
+    def view_at(self, x: float, y: float, yaw: float) -> np.ndarray:
+        """
+        Warp the imagery into the field's view at map pose (``x``, ``y``, ENU ``yaw``).
+
+        ``(H, W, 3)`` uint8, as `rewag_ros.model.view_warp.aerial_view` renders it (flat
+        ground, the view's camera height); `DatabaseError` for a map stored without imagery.
+        """
+        if self.aerial is None:
+            raise DatabaseError('this field map holds no imagery (built by an older version); '
+                                'rebuild it with `rewag db field`')
+        e, n, h = self._field_columns(*self._checked([[x, y]], [yaw]))
+        cfg = self.table.field_cfg
+        return aerial_view(self.aerial, cfg.aerial_mpp, cfg.view, float(e[0]), float(n[0]),
+                           float(h[0]))
 
     def inside(self, xy) -> np.ndarray:
         """Whether points ``(N, 2)`` lie within the database's bounds: bool ``(N,)``."""
@@ -150,7 +171,10 @@ class FieldMap:
         out = db_dir / FILE_NAME
         tmp = out.with_name(out.name + '.partial')
         try:
-            save_file({'z': t.z, 'norms': t.norms.contiguous()}, str(tmp), metadata=meta)
+            state = {'z': t.z, 'norms': t.norms.contiguous()}
+            if self.aerial is not None:
+                state['aerial'] = torch.from_numpy(np.ascontiguousarray(self.aerial))
+            save_file(state, str(tmp), metadata=meta)
             dump_config(cfg, db_dir / CONFIG_NAME)
             tmp.replace(out)
         finally:
@@ -174,7 +198,7 @@ class FieldMap:
             meta, state = read_safetensors(path, '')
         except ModelError as exc:
             raise DatabaseError(f'{exc}; {hint}') from exc
-        if meta.get('format') != FORMAT or set(state) != {'z', 'norms'}:
+        if meta.get('format') != FORMAT or set(state) - {'aerial'} != {'z', 'norms'}:
             raise DatabaseError(f'{path}: not a field map (format {meta.get("format")!r}); '
                                 f'{hint}')
         try:
@@ -183,7 +207,13 @@ class FieldMap:
             stored = tuple(json.loads(meta['bounds']))
             table = FieldTable.from_arrays(fc, int(meta['side_px']), state['z'],
                                            state['norms'], tc)
-            fmap = cls(table, json.loads(meta['centre']), stored, meta['identity'])
+            aerial = state['aerial'].numpy() if 'aerial' in state else None
+            if aerial is not None and (aerial.dtype != np.uint8 or aerial.ndim != 3
+                                       or aerial.shape[2] != 3
+                                       or aerial.shape[0] != aerial.shape[1]):
+                raise ShapeError(f'aerial: expected a square (S, S, 3) uint8 image, got '
+                                 f'{tuple(aerial.shape)} {aerial.dtype}')
+            fmap = cls(table, json.loads(meta['centre']), stored, meta['identity'], aerial)
         except (ConfigError, ShapeError, KeyError, ValueError, TypeError) as exc:
             raise DatabaseError(f'{path}: corrupt field map: {exc}; {hint}') from exc
         if bounds is not None and not np.allclose(stored, bounds, atol=1e-6):

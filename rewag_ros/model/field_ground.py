@@ -9,7 +9,9 @@ gives a `WarpField` that interface, so the same frame path feeds a field map
 * ``prepare_ground``: the frame resampled to the field's view (``view.width_px`` x
   ``height_px`` at ``hfov_deg``, pinhole), uint8;
 * ``ground_base``: the teacher's band-pooled Lite0 columns projected into the field's space,
-  ``(B, columns, dims)``.
+  ``(B, columns, dims)``;
+* ``teacher_descriptors``: the teacher's own descriptor of views, for the few poses a
+  `rewag_ros.localization.mode_check.ModeCheck` re-scores on the imagery.
 
 ``identity`` names the field's trained tensors and config, so a field map built with other
 weights is refused.
@@ -65,6 +67,18 @@ class FieldGround:
     def ground_base(self, views) -> torch.Tensor:
         """Describe views ``(B, h, w, 3)`` uint8 as ground columns ``(B, columns, dims)``."""
         return self.field.project(self.field.teacher_columns(np.asarray(views)))
+
+    @torch.no_grad()
+    def teacher_descriptors(self, views) -> np.ndarray:
+        """
+        Describe views ``(B, h, w, 3)`` uint8 as the teacher does: ``(B, 112 * columns)``.
+
+        The view-warp matcher's L2-normalised descriptor (`rewag_ros.model.view_warp`), on the
+        field's own backbone: the camera crop and aerials warped into its view
+        (`aerial_view`) compare by their dot product.
+        """
+        cols = self.field.teacher_columns(np.asarray(views))             # (B, 112, w)
+        return torch.nn.functional.normalize(cols.flatten(1), dim=1).numpy()
 
 
 def is_field_file(path) -> bool:

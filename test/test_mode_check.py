@@ -1,0 +1,142 @@
+"""Mode check: the heaviest places of the cloud re-scored by the field's teacher on the imagery."""
+
+import numpy as np
+import pytest
+import torch
+from test_field_map import PixelStripes
+from test_filter_localizer import stripe_model_and_db
+
+from rewag_ros.base.errors import ConfigError, DatabaseError, ShapeError
+from rewag_ros.localization.localizer import Localizer, LocalizerConfig
+from rewag_ros.localization.mode_check import ModeCheck
+from rewag_ros.maps.field_map import FieldMap, FieldMapConfig
+from rewag_ros.model.backbone import build_backbone
+from rewag_ros.model.field_ground import FieldGround, field_identity
+from rewag_ros.model.field_table import FieldTableConfig
+from rewag_ros.model.view_warp import ViewWarpMatcher, aerial_view
+from rewag_ros.model.warp_field import WarpField, WarpFieldConfig
+
+TABLE = FieldTableConfig(rows=3, norm_headings=8)
+TRUE, WRONG = (90.0, 90.0), (210.0, 30.0)       # map frame, centres of two 60 m cells
+
+
+@pytest.fixture(scope='module')
+def scene(tmp_path_factory):
+    """Build a stripe DB, a small random colour field, its stored field map, a true view."""
+    torch.set_num_threads(1)
+    _, db = stripe_model_and_db(tmp_path_factory.mktemp('modecheck') / 'db')
+    torch.manual_seed(0)
+    field = WarpField(WarpFieldConfig(hidden=16, dims=8), build_backbone('efficientnet_lite0',
+                                                                         pretrained=True)).eval()
+    fmap = FieldMap.build(field, PixelStripes(), db.bounds, FieldMapConfig(table=TABLE))
+    fmap.save(db.path, FieldMapConfig(table=TABLE))
+    ground = FieldGround(field, db.tile_size_m)
+    # the camera sees exactly what the imagery shows from the true pose, facing north-east
+    view = fmap.view_at(*TRUE, np.pi / 4)
+    return ground, db, fmap, view
+
+
+def _two_modes(n=2000, seed=0):
+    """Half the particles scattered 5 m around TRUE, half around WRONG, all facing yaw pi/4."""
+    rng = np.random.default_rng(seed)
+    centre = np.repeat(np.array([TRUE, WRONG]), n // 2, axis=0)
+    return centre + rng.normal(0.0, 5.0, (n, 2)), np.full(n, np.pi / 4)
+
+
+def test_the_map_stores_its_imagery_and_warps_it_as_the_view_warp_matcher_does(scene):
+    ground, db, fmap, view = scene
+    side = fmap.table.side
+    assert fmap.aerial.shape == (side, side, 3) and fmap.aerial.dtype == np.uint8
+    loaded = FieldMap.load(db.path, db.bounds, ground.identity)
+    assert np.array_equal(loaded.aerial, fmap.aerial)
+    # map pose -> the square's centre offset and compass heading (ENU yaw pi/4 = heading pi/4)
+    cfg = fmap.table.field_cfg
+    want = aerial_view(fmap.aerial, cfg.aerial_mpp, cfg.view, TRUE[0] - fmap.centre[0],
+                       TRUE[1] - fmap.centre[1], np.pi / 4)
+    assert np.array_equal(view, want) and view.shape == (192, 256, 3)
+    # the field's teacher descriptor is the view-warp matcher's, on the same backbone
+    vw = ViewWarpMatcher(cfg.view, backbone=ground.field.backbone)
+    two = np.stack([view, fmap.view_at(*WRONG, 0.0)])
+    assert np.allclose(ground.teacher_descriptors(two), vw.descriptors(two), atol=1e-5)
+
+
+def test_cells_are_the_heaviest_places_and_one_mode_is_not_checked(scene):
+    ground, _, fmap, _ = scene
+    check = ModeCheck(ground, fmap, modes=3, sigma=0.15, cell_m=60.0)
+    xy, _ = _two_modes()
+    log_w = np.where(np.arange(len(xy)) < len(xy) // 2, 0.0, -1.0)      # TRUE's half heavier
+    cell, top = check.cells(xy, log_w)
+    assert top.size >= 2
+    # the heaviest cell is TRUE's cell, the next one WRONG's
+    assert np.all(np.floor(xy[cell == top[0]] / 60) == np.floor(np.array(TRUE) / 60))
+    assert np.any(np.all(np.floor(xy[cell == top[1]] / 60) == np.floor(np.array(WRONG) / 60), 1))
+    # one cell holding 99 % of the weight: a single mode, nothing to compare, no CNN pass
+    lonely = np.where(np.arange(len(xy)) < len(xy) // 2, 0.0, -20.0)
+    inside = np.all(np.floor(xy / 60) == np.floor(np.array(TRUE) / 60), 1)
+    lonely[~inside] = -20.0
+    assert check.cells(xy, lonely)[1].size == 0
+    assert check.log_likelihood(scene[3], xy, np.zeros(len(xy)), lonely) == 0.0
+    with pytest.raises(ShapeError, match=r'xy \(N, 2\)'):
+        check.cells(xy[:, :1], log_w)
+    with pytest.raises(ShapeError, match='yaw must be'):
+        check.log_likelihood(scene[3], xy, np.zeros(3), log_w)
+
+
+def test_the_true_place_outscores_a_wrong_one_and_unchecked_particles_get_the_worst(scene):
+    ground, _, fmap, view = scene
+    check = ModeCheck(ground, fmap, modes=4, sigma=0.15, cell_m=60.0)
+    xy, yaw = _two_modes()
+    far = np.array([[30.0, 150.0]])                # a few particles in a third, lighter cell
+    xy, yaw = np.r_[xy, far.repeat(5, 0)], np.r_[yaw, np.full(5, np.pi / 4)]
+    log_w = np.zeros(len(xy))
+    ll = check.log_likelihood(view, xy, yaw, log_w)
+    assert ll.shape == (len(xy),) and np.isfinite(ll).all()
+    poses, scores = check.last_poses, check.last_scores
+    assert len(poses) == 3 and np.allclose(poses[:, 2], np.pi / 4)
+    k_true = int(np.argmin(np.hypot(*(poses[:, :2] - TRUE).T)))
+    assert np.hypot(*(poses[k_true, :2] - TRUE)) < 1.0        # the weighted mean of the mode
+    assert scores[k_true] == scores.max() and scores[k_true] > 0.9
+    near_true = np.hypot(*(xy - TRUE).T) < 20
+    near_wrong = np.hypot(*(xy - WRONG).T) < 20
+    assert ll[near_true].min() > ll[near_wrong].max()
+    # the per-cell likelihood is the Gaussian on (1 - cosine) with the check's sigma
+    assert np.isclose(ll[near_true][0], -(1 - scores[k_true]) ** 2 / (2 * 0.15 ** 2))
+    # with only two cells checked, the third cell's particles get the worst checked value
+    two = ModeCheck(ground, fmap, modes=2, sigma=0.15, cell_m=60.0)
+    ll2 = two.log_likelihood(view, xy, yaw, log_w)
+    assert np.allclose(ll2[-5:], ll2[:-5].min())
+
+
+def test_the_localizer_adds_the_check_to_the_field_maps_scores(scene):
+    ground, db, fmap, view = scene
+    xy, yaw = _two_modes(600)
+    mass = {}
+    for modes in (0, 4):
+        loc = Localizer(LocalizerConfig(particles=600, measurement_sigma=0.4, seed=0,
+                                        mode_check_modes=modes), ground, db, field_map=fmap)
+        loc.set_heading(0.0, np.pi / 4)
+        loc.filter.xy, loc.filter.yaw = xy.copy(), yaw.copy()
+        # the camera frame is the true view itself: the field's crop leaves it as it is
+        assert np.array_equal(loc.ground_view(view, None), view)
+        loc.update(view, None, 1.0)
+        w = np.exp(loc.log_weights)
+        mass[modes] = w[np.hypot(*(loc.particles - TRUE).T) < 30].sum()
+        assert ('mode_check_s' in loc.last_timing) == (modes > 0)
+    assert (loc.mode_check.last_scores.size, loc.mode_check.last_scores.argmax() >= 0) == (2, True)
+    assert mass[4] > mass[0] + 0.2, mass             # the teacher moved weight to the truth
+
+
+def test_a_map_without_imagery_is_refused_with_the_rebuild_command(scene, tmp_path):
+    ground, db, fmap, _ = scene
+    bare = FieldMap(fmap.table, fmap.centre, fmap.bounds, fmap.identity)
+    bare.save(tmp_path)
+    old = FieldMap.load(tmp_path, fmap.bounds, field_identity(ground.field))
+    assert old.aerial is None
+    with pytest.raises(DatabaseError, match='holds no imagery.*rewag db field'):
+        old.view_at(*TRUE, 0.0)
+    with pytest.raises(ConfigError, match='holds none.*rewag db field.*mode_check_modes: 0'):
+        Localizer(LocalizerConfig(particles=10, mode_check_modes=4), ground, db, field_map=old)
+    # without the check an old map still works
+    Localizer(LocalizerConfig(particles=10), ground, db, field_map=old)
+    with pytest.raises(ConfigError, match='mode_check_modes: 1'):
+        LocalizerConfig(mode_check_modes=1)
