@@ -106,6 +106,12 @@ geolocalizer:
       # tiles compared per particle: 1 (its own tile) or 4 (+ the 3 neighbours whose footprint
       #   holds it, similarities averaged)
       measurement_tiles: 1
+      # with a field map: the heaviest tile-sized cells of the cloud re-scored per update by the
+      #   field's teacher (the view-warp matcher) on the map's imagery, about 25 ms a cell, none
+      #   once one cell holds 99 % of the weight (0: off; else 2-32)
+      mode_check_modes: 4
+      # sigma of the Gaussian measurement model on (1 - teacher cosine) of the mode check
+      mode_check_sigma: 0.5
       # filter update after this much translation (m)
       update_min_d: 5.0
       # filter update after this much rotation (rad)

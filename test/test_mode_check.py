@@ -110,7 +110,7 @@ def test_the_true_place_outscores_a_wrong_one_and_unchecked_particles_get_the_wo
 def test_the_localizer_adds_the_check_to_the_field_maps_scores(scene):
     ground, db, fmap, view = scene
     xy, yaw = _two_modes(600)
-    mass = {}
+    mass, log_w = {}, {}
     for modes in (0, 4):
         loc = Localizer(LocalizerConfig(particles=600, measurement_sigma=0.4, seed=0,
                                         mode_check_modes=modes), ground, db, field_map=fmap)
@@ -119,11 +119,22 @@ def test_the_localizer_adds_the_check_to_the_field_maps_scores(scene):
         # the camera frame is the true view itself: the field's crop leaves it as it is
         assert np.array_equal(loc.ground_view(view, None), view)
         loc.update(view, None, 1.0)
-        w = np.exp(loc.log_weights)
-        mass[modes] = w[np.hypot(*(loc.particles - TRUE).T) < 30].sum()
+        assert loc.last_timing['resampled'] == 0.0
+        log_w[modes] = loc.log_weights.copy()
+        near_true = np.hypot(*(loc.particles - TRUE).T) < 30
+        mass[modes] = np.exp(log_w[modes])[near_true].sum()
         assert ('mode_check_s' in loc.last_timing) == (modes > 0)
-    assert (loc.mode_check.last_scores.size, loc.mode_check.last_scores.argmax() >= 0) == (2, True)
-    assert mass[4] > mass[0] + 0.2, mass             # the teacher moved weight to the truth
+    # the same particles (same seed), the check's log-likelihood added: per place, the
+    # Gaussian of the default sigma on the teacher's cosine of that place
+    check = loc.mode_check
+    assert check.sigma == 0.5 and check.last_scores.size == 2
+    k = int(np.argmin(np.hypot(*(check.last_poses[:, :2] - TRUE).T)))
+    s_true, s_wrong = check.last_scores[k], check.last_scores[1 - k]
+    gap = ((1 - s_wrong) ** 2 - (1 - s_true) ** 2) / (2 * 0.5 ** 2)
+    d = log_w[4] - log_w[0]
+    assert np.ptp(d[near_true]) < 1e-9 and np.ptp(d[~near_true]) < 1e-9
+    assert np.isclose(d[near_true][0] - d[~near_true][0], gap) and gap > 0.05
+    assert mass[4] > mass[0], mass                  # the teacher moved weight to the truth
 
 
 def test_a_map_without_imagery_is_refused_with_the_rebuild_command(scene, tmp_path):
@@ -134,9 +145,10 @@ def test_a_map_without_imagery_is_refused_with_the_rebuild_command(scene, tmp_pa
     assert old.aerial is None
     with pytest.raises(DatabaseError, match='holds no imagery.*rewag db field'):
         old.view_at(*TRUE, 0.0)
+    # the check is on by default
     with pytest.raises(ConfigError, match='holds none.*rewag db field.*mode_check_modes: 0'):
-        Localizer(LocalizerConfig(particles=10, mode_check_modes=4), ground, db, field_map=old)
+        Localizer(LocalizerConfig(particles=10), ground, db, field_map=old)
     # without the check an old map still works
-    Localizer(LocalizerConfig(particles=10), ground, db, field_map=old)
+    Localizer(LocalizerConfig(particles=10, mode_check_modes=0), ground, db, field_map=old)
     with pytest.raises(ConfigError, match='mode_check_modes: 1'):
         LocalizerConfig(mode_check_modes=1)

@@ -54,12 +54,15 @@ class LocalizerConfig:
     measurement_tiles: int = param(
         1, 'tiles compared per particle: 1 (its own tile) or 4 (+ the 3 neighbours whose '
         'footprint holds it, similarities averaged)', (1, 4))
+    # 4 and sigma 0.5: on the five simulator worlds of the field's sigma (doc/model.md) sooner
+    # localized on 4 of 5 with no new wrong lock; 8 cells localized no sooner at twice the cost,
+    # sigma 0.3-0.4 sooner still on three worlds but never on the rural one
     mode_check_modes: int = param(
-        0, "with a field map: the heaviest tile-sized cells of the cloud re-scored per update "
+        4, "with a field map: the heaviest tile-sized cells of the cloud re-scored per update "
         "by the field's teacher (the view-warp matcher) on the map's imagery, about 25 ms a "
         'cell, none once one cell holds 99 % of the weight (0: off; else 2-32)', (0, 32))
     mode_check_sigma: float = param(
-        0.15, 'sigma of the Gaussian measurement model on (1 - teacher cosine) of the mode '
+        0.5, 'sigma of the Gaussian measurement model on (1 - teacher cosine) of the mode '
         'check', (1e-3, 10.0))
     update_min_d: float = param(5.0, 'filter update after this much translation (m)',
                                 (0.0, 1000.0))

@@ -44,7 +44,8 @@ class ModeCheck:
         self.ground, self.field_map = ground, field_map
         self.modes, self.cell_m, self.single_mode_mass = int(modes), float(cell_m), \
             float(single_mode_mass)
-        self.measurement = GaussianMeasurementModel(sigma, 0.0)
+        self.sigma = float(sigma)
+        self.measurement = GaussianMeasurementModel(self.sigma, 0.0)
         self.last_poses = np.zeros((0, 3))                # (M, 3) x, y, yaw of the last check
         self.last_scores = np.zeros(0)                    # (M,) their teacher cosines
 

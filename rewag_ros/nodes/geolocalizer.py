@@ -134,6 +134,8 @@ class Geolocalizer(InputSubscriptions, LifecycleNode):
             weights, db = resolve_paths(cfg.weights_path, cfg.db_path)
             self.localizer, self.geo = build_localizer(cfg, loc_cfg)
             scoring = 'field map' if self.localizer.field_map is not None else 'tile embeddings'
+            if self.localizer.mode_check is not None:
+                scoring += f', mode check of {self.localizer.mode_check.modes} cells'
             self.get_logger().info(f'weights {weights} ({scoring}), tile DB {db}')
             self.get_logger().info(f'loaded model + tile DB in {time.monotonic() - t0:.1f} s; '
                                    f'{self.localizer.estimate().n_particles} particles; road '
