@@ -256,8 +256,9 @@ def test_db_field_from_a_real_geotiff_lines_up_with_the_imagery(tmp_path, capsys
     assert rewag(['db', 'field', '--weights', str(FIELD), '--db', str(db), '--imagery',
                   str(SPACENET)]) == 0
     assert rewag(['db', 'info', str(db)]) == 0
-    assert f'field map: {field_identity(load_field(FIELD))}, 960 px square' \
-        in capsys.readouterr().out
+    info = capsys.readouterr().out
+    assert f'field map: {field_identity(load_field(FIELD))}, 960 px square' in info
+    assert 'with imagery (mode check)' in info
     field = load_field(FIELD)
     fmap = FieldMap.load(db, TileDatabase.open(db).bounds, field_identity(field))
     xmin, ymin, xmax, ymax = fmap.bounds

@@ -277,4 +277,7 @@ def test_bench_field_writes_its_medians(tmp_path, capsys):
     assert res['exact_ms_estimate'] > 0 and res['table_build_s'] > 0
     for parts in res['update_ms'].values():      # a whole Localizer update through a field map
         assert parts['update'] >= parts['similarity'] > 0 and parts['filter'] > 0
+    # the mode check: four places cost a teacher pass, a converged cloud only the cells
+    mc = res['mode_check_ms']
+    assert mc['4_places'] > 5 * mc['converged'] > 0, mc
     assert 'field table, P = 2000' in capsys.readouterr().out

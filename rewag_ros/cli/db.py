@@ -144,9 +144,12 @@ def _field_info(db: Path) -> None:
         return
     with safe_open(str(path), framework='pt') as f:
         meta = f.metadata() or {}
+        imagery = 'aerial' in f.keys()  # noqa: SIM118 - a safetensors handle, not a dict
     table = json.loads(meta.get('table_config', '{}'))
     print(f'field map: {meta.get("identity", "?")}, {meta.get("side_px", "?")} px square, '
-          f'{path.stat().st_size / 2 ** 20:.0f} MB, storage {table.get("storage", "?")}')
+          f'{path.stat().st_size / 2 ** 20:.0f} MB, storage {table.get("storage", "?")}, '
+          + ('with imagery (mode check)' if imagery else
+             'no imagery: rebuild it with `rewag db field` for the mode check'))
 
 
 def _field(ns: argparse.Namespace) -> int:

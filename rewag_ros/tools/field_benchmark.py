@@ -15,6 +15,10 @@ field's ``aerial_mpp``; timing does not depend on the picture or the weights):
   the field map's scores, weighting and resampling every time) for the 12-tile box and the
   converged cloud, on a synthetic tile DB of the aerial's area with this table as its field
   map, and its parts (``predict``, ``similarity``, ``filter``);
+* ``mode_check_ms``: the `ModeCheck` of that update (`rewag_ros.localization.mode_check`),
+  given the frame's camera crop: ``4_places`` for a cloud of four places in four cells
+  (the imagery warped at each, one batched teacher pass on the crop and the four warps, the
+  log-likelihoods) and ``converged`` (the cells found, one holds the weight: no pass);
 * ``exact_ms_estimate``: `WarpField.columns` (the MLP on all ray points of every pose) timed on
   ``--subset`` poses and extrapolated linearly to P.
 """
@@ -104,7 +108,8 @@ def run_benchmark(ns) -> dict:
         poses = np.c_[xy, heading].astype(np.float32)
         res['scores_ms'][name] = median_ms(lambda: table.scores(g, poses),  # noqa: B023
                                            ns.repeats)
-    res['update_ms'] = _updates(field, table, g, clouds, heading, ns)
+    res['update_ms'] = _updates(field, table, image, g, frame, clouds, heading, ns)
+    res['mode_check_ms'] = res['update_ms'].pop('mode_check_ms')
     sub = torch.from_numpy(np.c_[clouds['converged_sigma_20m'][:ns.subset],
                                  heading[:ns.subset]].astype(np.float32))
     with torch.no_grad():
@@ -119,7 +124,7 @@ def run_benchmark(ns) -> dict:
     return res
 
 
-def _updates(field, table, g, clouds, heading, ns) -> dict:
+def _updates(field, table, image, g, frame, clouds, heading, ns) -> dict:
     """Median Localizer update parts (ms) through a field map, per cloud (module docstring)."""
     import tempfile
 
@@ -135,7 +140,8 @@ def _updates(field, table, g, clouds, heading, ns) -> dict:
         db, _, _ = synthetic_db(Path(tmp), net, n, ns.seed)
         ground = FieldGround(field, db.tile_size_m)
         centre = np.array(db.bounds[2:]) / 2
-        fmap = FieldMap(table, centre, db.bounds, ground.identity)
+        rgb = image if image.ndim == 3 else np.repeat(image[..., None], 3, axis=2)
+        fmap = FieldMap(table, centre, db.bounds, ground.identity, rgb)
         loc = Localizer(LocalizerConfig(particles=ns.particles, seed=ns.seed,
                                         resample_threshold=1.0), ground, db, field_map=fmap)
         loc.add_odometry(0.0, 0.0, 0.0, 0.0)
@@ -149,7 +155,24 @@ def _updates(field, table, g, clouds, heading, ns) -> dict:
             parts = timed_updates(loc, g[None], reset, ns.repeats)
             out[name] = {key.replace('_s', ''): float(np.median([p[key] for p in parts]) * 1e3)
                          for key in ('update_s', 'predict_s', 'similarity_s', 'filter_s')}
+        out['mode_check_ms'] = _mode_check(loc.mode_check, centre, clouds, yaw, frame, ns)
     return out
+
+
+def _mode_check(check, centre, clouds, yaw, frame, ns) -> dict:
+    """Median `ModeCheck.log_likelihood` (ms): four places, and a converged cloud."""
+    p = ns.particles
+    centre = (np.floor(centre / check.cell_m) + 0.5) * check.cell_m       # a cell's centre
+    # four places 120 m apart (four cells), equal weight: a check of all four
+    places = centre + np.array([[-180.0, -60.0], [-60.0, 60.0], [60.0, -60.0], [180.0, 60.0]])
+    xy = places[np.arange(p) % 4] + clouds['converged_sigma_20m'] / 4
+    flat = np.zeros(p)
+    view = frame[0]
+    one = centre + clouds['converged_sigma_20m'] / 8
+    return {'4_places': median_ms(lambda: check.log_likelihood(view, xy, yaw, flat),
+                                  max(3, ns.repeats // 2)),
+            'converged': median_ms(lambda: check.log_likelihood(view, one, yaw, flat),
+                                   ns.repeats)}
 
 
 def run(ns: argparse.Namespace) -> int:
@@ -166,6 +189,9 @@ def run(ns: argparse.Namespace) -> int:
         print(f'  localizer update, {name:16s} {parts["update"]:8.2f} ms (median; predict '
               f'{parts["predict"]:.2f}, similarity {parts["similarity"]:.2f}, filter '
               f'{parts["filter"]:.2f})')
+    mc = res['mode_check_ms']
+    print(f'  mode check, 4 places {mc["4_places"]:8.2f} ms, converged {mc["converged"]:.2f} ms '
+          f'(median)')
     print(f'  exact field (MLP on every ray point), extrapolated: '
           f'{res["exact_ms_estimate"]:.0f} ms')
     out = Path(ns.out)
