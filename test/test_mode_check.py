@@ -152,3 +152,18 @@ def test_a_map_without_imagery_is_refused_with_the_rebuild_command(scene, tmp_pa
     Localizer(LocalizerConfig(particles=10, mode_check_modes=0), ground, db, field_map=old)
     with pytest.raises(ConfigError, match='mode_check_modes: 1'):
         LocalizerConfig(mode_check_modes=1)
+
+
+def test_non_finite_teacher_scores_leave_the_weights_alone(scene):
+    _, _, fmap, view = scene
+
+    class Broken:
+        """A teacher whose descriptors came out NaN (a broken frame or backbone)."""
+
+        def teacher_descriptors(self, views):
+            return np.full((len(views), 8), np.nan)
+
+    check = ModeCheck(Broken(), fmap, modes=4, sigma=0.5, cell_m=60.0)
+    xy, yaw = _two_modes()
+    assert check.log_likelihood(view, xy, yaw, np.zeros(len(xy))) == 0.0
+    assert check.last_scores.size == 2 and np.isnan(check.last_scores).all()

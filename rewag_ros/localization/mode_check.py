@@ -104,9 +104,11 @@ class ModeCheck:
         warped = [self.field_map.view_at(*p) for p in poses]
         d = self.ground.teacher_descriptors(np.stack([view] + warped))     # (1 + M, D)
         scores = d[1:] @ d[0]                                               # (M,)
+        self.last_poses, self.last_scores = poses, scores
+        if not np.all(np.isfinite(scores)):      # no evidence rather than killing a place
+            return 0.0
         ll_cell = self.measurement.log_likelihood(scores)
         # every particle outside the checked cells: as good as the worst checked one
         lut = np.full(int(cell.max()) + 1, ll_cell.min())
         lut[top] = ll_cell
-        self.last_poses, self.last_scores = poses, scores
         return lut[cell]
