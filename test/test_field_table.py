@@ -216,9 +216,23 @@ def test_eval_pairs_through_the_table(tmp_path, lite0, capsys):
     m = json.loads((ev / 'metrics.json').read_text())
     assert (m['queries'], m['gallery'], m['matcher']) == (6, 3, 'warp-field-table')
     assert m['table']['rows'] == 2 and 0.0 <= m['pose_acc'] <= 1.0
-    assert 'warp-field-table (' in capsys.readouterr().out
+    assert 'warp-field-table rewag (' in capsys.readouterr().out
+    # the pose masks: CVUSA's camera stands at the aerial's centre, so masking the position
+    # ranks alike; the pose test cannot tell two positions apart then (ties: 0.5)
+    for variant in ('heading_only', 'wag'):
+        out = tmp_path / variant
+        assert rewag(['eval-pairs', '--matcher', 'warp-field-table', '--weights', str(w),
+                      '--table-rows', '2', '--data', str(tmp_path / 'cv'), '--headings',
+                      '0,180', '--variant', variant, '--out', str(out)]) == 0
+        v = json.loads((out / 'metrics.json').read_text())
+        assert v['eval_variant'] == variant and v['pose_acc'] == 0.5
+        if variant == 'heading_only':
+            assert (v['r@1'], v['median_rank']) == (m['r@1'], m['median_rank'])
+    assert m['eval_variant'] == 'rewag'
     for bad in (['--matcher', 'warp-field', '--table-rows', '2'],
-                ['--matcher', 'warp-field-table', '--table-rows', '0']):
+                ['--matcher', 'warp-field-table', '--table-rows', '0'],
+                ['--matcher', 'warp-field', '--variant', 'wag'],
+                ['--matcher', 'warp-field-table', '--variant', 'wag', '--rerank', '2']):
         with pytest.raises(SystemExit):
             rewag(['eval-pairs', *bad, '--weights', str(w), '--data', str(tmp_path / 'cv'),
                    '--out', str(tmp_path / 'x')])

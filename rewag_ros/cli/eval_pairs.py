@@ -27,8 +27,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--data', required=True, nargs='+', help='VIGOR-layout data root(s)')
     parser.add_argument('--out', required=True, help='output directory')
     parser.add_argument('--variant', default=None, choices=['rewag', 'heading_only', 'wag'],
-                        help='network only: evaluate with this pose mask (default: the trained '
-                             'variant)')
+                        help='network: evaluate with this pose mask (default: the trained '
+                             "variant); warp-field-table: 'heading_only' reads each aerial from "
+                             "its centre at the query's heading, 'wag' averages 8 headings there "
+                             "(default: 'rewag', the query's pose)")
     parser.add_argument('--camera-height-m', type=float, default=None,
                         help='view-warp only: camera height above the ground in metres '
                              '(default: ViewWarpConfig.camera_height_m; metrics.json records '
@@ -80,9 +82,12 @@ def _check(ns: argparse.Namespace) -> None:
         elif ns.camera_height_m is not None:
             problem = '--camera-height-m applies to --matcher view-warp only'
     elif ns.matcher.startswith('warp-field'):
+        table = ns.matcher == 'warp-field-table'
         if not ns.weights:
             problem = f'--weights is required with --matcher {ns.matcher}'
-        elif ns.variant or ns.camera_height_m is not None:
+        elif table and ns.variant not in (None, 'rewag') and rerank:
+            problem = '--rerank re-scores poses with the teacher; drop --variant'
+        elif (ns.variant and not table) or ns.camera_height_m is not None:
             problem = (f'--matcher {ns.matcher} keeps the geometry the field was trained '
                        f'with; drop --variant / --camera-height-m')
     elif ns.weights or ns.variant:
@@ -126,8 +131,8 @@ def run(ns: argparse.Namespace) -> int:
         path = evaluate_field_table(ns.weights, ns.data, ns.out, split=ns.split,
                                     seed=ns.seed, max_queries=ns.max_queries,
                                     headings=ns.headings, table=table,
-                                    rerank=ns.rerank or 0)
-        label = (f'warp-field-table ({ns.weights}, {table.rows} rows'
+                                    rerank=ns.rerank or 0, variant=ns.variant or 'rewag')
+        label = (f'warp-field-table {ns.variant or "rewag"} ({ns.weights}, {table.rows} rows'
                  + (f', teacher re-ranks the best {ns.rerank})' if ns.rerank else ')'))
     else:
         from rewag_ros.train.evaluation import main

@@ -38,6 +38,11 @@ from rewag_ros.model.field_table import FieldTable, FieldTableConfig
 from rewag_ros.model.view_warp import ViewWarpMatcher, aerial_view
 from rewag_ros.model.warp_field import WarpField, field_image, load_field
 
+# pose masks of the tabulated field, as the network's variants: 'rewag' scores each pose,
+# 'heading_only' reads the aerial from its centre (the reference position) at the pose's
+# heading, 'wag' averages the descriptors of 8 headings there (no pose at all)
+VARIANTS = ('rewag', 'heading_only', 'wag')
+
 
 class _FieldMatcher:
     """The ground side: ``cfg`` (the field's view) and ``descriptor(crop)``."""
@@ -84,24 +89,32 @@ class _FieldGallery:
 
 
 class _TableGallery(_FieldGallery):
-    """The aerial side through a `FieldTable` per tile (built on first use)."""
+    """The aerial side through a `FieldTable` per tile (built on first use), pose-masked."""
 
     def __init__(self, matcher: _FieldMatcher, tiles: list[np.ndarray], mpp: list[float],
-                 table_cfg: FieldTableConfig):
+                 table_cfg: FieldTableConfig, variant: str = 'rewag'):
         super().__init__(matcher, tiles, mpp)
-        self.table_cfg = table_cfg
+        if variant not in VARIANTS:
+            raise ConfigError(f'variant {variant!r} unknown; valid: {list(VARIANTS)}')
+        self.table_cfg, self.variant = table_cfg, variant
         self._tables: dict[int, FieldTable] = {}
 
     def descriptors(self, tiles, east: float, north: float, bearing_deg: float) -> np.ndarray:
-        """``(len(tiles), columns * dims)`` table descriptors at one pose."""
+        """``(len(tiles), columns * dims)`` table descriptors at one pose (`VARIANTS`)."""
         cfg = self.field.cfg
-        pose = np.array([[east, north, math.radians(bearing_deg)]], np.float32)
+        if self.variant == 'rewag':
+            poses = np.array([[east, north, math.radians(bearing_deg)]], np.float32)
+        elif self.variant == 'heading_only':                # the position masked
+            poses = np.array([[0.0, 0.0, math.radians(bearing_deg)]], np.float32)
+        else:                                               # no pose: 8 headings averaged
+            poses = np.c_[np.zeros((8, 2)), np.arange(8) * math.pi / 4].astype(np.float32)
         out = []
         for t in (int(t) for t in tiles):
             if t not in self._tables:
                 img = field_image(self.tiles[t], self.mpp[t], cfg.aerial_mpp, cfg.color)
                 self._tables[t] = FieldTable(self.field, img, self.table_cfg)
-            out.append(self._tables[t].descriptors(pose)[0])
+            d = self._tables[t].descriptors(poses).mean(0)
+            out.append(d / max(float(np.linalg.norm(d)), 1e-12))
         return np.stack(out)
 
 
@@ -169,22 +182,26 @@ def evaluate_field_table(weights: str | Path, data_root, out, split: str = SPLIT
                          seed: int = 0, max_queries: int = 0, headings=None,
                          table: FieldTableConfig | None = None,
                          field: WarpField | None = None, progress: bool = True,
-                         rerank: int = 0) -> Path:
+                         rerank: int = 0, variant: str = 'rewag') -> Path:
     """Evaluate the field at ``weights`` through a `FieldTable` per tile (+ ``rerank``)."""
     table = table or FieldTableConfig()
     if rerank < 0:
         raise ConfigError(f'rerank must be >= 0 (0: the table alone), got {rerank}')
+    if rerank and variant != 'rewag':
+        raise ConfigError(f'rerank re-scores poses with the teacher: variant {variant!r} masks '
+                          "them; use variant 'rewag' with rerank")
     if field is None:
         field = load_field(weights)
 
     def gallery(matcher, tiles, mpp):
         if rerank:
             return _CascadeGallery(matcher, tiles, mpp, table, rerank)
-        return _TableGallery(matcher, tiles, mpp, table)
+        return _TableGallery(matcher, tiles, mpp, table, variant)
 
     name = f'warp-field-table+teacher@{rerank}' if rerank else 'warp-field-table'
+    name += '' if variant == 'rewag' else f' ({variant})'
     return evaluate(data_root, out, field.cfg.view, split=split, seed=seed,
                     max_queries=max_queries, headings=headings, matcher=_FieldMatcher(field),
                     progress=progress, gallery_factory=gallery, name=name,
                     extra={'weights': str(weights), 'table': to_dict(table),
-                           'rerank': int(rerank)})
+                           'rerank': int(rerank), 'eval_variant': variant})
