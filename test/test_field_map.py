@@ -204,8 +204,14 @@ def test_the_shipped_field_localizes_a_drive_on_an_unseen_world_from_a_uniform_s
                   str(root / 'bag'), '--init', 'uniform', '--out', str(root / 'ev')]) == 0
     m = json.loads((root / 'ev' / 'metrics.json').read_text())
     assert m['variant'] == 'field' and m['road_prior'] and m['steps'] == 61
+    # the default mode check ran while the cloud had several places, and only then
+    places = m['mode_check_places']
+    assert len(places) == 61 and 0 < sum(p > 0 for p in places) < 61
+    assert all(p in (0, 2, 3, 4) for p in places) and places[-1] == 0, places
+    assert m['timings']['mode_check']['median_ms'] > 0
     assert (m['sigma'], m['sigma_source']) == (0.4, 'uncalibrated')   # the field's own default
-    # measured: localized after 14 updates over the whole 540 m square, final error 6.9 m
+    # measured: localized after 19 updates over the whole 540 m square, final error 6.7 m, a
+    # mode check in 47 of the 61 updates (without the check: after 14, 6.9 m)
     assert m['localized'] and m['localized_step'] <= 40 and m['final_error_m'] < 15.0, m
 
 

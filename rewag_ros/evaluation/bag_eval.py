@@ -158,7 +158,7 @@ def replay(loc: Localizer, bag_path: Path, cfg: EvalConfig, progress: bool = Tru
     ev = 0
     rec: dict[str, list] = {k: [] for k in ('t', 'est', 'cov', 'spread', 'ess', 'truth',
                                             'update_s', 'base_s', 'total_s', 'converged',
-                                            'state', 'evidence')}
+                                            'state', 'evidence', 'check_s', 'checked')}
     initialised = False
     ideal: IdealPosterior | None = None
     bar = tqdm(total=len(bag.frame_t), desc=f'replay {bag_path.name}', unit='frame',
@@ -197,7 +197,10 @@ def replay(loc: Localizer, bag_path: Path, cfg: EvalConfig, progress: bool = Tru
                          ('ess', est.ess), ('truth', truth), ('update_s', tm['update_s']),
                          ('base_s', tm['base_s']), ('total_s', tm['total_s']),
                          ('converged', est.converged), ('state', est.state),
-                         ('evidence', loc.lock.last_evidence)):
+                         ('evidence', loc.lock.last_evidence),
+                         ('check_s', tm.get('mode_check_s', 0.0)),
+                         ('checked', 0 if loc.mode_check is None
+                          else loc.mode_check.last_scores.size)):
             rec[key].append(val)
         if cfg.max_updates and len(rec['t']) >= cfg.max_updates:
             break
@@ -248,7 +251,10 @@ def evaluate(cfg: EvalConfig, model, db, bag: Path, out: Path, weights: str | No
         'timings': {'update_given_base': summarize_timings(rec['update_s']),
                     'ground_base': summarize_timings(rec['base_s']),
                     'total': summarize_timings(rec['total_s']),
+                    'mode_check': summarize_timings(      # the updates that ran one
+                        [s for s, n in zip(rec['check_s'], rec['checked']) if n]),
                     'wall_s': wall},
+        'mode_check_places': [int(n) for n in rec['checked']],
         'update_t': [float(v) for v in rec['t']],
         'update_ms': [float(v * 1e3) for v in rec['total_s']],
         'estimate_xy': rec['est'].tolist(), 'truth_xy': rec['truth'].tolist(),

@@ -341,9 +341,9 @@ class Localizer:
         t1 = time.perf_counter()
         ll = self.log_likelihood(base)
         if self.mode_check is not None and view is not None:
-            f = self.filter
+            f, tm = self.filter, time.perf_counter()
             ll = ll + self.mode_check.log_likelihood(view, f.xy, f.yaw, f.log_w + ll)
-            self.last_timing['mode_check_s'] = time.perf_counter() - t1
+            self.last_timing['mode_check_s'] = time.perf_counter() - tm
         t2 = time.perf_counter()
         cal = self.calibration
         ratio = None if cal is None else cal.log_ratio(self.last_similarity)
