@@ -76,6 +76,11 @@ def test_cells_are_the_heaviest_places_and_one_mode_is_not_checked(scene):
     lonely[~inside] = -20.0
     assert check.cells(xy, lonely)[1].size == 0
     assert check.log_likelihood(scene[3], xy, np.zeros(len(xy)), lonely) == 0.0
+    # a far-flung cloud (cell ids compacted): the same heaviest cells
+    far = np.r_[xy, [[5e6, -5e6]] * 3]
+    cell_far, top_far = check.cells(far, np.r_[log_w, [-5.0] * 3])
+    assert np.array_equal(cell_far[:len(xy)][:, None] == top_far[:2], cell[:, None] == top[:2])
+    assert check.cells(np.zeros((0, 2)), np.zeros(0))[1].size == 0
     with pytest.raises(ShapeError, match=r'xy \(N, 2\)'):
         check.cells(xy[:, :1], log_w)
     with pytest.raises(ShapeError, match='yaw must be'):
