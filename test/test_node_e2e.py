@@ -149,4 +149,6 @@ def test_geolocalizer_with_warp_field_weights_localizes_through_the_field_map(
     truth = bag.gt_at([cv.stamp_to_sec(poses[-1].header.stamp)])[0]
     err = float(np.hypot(*(mean[:2] - truth[:2])))
     print(f'e2e field: {len(poses)} poses for {len(bag.frame_t)} frames, final error {err:.1f} m')
+    # the default mode check ran on some updates (the cloud starts with several places)
+    assert int(d['mode_checks']) > 0 and int(d['mode_check_places']) in (0, 2, 3, 4), d
     assert err < FINAL_ERROR_M, (mean, truth, d)

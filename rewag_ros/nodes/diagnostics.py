@@ -63,6 +63,8 @@ class Health:
         self.update_s: deque = deque(maxlen=window)
         self.update_times: deque = deque(maxlen=window)
         self.estimate = None
+        self.mode_checks: int | None = None          # updates with a mode check (None: off)
+        self.mode_check_places: int | None = None    # places the last update re-scored
         self.state = 'unconfigured'
         self.message = ''
 
@@ -115,9 +117,17 @@ class Health:
             out[kind] = n - done
         return out
 
-    def updated(self, latency_s: float, update_s: float, estimate, nomotion: bool) -> None:
-        """Record a finished filter update (image receipt -> pose publish latency)."""
+    def updated(self, latency_s: float, update_s: float, estimate, nomotion: bool,
+                checked: int | None = None) -> None:
+        """
+        Record a finished filter update (image receipt -> pose publish latency).
+
+        ``checked``: the places its mode check re-scored (None: no mode check configured).
+        """
         with self._lock:
+            if checked is not None:
+                self.mode_checks = (self.mode_checks or 0) + int(checked > 0)
+                self.mode_check_places = int(checked)
             self.filter_updates += 1
             self.nomotion_updates += int(nomotion)
             self.latency_s.append(float(latency_s))
@@ -168,6 +178,8 @@ class Health:
                 for (kind, reason), n in sorted(counter.items()):
                     d[f'{name}.{kind}.{reason}'] = n
             est = self.estimate
+        if self.mode_checks is not None:
+            d.update(mode_checks=self.mode_checks, mode_check_places=self.mode_check_places)
         d['update_rate_hz'] = self.rate_hz()
         if est is not None:
             d.update({'ess': float(est.ess), 'spread_m': float(est.spread_m),

@@ -335,7 +335,9 @@ class Geolocalizer(InputSubscriptions, LifecycleNode):
                                              self.cfg.global_frame_id))
         if self._tf is not None and self._odom_pose is not None:
             self._broadcast_map_to_odom(est, stamp)
-        self.health.updated(time.monotonic() - frame.received, t1 - t0, est, nomotion)
+        check = self.localizer.mode_check
+        self.health.updated(time.monotonic() - frame.received, t1 - t0, est, nomotion,
+                            None if check is None else check.last_scores.size)
 
     def _broadcast_map_to_odom(self, est, stamp) -> None:
         """Send map -> odom = (map -> base_link estimate) * (odom -> base_link)^-1 on /tf."""
