@@ -1,5 +1,7 @@
 """Mode check: the heaviest places of the cloud re-scored by the field's teacher on the imagery."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import torch
@@ -12,7 +14,7 @@ from rewag_ros.localization.mode_check import ModeCheck
 from rewag_ros.maps.field_map import FieldMap, FieldMapConfig
 from rewag_ros.model.backbone import build_backbone
 from rewag_ros.model.field_ground import FieldGround, field_identity
-from rewag_ros.model.field_table import FieldTableConfig
+from rewag_ros.model.field_table import FieldTable, FieldTableConfig
 from rewag_ros.model.view_warp import ViewWarpMatcher, aerial_view
 from rewag_ros.model.warp_field import WarpField, WarpFieldConfig
 
@@ -54,6 +56,15 @@ def test_the_map_stores_its_imagery_and_warps_it_as_the_view_warp_matcher_does(s
     want = aerial_view(fmap.aerial, cfg.aerial_mpp, cfg.view, TRUE[0] - fmap.centre[0],
                        TRUE[1] - fmap.centre[1], np.pi / 4)
     assert np.array_equal(view, want) and view.shape == (192, 256, 3)
+    # a table laid out for the robot's own camera height: the warps use that height too
+    low = FieldTableConfig(rows=3, norm_headings=8, camera_height_m=1.5)
+    t = fmap.table
+    table = FieldTable.from_arrays(t.field_cfg, t.side, t.z, t.norms, low)
+    robot = FieldMap(table, fmap.centre, fmap.bounds, fmap.identity, fmap.aerial)
+    want = aerial_view(fmap.aerial, cfg.aerial_mpp, replace(cfg.view, camera_height_m=1.5),
+                       TRUE[0] - fmap.centre[0], TRUE[1] - fmap.centre[1], np.pi / 4)
+    assert np.array_equal(robot.view_at(*TRUE, np.pi / 4), want)
+    assert not np.array_equal(want, view)
     # the field's teacher descriptor is the view-warp matcher's, on the same backbone
     vw = ViewWarpMatcher(cfg.view, backbone=ground.field.backbone)
     two = np.stack([view, fmap.view_at(*WRONG, 0.0)])

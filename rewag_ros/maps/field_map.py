@@ -125,15 +125,15 @@ class FieldMap:
         Warp the imagery into the field's view at map pose (``x``, ``y``, ENU ``yaw``).
 
         ``(H, W, 3)`` uint8, as `rewag_ros.model.view_warp.aerial_view` renders it (flat
-        ground, the view's camera height); `DatabaseError` for a map stored without imagery.
+        ground; the camera height the table was laid out for, ``table.camera_height_m`` or the
+        field's own); `DatabaseError` for a map stored without imagery.
         """
         if self.aerial is None:
             raise DatabaseError('this field map holds no imagery (built by an older version); '
                                 'rebuild it with `rewag db field`')
         e, n, h = self._field_columns(*self._checked([[x, y]], [yaw]))
-        cfg = self.table.field_cfg
-        return aerial_view(self.aerial, cfg.aerial_mpp, cfg.view, float(e[0]), float(n[0]),
-                           float(h[0]))
+        return aerial_view(self.aerial, self.table.field_cfg.aerial_mpp, self.table.view,
+                           float(e[0]), float(n[0]), float(h[0]))
 
     def inside(self, xy) -> np.ndarray:
         """Whether points ``(N, 2)`` lie within the database's bounds: bool ``(N,)``."""

@@ -169,9 +169,10 @@ class FieldTable:
         compile_kernel()
         self.field_cfg, self.cfg, self.side = fc, cfg, side
         self.cell_m = STRIDE * fc.aerial_mpp
-        view = fc.view if cfg.camera_height_m is None else \
+        # the camera the table's rays (and a mode check's warps) are laid out for
+        self.view = fc.view if cfg.camera_height_m is None else \
             dataclasses.replace(fc.view, camera_height_m=cfg.camera_height_m)
-        fwd, right, bearing = band_rays(view, cfg.rows, fc.columns)      # a ray per column
+        fwd, right, bearing = band_rays(self.view, cfg.rows, fc.columns)  # a ray per column
         self.margin = math.ceil(np.hypot(fwd, right).max() / self.cell_m) + 2
         # poses of the norm grid per side, centred on the aerial's centre
         self.norm_side = int(side * fc.aerial_mpp / 2 // cfg.norm_step_m) * 2 + 1
