@@ -229,6 +229,14 @@ def test_eval_pairs_through_the_table(tmp_path, lite0, capsys):
         if variant == 'heading_only':
             assert (v['r@1'], v['median_rank']) == (m['r@1'], m['median_rank'])
     assert m['eval_variant'] == 'rewag'
+    # one pose: the table's own descriptor, over its grid norm as the filter scores it
+    from rewag_ros.evaluation.warp_field_pairs import _FieldMatcher, _TableGallery
+    aerial = np.random.default_rng(0).integers(0, 255, (128, 128, 3), dtype=np.uint8)
+    gal = _TableGallery(_FieldMatcher(field), [aerial], [0.5], FieldTableConfig(rows=2))
+    want = FieldTable(field, field_image(aerial, 0.5, field.cfg.aerial_mpp, field.cfg.color),
+                      FieldTableConfig(rows=2)).descriptors(np.array([[3.0, -2.0, 0.7]],
+                                                                     np.float32))[0]
+    assert np.array_equal(gal.descriptors([0], 3.0, -2.0, math.degrees(0.7)), want[None])
     for bad in (['--matcher', 'warp-field', '--table-rows', '2'],
                 ['--matcher', 'warp-field-table', '--table-rows', '0'],
                 ['--matcher', 'warp-field', '--variant', 'wag'],

@@ -113,8 +113,12 @@ class _TableGallery(_FieldGallery):
             if t not in self._tables:
                 img = field_image(self.tiles[t], self.mpp[t], cfg.aerial_mpp, cfg.color)
                 self._tables[t] = FieldTable(self.field, img, self.table_cfg)
-            d = self._tables[t].descriptors(poses).mean(0)
-            out.append(d / max(float(np.linalg.norm(d)), 1e-12))
+            d = self._tables[t].descriptors(poses)
+            if len(d) > 1:       # 'wag': the mean of 8 descriptors, back to unit length
+                d = d.mean(0)
+                d = d / max(float(np.linalg.norm(d)), 1e-12)
+            # one pose: over the table's grid norm, exactly as the filter scores it
+            out.append(d.reshape(-1))
         return np.stack(out)
 
 
