@@ -152,6 +152,10 @@ geolocalizer:
       # evidence for a collapsed cloud (calibrated nats) before it is reported as a lock
       #   ('tracking', converged)
       lock_confirm_nats: 2.0
+      # evidence that confirms a lock: 'place': the reported place's (the particles within 1.5
+      #   tiles of it) since it became the estimate, also before the cloud collapsed onto it;
+      #   'collapse': the whole cloud's since it collapsed (one of place, collapse)
+      lock_support: place
       # fraction of the particles re-spread over the map when a lock is lost
       lock_respread_fraction: 0.9
       # random seed of the filter (same seed -> same particles)

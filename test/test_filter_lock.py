@@ -5,7 +5,7 @@ import itertools
 import numpy as np
 import pytest
 
-from rewag_ros.base.errors import ConfigError
+from rewag_ros.base.errors import ConfigError, RegistryError
 from rewag_ros.localization import calibration as C
 from rewag_ros.localization.lock import LockConfig, LockMonitor, monitored_update
 from rewag_ros.localization.measurement import GaussianMeasurementModel
@@ -111,3 +111,59 @@ def test_evidence_and_config_checks():
     off = LockMonitor(LockConfig(0.0, 0.9, 2.0), 60.0)
     off.observe(0.0, 10.0)
     assert off.state == 'tracking' and not off.observe(-100.0, 10.0) and off.inflation_var == 0
+
+
+def _monitor(support):
+    return LockMonitor(LockConfig(6.0, 0.9, 2.0, support), 60.0)
+
+
+def test_place_support_confirms_at_the_collapse_what_the_search_already_found():
+    place, updates = np.array([500.0, 500.0]), {}
+    for support in ('place', 'collapse'):
+        mon = _monitor(support)
+        for k in range(30):
+            wide = k < 10                        # the search found the place, cloud still wide
+            mon.observe(0.1 if wide else 0.5, 400.0 if wide else 30.0, 0.5,
+                        place + (3.0 * k, 0.0))
+            if mon.state == 'tracking':
+                updates[support] = k
+                break
+    assert updates == {'place': 10, 'collapse': 13}   # 10 x 0.5 nats before; 4 x 0.5 after
+
+
+def test_place_support_restarts_when_the_place_moves_or_is_contradicted():
+    mon = _monitor('place')
+    for k in range(10):                          # the heaviest cluster jumps a tile each update
+        mon.observe(0.1, 400.0, 0.5, np.array([100.0 + 70.0 * k, 0.0]))
+    assert mon.place_support == 0.0
+    mon.observe(0.5, 30.0, 0.5, np.array([800.0, 0.0]))
+    assert mon.state == 'global_search'          # collapsed, not yet confirmed
+    wrong = _monitor('place')
+    for _ in range(10):                          # a place that sees what a wrong place sees
+        wrong.observe(-0.1, 400.0, -0.5, np.array([0.0, 0.0]))
+    for _ in range(12):
+        if wrong.observe(-0.5, 30.0, -0.5, np.array([0.0, 0.0])):
+            break
+    assert wrong.state == 'lost' and wrong.place_support == 0.0 and wrong.place is None
+    with pytest.raises(RegistryError):
+        LockConfig(6.0, 0.9, 2.0, 'nowhere')
+
+
+def test_place_support_changes_the_state_only_never_the_particles():
+    runs = {}
+    for support in ('place', 'collapse'):
+        rng = np.random.default_rng(6)
+        pf, _, _ = _setup(n=3000, seed=2)
+        # a weak network (twice the sigma): the cloud stays wide long after its heaviest
+        # cluster reached the truth
+        meas = GaussianMeasurementModel(2.0 * CAL.effective_sigma, 0.0)
+        mon = _monitor(support)
+        truth, states, means = np.array([300.0, 400.0]), [], []
+        for _ in range(50):
+            truth = truth + (10.0, 0.0)
+            est = _step(pf, mon, meas, truth, rng)
+            states.append(est.state)
+            means.append(est.mean)
+        runs[support] = states.index('tracking'), np.array(means)
+    assert runs['place'][0] < runs['collapse'][0]
+    np.testing.assert_array_equal(runs['place'][1], runs['collapse'][1])

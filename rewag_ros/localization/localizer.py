@@ -88,7 +88,7 @@ class Localizer:
             support=self.start_support if self.road_prior else None, seed=cfg.seed)
         self.lock = LockMonitor(
             LockConfig(cfg.lock_alarm_nats if calibration else 0.0, cfg.lock_respread_fraction,
-                       cfg.lock_confirm_nats),
+                       cfg.lock_confirm_nats, cfg.lock_support),
             self.filter.converged_spread_m)
         self._half = db.tile_size_m / 2.0
         self.n_updates = 0

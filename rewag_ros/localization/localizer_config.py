@@ -13,6 +13,7 @@ from typing import Literal
 
 from rewag_ros.base.config import check_ranges, param
 from rewag_ros.base.errors import ConfigError
+from rewag_ros.localization.lock import SUPPORTS
 from rewag_ros.localization.particle_filter import check_init_sampler
 from rewag_ros.localization.point_estimate import ESTIMATES
 
@@ -108,6 +109,10 @@ class LocalizerConfig:
     lock_confirm_nats: float = param(
         2.0, 'evidence for a collapsed cloud (calibrated nats) before it is reported as a lock '
         "('tracking', converged)", (0.0, 1000.0))
+    lock_support: Literal['place', 'collapse'] = param(
+        'place', "evidence that confirms a lock: 'place': the reported place's (the particles "
+        'within 1.5 tiles of it) since it became the estimate, also before the cloud collapsed '
+        "onto it; 'collapse': the whole cloud's since it collapsed")
     lock_respread_fraction: float = param(
         0.9, 'fraction of the particles re-spread over the map when a lock is lost',
         (0.01, 1.0))
@@ -127,6 +132,9 @@ class LocalizerConfig:
         check_init_sampler(self.init_sampler)   # early: the node validates parameters with it
         if self.estimate not in ESTIMATES:
             raise ConfigError(f'estimate {self.estimate!r} unknown; valid: {list(ESTIMATES)}')
+        if self.lock_support not in SUPPORTS:
+            raise ConfigError(f'lock_support {self.lock_support!r} unknown; valid: '
+                              f'{list(SUPPORTS)}')
         if self.mode_check_modes == 1:
             raise ConfigError('mode_check_modes: 1 compares one place with nothing; set 0 '
                               '(off) or 2-32')
