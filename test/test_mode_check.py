@@ -183,3 +183,29 @@ def test_non_finite_teacher_scores_leave_the_weights_alone(scene):
     xy, yaw = _two_modes()
     assert check.log_likelihood(view, xy, yaw, np.zeros(len(xy))) == 0.0
     assert check.last_scores.size == 2 and np.isnan(check.last_scores).all()
+
+
+class _CountingField(WarpField):
+    """A warp field that counts the views its teacher describes."""
+
+    described = 0
+
+    def teacher_columns(self, views):
+        type(self).described += len(views)
+        return super().teacher_columns(views)
+
+
+def test_the_crop_the_frame_path_described_is_not_described_again(scene):
+    ground, _, fmap, view = scene
+    counting = _CountingField(ground.field.cfg, ground.field.backbone).eval()
+    counting.load_state_dict(ground.field.state_dict())
+    reuse = FieldGround(counting)
+    other = fmap.view_at(*WRONG, 0.0)
+    want = FieldGround(ground.field).teacher_descriptors(np.stack([view, other]))
+    reuse.ground_base(view[None])                     # the frame: its crop is described once
+    assert _CountingField.described == 1
+    got = reuse.teacher_descriptors(np.stack([view, other]))
+    assert _CountingField.described == 2              # only the warp was described again
+    np.testing.assert_allclose(got, want, atol=1e-5)
+    reuse.teacher_descriptors(np.stack([other, other]))   # not the last frame: both described
+    assert _CountingField.described == 4

@@ -58,6 +58,25 @@ class FieldGround:
         # node read it as they read the network's)
         self.cfg: ModelConfig = field.cfg.view.crop_config(tile_size_m=tile_size_m)
         self.identity = field_identity(field)
+        # the last single view's digest and teacher columns: a ModeCheck describes again the
+        # camera crop that ground_base has just described (one CNN pass, ~15 ms, per check)
+        self._last: tuple[bytes, torch.Tensor] | None = None
+
+    def _teacher_columns(self, views: np.ndarray) -> torch.Tensor:
+        """`WarpField.teacher_columns` of ``views (B, h, w, 3)``, reusing the last single view."""
+        views = np.asarray(views)
+        if views.ndim != 4:
+            return self.field.teacher_columns(views)        # raises its shape error
+        keys = [hashlib.blake2b(np.ascontiguousarray(v).tobytes(), digest_size=16).digest()
+                for v in views]
+        hit = [self._last is not None and k == self._last[0] for k in keys]
+        todo = [i for i, h in enumerate(hit) if not h]
+        fresh = self.field.teacher_columns(views[todo]) if todo else None
+        rows = iter(range(len(todo)))
+        cols = torch.stack([self._last[1] if h else fresh[next(rows)] for h in hit])
+        if len(views) == 1:
+            self._last = (keys[0], cols[0])
+        return cols
 
     def prepare_ground(self, image: np.ndarray, K: np.ndarray | None = None) -> np.ndarray:
         """Pinhole frame ``(H, W, 3)`` uint8 RGB + intrinsics ``K (3, 3)`` -> the view, uint8."""
@@ -66,7 +85,7 @@ class FieldGround:
     @torch.no_grad()
     def ground_base(self, views) -> torch.Tensor:
         """Describe views ``(B, h, w, 3)`` uint8 as ground columns ``(B, columns, dims)``."""
-        return self.field.project(self.field.teacher_columns(np.asarray(views)))
+        return self.field.project(self._teacher_columns(views))
 
     @torch.no_grad()
     def teacher_descriptors(self, views) -> np.ndarray:
@@ -77,7 +96,7 @@ class FieldGround:
         field's own backbone: the camera crop and aerials warped into its view
         (`aerial_view`) compare by their dot product.
         """
-        cols = self.field.teacher_columns(np.asarray(views))             # (B, 112, w)
+        cols = self._teacher_columns(views)                               # (B, 112, w)
         return torch.nn.functional.normalize(cols.flatten(1), dim=1).numpy()
 
 
