@@ -7,8 +7,10 @@ DB) through one `Localizer` (the node's update code path, with the weights' cali
 if the robot had been carried there: the odometry baseline is reset at the switch (no motion
 is reported for the jump). Per update it records the error against the ground truth of the bag
 being played, the reported spread and the lock state; ``kidnap.json`` holds them, the update at
-which the monitor said ``lost``, and how many updates after the switch the error stayed below
-one tile to the end (``relocalized_after``); ``kidnap.png`` plots them.
+which the monitor said ``lost``, the first update after it that is ``tracking`` again, and how
+many updates after the switch the error stayed below one tile to the end
+(``relocalized_after``); ``kidnap.png`` plots them. ``--config YAML`` sets the `LocalizerConfig`
+fields of its ``localizer:`` section (``--particles`` and ``--seed`` win).
 """
 
 from __future__ import annotations
@@ -53,16 +55,19 @@ def _feed(loc, bag: Path, max_updates: int, rec: dict, progress: bool) -> None:
 
 
 def run(weights: Path, db_path: Path, bags: list[Path], switch: int, out: Path,
-        particles: int = 30000, seed: int = 0, progress: bool = True) -> dict:
+        particles: int = 30000, seed: int = 0, progress: bool = True,
+        config: Path | None = None) -> dict:
     """Replay ``bags[0]`` for ``switch`` updates, then ``bags[1]``; write kidnap.json/png."""
+    from rewag_ros.base.config import load_config, replace
     from rewag_ros.localization.calibration import find_calibration
     from rewag_ros.localization.localizer import Localizer, LocalizerConfig
     from rewag_ros.maps.tile_db import TileDatabase
     from rewag_ros.model import load_model
     model = load_model(weights)
     db = TileDatabase.open(db_path, model=model)
-    loc = Localizer(LocalizerConfig(particles=particles, seed=seed), model, db,
-                    find_calibration(weights, model.identity))
+    cfg = replace(load_config(LocalizerConfig, config, 'localizer'), particles=particles,
+                  seed=seed)
+    loc = Localizer(cfg, model, db, find_calibration(weights, model.identity))
     rec: dict[str, list] = {'error_m': [], 'spread_m': [], 'state': [], 'bag': []}
     _feed(loc, bags[0], switch, rec, progress)
     loc.reset_motion_baseline()                 # carried away: no odometry for the jump
@@ -78,6 +83,9 @@ def run(weights: Path, db_path: Path, bags: list[Path], switch: int, out: Path,
               'sigma': loc.sigma, 'sigma_source': loc.sigma_source,
               'error_before_switch_m': float(err[switch - 1]) if switch else None,
               'first_lost_update': lost[0] if lost else None,
+              'tracking_again_update': next((i + 1 for i in range(lost[0], len(rec['state']))
+                                             if rec['state'][i] == 'tracking'), None)
+              if lost else None,
               'relocalized_after': back, 'final_error_m': float(err[-1])}
     out.mkdir(parents=True, exist_ok=True)
     (out / 'kidnap.json').write_text(json.dumps(result, indent=1))
@@ -115,13 +123,17 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument('--particles', type=int, default=30000)
     p.add_argument('--seed', type=int, default=0)
     p.add_argument('--out', type=Path, required=True)
+    p.add_argument('--config', type=Path, help="YAML whose 'localizer:' section sets "
+                   'LocalizerConfig fields')
     ns = p.parse_args(argv)
     import torch
     torch.set_num_threads(1)
-    r = run(ns.weights, ns.db, ns.bag, ns.switch, ns.out, ns.particles, ns.seed)
+    r = run(ns.weights, ns.db, ns.bag, ns.switch, ns.out, ns.particles, ns.seed,
+            config=ns.config)
     print(f"error before the switch {r['error_before_switch_m']:.1f} m; lost at update "
-          f"{r['first_lost_update']}; re-localized {r['relocalized_after']} updates after the "
-          f"switch; final error {r['final_error_m']:.1f} m; wrote {ns.out}")
+          f"{r['first_lost_update']}, tracking again at {r['tracking_again_update']}; "
+          f"re-localized {r['relocalized_after']} updates after the switch; final error "
+          f"{r['final_error_m']:.1f} m; wrote {ns.out}")
     return 0
 
 
