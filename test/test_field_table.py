@@ -302,4 +302,5 @@ def test_bench_field_writes_its_medians(tmp_path, capsys):
     # the mode check: four places cost a teacher pass, a converged cloud only the cells
     mc = res['mode_check_ms']
     assert mc['4_places'] > 5 * mc['converged'] > 0, mc
+    assert mc['4_places_crop_undescribed'] > 5 * mc['converged'], mc
     assert 'field table, P = 2000' in capsys.readouterr().out

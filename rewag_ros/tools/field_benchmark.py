@@ -17,8 +17,10 @@ field's ``aerial_mpp``; timing does not depend on the picture or the weights):
   map, and its parts (``predict``, ``similarity``, ``filter``);
 * ``mode_check_ms``: the `ModeCheck` of that update (`rewag_ros.localization.mode_check`),
   given the frame's camera crop: ``4_places`` for a cloud of four places in four cells
-  (the imagery warped at each, one batched teacher pass on the crop and the four warps, the
-  log-likelihoods) and ``converged`` (the cells found, one holds the weight: no pass);
+  (the imagery warped at each, one batched teacher pass on the four warps, the crop's
+  columns kept from the frame path, the log-likelihoods), ``4_places_crop_undescribed`` the
+  same with the crop described again in that pass, and ``converged`` (the cells found, one
+  holds the weight: no pass);
 * ``exact_ms_estimate``: `WarpField.columns` (the MLP on all ray points of every pose) timed on
   ``--subset`` poses and extrapolated linearly to P.
 """
@@ -169,8 +171,13 @@ def _mode_check(check, centre, clouds, yaw, frame, ns) -> dict:
     flat = np.zeros(p)
     view = frame[0]
     one = centre + clouds['converged_sigma_20m'] / 8
-    return {'4_places': median_ms(lambda: check.log_likelihood(view, xy, yaw, flat),
-                                  max(3, ns.repeats // 2)),
+    k = max(3, ns.repeats // 2)
+    other = np.ascontiguousarray(view[::-1])     # the last frame described is not this crop
+    check.ground.ground_base(other[None])
+    cold = median_ms(lambda: check.log_likelihood(view, xy, yaw, flat), k)
+    check.ground.ground_base(view[None])         # as in an update: the frame path first
+    return {'4_places': median_ms(lambda: check.log_likelihood(view, xy, yaw, flat), k),
+            '4_places_crop_undescribed': cold,
             'converged': median_ms(lambda: check.log_likelihood(view, one, yaw, flat),
                                    ns.repeats)}
 
@@ -190,7 +197,8 @@ def run(ns: argparse.Namespace) -> int:
               f'{parts["predict"]:.2f}, similarity {parts["similarity"]:.2f}, filter '
               f'{parts["filter"]:.2f})')
     mc = res['mode_check_ms']
-    print(f'  mode check, 4 places {mc["4_places"]:8.2f} ms, converged {mc["converged"]:.2f} ms '
+    print(f'  mode check, 4 places {mc["4_places"]:8.2f} ms (crop described again: '
+          f'{mc["4_places_crop_undescribed"]:.2f} ms), converged {mc["converged"]:.2f} ms '
           f'(median)')
     print(f'  exact field (MLP on every ray point), extrapolated: '
           f'{res["exact_ms_estimate"]:.0f} ms')
