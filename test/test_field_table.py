@@ -212,7 +212,7 @@ def test_eval_pairs_through_the_table(tmp_path, lite0, capsys):
     ev = tmp_path / 'ev'
     assert rewag(['eval-pairs', '--matcher', 'warp-field-table', '--weights', str(w),
                   '--table-rows', '2', '--data', str(tmp_path / 'cv'), '--headings', '0,180',
-                  '--out', str(ev)]) == 0
+                  '--rerank', '0', '--out', str(ev)]) == 0
     m = json.loads((ev / 'metrics.json').read_text())
     assert (m['queries'], m['gallery'], m['matcher']) == (6, 3, 'warp-field-table')
     assert m['table']['rows'] == 2 and 0.0 <= m['pose_acc'] <= 1.0
@@ -258,10 +258,9 @@ def test_eval_pairs_cascade_reorders_the_tables_best_by_the_teacher(tmp_path, li
     runs = {}
     for k in (0, 1, 3):
         out = tmp_path / f'ev{k}'
-        args = ['--rerank', str(k)] if k else []
         assert rewag(['eval-pairs', '--matcher', 'warp-field-table', '--weights', str(w),
                       '--data', str(tmp_path / 'cv'), '--headings', '0,180', '--out', str(out),
-                      *args]) == 0
+                      '--rerank', str(k)]) == 0
         runs[k] = json.loads((out / 'metrics.json').read_text())
     # the teacher alone: the view-warp matcher on the field's backbone, aerials resampled to
     # the field's aerial_mpp in colour (as a field map stores them)
@@ -285,6 +284,28 @@ def test_eval_pairs_cascade_reorders_the_tables_best_by_the_teacher(tmp_path, li
     with pytest.raises(SystemExit):
         rewag(['eval-pairs', '--matcher', 'warp-field', '--rerank', '2', '--weights', str(w),
                '--data', str(tmp_path / 'cv'), '--out', str(tmp_path / 'x')])
+
+
+def test_eval_pairs_defaults_to_the_shipped_field_and_its_cascade(tmp_path, capsys):
+    import argparse
+
+    from rewag_ros.base.paths import default_paths
+    from rewag_ros.cli.eval_pairs import DEFAULT_RERANK, resolve_matcher
+    import_pairs('cvusa', _cvusa(tmp_path / 'src', aerial=128), tmp_path / 'cv', 0.25)
+    out = tmp_path / 'ev'
+    assert rewag(['eval-pairs', '--data', str(tmp_path / 'cv'), '--headings', '0',
+                  '--out', str(out)]) == 0
+    m = json.loads((out / 'metrics.json').read_text())
+    shipped = default_paths()['field']
+    assert m['weights'] == str(shipped) and m['rerank'] == DEFAULT_RERANK == 15
+    assert m['matcher'] == f'warp-field-table+teacher@{DEFAULT_RERANK}' and m['queries'] == 3
+    assert f'teacher re-ranks the best {DEFAULT_RERANK}' in capsys.readouterr().out
+    # with --weights, auto follows the file: a warp field is tabulated, a network is a network
+    for weights, want in ((shipped, 'warp-field-table'),
+                          (default_paths()['model'], 'network')):
+        ns = argparse.Namespace(matcher='auto', weights=str(weights))
+        resolve_matcher(ns)
+        assert ns.matcher == want
 
 
 def test_bench_field_writes_its_medians(tmp_path, capsys):

@@ -5,13 +5,21 @@ from __future__ import annotations
 import argparse
 
 HELP = 'retrieval metrics (R@1, R@5, R@1%, hit rate, pose accuracy) + similarity histogram'
-MATCHERS = ('network', 'view-warp', 'warp-field', 'warp-field-teacher', 'warp-field-table')
+MATCHERS = ('auto', 'network', 'view-warp', 'warp-field', 'warp-field-teacher',
+            'warp-field-table')
+# the cascade's depth on the table's ranking when --rerank is not given (doc/model.md: the
+# depth at which it ranks as the teacher alone does on the development pairs)
+DEFAULT_RERANK = 15
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Register the options of ``rewag eval-pairs``."""
-    parser.add_argument('--matcher', default='network', choices=MATCHERS,
-                        help="'network': a trained weights file (--weights); 'view-warp': "
+    parser.add_argument('--matcher', default='auto', choices=MATCHERS,
+                        help="'auto' (default): 'warp-field-table' with the shipped warp "
+                             'field (models/warp_field_default.safetensors) without --weights, '
+                             "else 'warp-field-table' for a warp field's weights and 'network' "
+                             "for a network's; 'network': a trained weights file (--weights); "
+                             "'view-warp': "
                              'zero-shot, no weights: the aerial warped into the camera view '
                              "(flat ground) and compared with ImageNet features; 'warp-field': "
                              'a trained warp field (--weights from `rewag warp-field train`), '
@@ -42,7 +50,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="warp-field-table only: re-order each query's K best aerials by "
                              "the field's teacher (the view-warp matcher) on the aerial as a "
                              "field map stores it: the filter's mode check as a cascade "
-                             '(default 0: the table alone)')
+                             f'(default {DEFAULT_RERANK} with the rewag pose, 0 with a '
+                             '--variant mask; 0: the table alone)')
     parser.add_argument('--split', default='same_area_balanced_test.txt',
                         help='split file name under splits/<City>/')
     parser.add_argument('--seed', type=int, default=0, help='seed of the query headings')
@@ -63,8 +72,21 @@ def _headings(text: str) -> tuple[float, ...]:
     return out
 
 
+def resolve_matcher(ns: argparse.Namespace) -> None:
+    """Resolve ``--matcher auto`` in ``ns`` (and its shipped weights) to a concrete matcher."""
+    if getattr(ns, 'matcher', 'auto') != 'auto':
+        return
+    if not ns.weights:
+        from rewag_ros.base.paths import default_paths
+        ns.matcher, ns.weights = 'warp-field-table', str(default_paths()['field'])
+        return
+    from rewag_ros.model.field_ground import is_field_file
+    ns.matcher = 'warp-field-table' if is_field_file(ns.weights) else 'network'
+
+
 def _check(ns: argparse.Namespace) -> None:
     """Refuse options that do not apply to the chosen matcher (argparse error, exit 2)."""
+    resolve_matcher(ns)
     problem = None
     rows = getattr(ns, 'table_rows', None)
     rerank = getattr(ns, 'rerank', None)
@@ -99,6 +121,12 @@ def _check(ns: argparse.Namespace) -> None:
         parser.error(problem)
 
 
+def _rerank(ns: argparse.Namespace) -> int:
+    if ns.rerank is not None:
+        return ns.rerank
+    return DEFAULT_RERANK if ns.variant in (None, 'rewag') else 0
+
+
 def run(ns: argparse.Namespace) -> int:
     """Run ``rewag eval-pairs``."""
     import json
@@ -131,9 +159,9 @@ def run(ns: argparse.Namespace) -> int:
         path = evaluate_field_table(ns.weights, ns.data, ns.out, split=ns.split,
                                     seed=ns.seed, max_queries=ns.max_queries,
                                     headings=ns.headings, table=table,
-                                    rerank=ns.rerank or 0, variant=ns.variant or 'rewag')
+                                    rerank=_rerank(ns), variant=ns.variant or 'rewag')
         label = (f'warp-field-table {ns.variant or "rewag"} ({ns.weights}, {table.rows} rows'
-                 + (f', teacher re-ranks the best {ns.rerank})' if ns.rerank else ')'))
+                 + (f', teacher re-ranks the best {_rerank(ns)})' if _rerank(ns) else ')'))
     else:
         from rewag_ros.train.evaluation import main
         path = main(ns.weights, ns.data, ns.out, variant=ns.variant, split=ns.split,
