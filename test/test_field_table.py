@@ -223,7 +223,7 @@ def test_eval_pairs_through_the_table(tmp_path, lite0, capsys):
         out = tmp_path / variant
         assert rewag(['eval-pairs', '--matcher', 'warp-field-table', '--weights', str(w),
                       '--table-rows', '2', '--data', str(tmp_path / 'cv'), '--headings',
-                      '0,180', '--variant', variant, '--out', str(out)]) == 0
+                      '0,180', '--variant', variant, '--rerank', '0', '--out', str(out)]) == 0
         v = json.loads((out / 'metrics.json').read_text())
         assert v['eval_variant'] == variant and v['pose_acc'] == 0.5
         if variant == 'heading_only':
@@ -240,7 +240,7 @@ def test_eval_pairs_through_the_table(tmp_path, lite0, capsys):
     for bad in (['--matcher', 'warp-field', '--table-rows', '2'],
                 ['--matcher', 'warp-field-table', '--table-rows', '0'],
                 ['--matcher', 'warp-field', '--variant', 'wag'],
-                ['--matcher', 'warp-field-table', '--variant', 'wag', '--rerank', '2']):
+                ['--matcher', 'warp-field-table', '--rerank', '-1']):
         with pytest.raises(SystemExit):
             rewag(['eval-pairs', *bad, '--weights', str(w), '--data', str(tmp_path / 'cv'),
                    '--out', str(tmp_path / 'x')])
@@ -281,6 +281,19 @@ def test_eval_pairs_cascade_reorders_the_tables_best_by_the_teacher(tmp_path, li
     assert runs[0]['hit_rate'] == runs[0]['r@1']          # no ties in the table's scores
     assert runs[1]['pose_acc'] == teacher['pose_acc']
     assert (runs[3]['matcher'], runs[3]['rerank']) == ('warp-field-table+teacher@3', 3)
+    # the masks mask the teacher too: CVUSA's camera stands at the aerial's centre, so
+    # heading_only ranks as rewag and cannot pass the pose test; wag sees no heading
+    masked = {}
+    for variant in ('heading_only', 'wag'):
+        out = tmp_path / f'mask_{variant}'
+        assert rewag(['eval-pairs', '--matcher', 'warp-field-table', '--weights', str(w),
+                      '--data', str(tmp_path / 'cv'), '--headings', '0,180', '--out', str(out),
+                      '--rerank', '3', '--variant', variant]) == 0
+        masked[variant] = json.loads((out / 'metrics.json').read_text())
+    ho = masked['heading_only']
+    assert all(ho[k] == runs[3][k] for k in keys) and ho['pose_acc'] == 0.5
+    assert masked['wag']['pose_acc'] == 0.5 and masked['wag']['eval_variant'] == 'wag'
+    assert masked['wag']['mean_sim_positive'] != runs[3]['mean_sim_positive']
     with pytest.raises(SystemExit):
         rewag(['eval-pairs', '--matcher', 'warp-field', '--rerank', '2', '--weights', str(w),
                '--data', str(tmp_path / 'cv'), '--out', str(tmp_path / 'x')])

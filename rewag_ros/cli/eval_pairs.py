@@ -50,8 +50,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="warp-field-table only: re-order each query's K best aerials by "
                              "the field's teacher (the view-warp matcher) on the aerial as a "
                              "field map stores it: the filter's mode check as a cascade "
-                             f'(default {DEFAULT_RERANK} with the rewag pose, 0 with a '
-                             '--variant mask; 0: the table alone)')
+                             f'(default {DEFAULT_RERANK}; 0: the table alone; a --variant '
+                             'masks the teacher as it masks the table)')
     parser.add_argument('--split', default='same_area_balanced_test.txt',
                         help='split file name under splits/<City>/')
     parser.add_argument('--seed', type=int, default=0, help='seed of the query headings')
@@ -107,8 +107,6 @@ def _check(ns: argparse.Namespace) -> None:
         table = ns.matcher == 'warp-field-table'
         if not ns.weights:
             problem = f'--weights is required with --matcher {ns.matcher}'
-        elif table and ns.variant not in (None, 'rewag') and rerank:
-            problem = '--rerank re-scores poses with the teacher; drop --variant'
         elif (ns.variant and not table) or ns.camera_height_m is not None:
             problem = (f'--matcher {ns.matcher} keeps the geometry the field was trained '
                        f'with; drop --variant / --camera-height-m')
@@ -122,9 +120,7 @@ def _check(ns: argparse.Namespace) -> None:
 
 
 def _rerank(ns: argparse.Namespace) -> int:
-    if ns.rerank is not None:
-        return ns.rerank
-    return DEFAULT_RERANK if ns.variant in (None, 'rewag') else 0
+    return DEFAULT_RERANK if ns.rerank is None else ns.rerank
 
 
 def run(ns: argparse.Namespace) -> int:

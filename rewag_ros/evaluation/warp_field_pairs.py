@@ -20,7 +20,8 @@ With ``rerank`` K it is the filter's cascade (`rewag_ros.localization.mode_check
 table's K best aerials of a query are re-ordered by the field's teacher, the view-warp matcher
 on the field's backbone, on each aerial as a field map stores it (RGB at the field's
 ``aerial_mpp``), ahead of the rest; the pose test's two poses are the teacher's too (one-tile
-lists: K >= 1 takes the tile).
+lists: K >= 1 takes the tile). A pose mask (`VARIANTS`) masks the teacher as it masks the
+table.
 """
 
 from __future__ import annotations
@@ -126,8 +127,8 @@ class _CascadeGallery(_TableGallery):
     """`_TableGallery` whose ``scorer`` re-ranks the table's ``rerank`` best by the teacher."""
 
     def __init__(self, matcher: _FieldMatcher, tiles: list[np.ndarray], mpp: list[float],
-                 table_cfg: FieldTableConfig, rerank: int):
-        super().__init__(matcher, tiles, mpp, table_cfg)
+                 table_cfg: FieldTableConfig, rerank: int, variant: str = 'rewag'):
+        super().__init__(matcher, tiles, mpp, table_cfg, variant)
         cfg = self.field.cfg
         self.rerank = rerank
         self.teacher = ViewWarpMatcher(cfg.view, backbone=self.field.backbone)
@@ -143,9 +144,18 @@ class _CascadeGallery(_TableGallery):
             s = self.descriptors(tiles, east, north, bearing_deg) @ g
             top = np.argsort(-s, kind='stable')[:self.rerank]
             # cosines are <= 1: 2 + a cosine ranks every re-ranked tile above the others
-            s[top] = 2.0 + self.warped.descriptors(tiles[top], east, north, bearing_deg) @ gt
+            s[top] = 2.0 + self._teacher(tiles[top], east, north, bearing_deg) @ gt
             return s
         return score
+
+    def _teacher(self, tiles, east: float, north: float, bearing_deg: float) -> np.ndarray:
+        """Return the teacher's descriptors ``(len(tiles), D)`` under the table's pose mask."""
+        if self.variant == 'rewag':
+            return self.warped.descriptors(tiles, east, north, bearing_deg)
+        if self.variant == 'heading_only':                 # read from the aerial's centre
+            return self.warped.descriptors(tiles, 0.0, 0.0, bearing_deg)
+        d = np.mean([self.warped.descriptors(tiles, 0.0, 0.0, 45.0 * k) for k in range(8)], 0)
+        return d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-12)
 
 
 def evaluate_field(weights: str | Path, data_root, out, split: str = SPLIT, seed: int = 0,
@@ -191,15 +201,12 @@ def evaluate_field_table(weights: str | Path, data_root, out, split: str = SPLIT
     table = table or FieldTableConfig()
     if rerank < 0:
         raise ConfigError(f'rerank must be >= 0 (0: the table alone), got {rerank}')
-    if rerank and variant != 'rewag':
-        raise ConfigError(f'rerank re-scores poses with the teacher: variant {variant!r} masks '
-                          "them; use variant 'rewag' with rerank")
     if field is None:
         field = load_field(weights)
 
     def gallery(matcher, tiles, mpp):
         if rerank:
-            return _CascadeGallery(matcher, tiles, mpp, table, rerank)
+            return _CascadeGallery(matcher, tiles, mpp, table, rerank, variant)
         return _TableGallery(matcher, tiles, mpp, table, variant)
 
     name = f'warp-field-table+teacher@{rerank}' if rerank else 'warp-field-table'
