@@ -143,7 +143,7 @@ def test_the_localizer_adds_the_check_to_the_field_maps_scores(scene):
     # the same particles (same seed), the check's log-likelihood added: per place, the
     # Gaussian of the default sigma on the teacher's cosine of that place
     check = loc.mode_check
-    assert check.sigma == 0.5 and check.last_scores.size == 2
+    assert check.sigma == 0.5 and check.last_scores.size == check.places == 2
     k = int(np.argmin(np.hypot(*(check.last_poses[:, :2] - TRUE).T)))
     s_true, s_wrong = check.last_scores[k], check.last_scores[1 - k]
     gap = ((1 - s_wrong) ** 2 - (1 - s_true) ** 2) / (2 * 0.5 ** 2)

@@ -199,8 +199,7 @@ def replay(loc: Localizer, bag_path: Path, cfg: EvalConfig, progress: bool = Tru
                          ('converged', est.converged), ('state', est.state),
                          ('evidence', loc.lock.last_evidence),
                          ('check_s', tm.get('mode_check_s', 0.0)),
-                         ('checked', 0 if loc.mode_check is None
-                          else loc.mode_check.last_scores.size)):
+                         ('checked', 0 if loc.mode_check is None else loc.mode_check.places)):
             rec[key].append(val)
         if cfg.max_updates and len(rec['t']) >= cfg.max_updates:
             break

@@ -49,6 +49,11 @@ class ModeCheck:
         self.last_poses = np.zeros((0, 3))                # (M, 3) x, y, yaw of the last check
         self.last_scores = np.zeros(0)                    # (M,) their teacher cosines
 
+    @property
+    def places(self) -> int:
+        """How many places the last update re-scored (0: one mode, nothing checked)."""
+        return int(self.last_scores.size)
+
     def cells(self, xy: np.ndarray, log_w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """
         Cell of every particle ``(N,)`` and the heaviest cells, heaviest first ``(M,)``.

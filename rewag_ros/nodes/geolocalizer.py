@@ -337,7 +337,7 @@ class Geolocalizer(InputSubscriptions, LifecycleNode):
             self._broadcast_map_to_odom(est, stamp)
         check = self.localizer.mode_check
         self.health.updated(time.monotonic() - frame.received, t1 - t0, est, nomotion,
-                            None if check is None else check.last_scores.size)
+                            None if check is None else check.places)
 
     def _broadcast_map_to_odom(self, est, stamp) -> None:
         """Send map -> odom = (map -> base_link estimate) * (odom -> base_link)^-1 on /tf."""
