@@ -283,3 +283,18 @@ def test_db_field_from_a_real_geotiff_lines_up_with_the_imagery(tmp_path, capsys
     # one grey level on 0.2 % of the pixels
     assert np.allclose(fmap.similarity(g, xy, yaw), want, atol=1e-3)
     assert np.corrcoef(fmap.similarity(g, xy, yaw), want)[0, 1] > 0.999
+
+
+def test_a_field_map_on_a_basis_is_stored_and_loaded_with_it(setup, tmp_path):
+    field, _, db, _, _ = setup
+    import shutil
+    small = tmp_path / 'db'
+    shutil.copytree(db.path, small)
+    cfg = FieldMapConfig(table=FieldTableConfig(rows=3, norm_headings=8, basis_dims=3))
+    fmap = FieldMap.build(field, PixelStripes(), db.bounds, cfg)
+    fmap.save(small, cfg)
+    loaded = FieldMap.load(small, db.bounds, field_identity(field))
+    assert loaded.table.z.shape[-1] == 3 and torch.equal(loaded.table.basis, fmap.table.basis)
+    xy, yaw = _cloud(seed=4)
+    g = torch.randn(16, 8, generator=torch.Generator().manual_seed(5))
+    assert np.array_equal(loaded.similarity(g, xy, yaw), fmap.similarity(g, xy, yaw))

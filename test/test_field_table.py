@@ -217,6 +217,14 @@ def test_eval_pairs_through_the_table(tmp_path, lite0, capsys):
     assert (m['queries'], m['gallery'], m['matcher']) == (6, 3, 'warp-field-table')
     assert m['table']['rows'] == 2 and 0.0 <= m['pose_acc'] <= 1.0
     assert 'warp-field-table rewag (' in capsys.readouterr().out
+    # every dim on the table's basis: a rotation of the field's space, the same ranking
+    assert rewag(['eval-pairs', '--matcher', 'warp-field-table', '--weights', str(w),
+                  '--table-rows', '2', '--data', str(tmp_path / 'cv'), '--headings', '0,180',
+                  '--rerank', '0', '--basis-dims', '112', '--out', str(tmp_path / 'b')]) == 0
+    b = json.loads((tmp_path / 'b' / 'metrics.json').read_text())
+    assert b['table']['basis_dims'] == 112
+    assert (b['r@1'], b['median_rank'], b['pose_acc']) == (m['r@1'], m['median_rank'],
+                                                           m['pose_acc'])
     # the pose masks: CVUSA's camera stands at the aerial's centre, so masking the position
     # ranks alike; the pose test cannot tell two positions apart then (ties: 0.5)
     for variant in ('heading_only', 'wag'):
@@ -240,7 +248,8 @@ def test_eval_pairs_through_the_table(tmp_path, lite0, capsys):
     for bad in (['--matcher', 'warp-field', '--table-rows', '2'],
                 ['--matcher', 'warp-field-table', '--table-rows', '0'],
                 ['--matcher', 'warp-field', '--variant', 'wag'],
-                ['--matcher', 'warp-field-table', '--rerank', '-1']):
+                ['--matcher', 'warp-field-table', '--rerank', '-1'],
+                ['--matcher', 'warp-field', '--basis-dims', '8']):
         with pytest.raises(SystemExit):
             rewag(['eval-pairs', *bad, '--weights', str(w), '--data', str(tmp_path / 'cv'),
                    '--out', str(tmp_path / 'x')])
@@ -338,3 +347,36 @@ def test_bench_field_writes_its_medians(tmp_path, capsys):
     assert mc['4_places'] > 5 * mc['converged'] > 0, mc
     assert mc['4_places_crop_undescribed'] > 5 * mc['converged'], mc
     assert 'field table, P = 2000' in capsys.readouterr().out
+
+
+def test_a_table_on_a_basis_scores_as_the_full_one_at_full_rank_and_close_below(lite0):
+    torch.manual_seed(0)
+    field = WarpField(WarpFieldConfig(hidden=16, dims=8, color=False), lite0)
+    img = _textured(SIDE)
+    kw = dict(rows=3, norm_headings=8, storage='float16')
+    full = FieldTable(field, img, FieldTableConfig(**kw))
+    rng = np.random.default_rng(0)
+    poses = np.c_[rng.uniform(-30, 30, (200, 2)), rng.uniform(0, 2 * math.pi, 200)]
+    g = torch.from_numpy(rng.normal(size=(16, 8)).astype(np.float32))
+    want = full.scores(g, poses).numpy()
+    # all 8 directions: a rotation of the field's space, the same cosines
+    rot = FieldTable(field, img, FieldTableConfig(basis_dims=8, **kw))
+    assert rot.basis.shape == (8, 8) and rot.z.shape[-1] == 8
+    assert np.allclose(rot.scores(g, poses).numpy(), want, atol=2e-3)
+    # the first 4 (half the table): scores that follow the full ones, in the table's space
+    half = FieldTable(field, img, FieldTableConfig(basis_dims=4, **kw))
+    assert half.z.shape[-1] == 4 and half.z.numel() * 2 == full.z.numel()
+    got = half.scores(g, poses).numpy()
+    assert np.corrcoef(got, want)[0, 1] > 0.8, np.corrcoef(got, want)[0, 1]
+    on = (g @ half.basis).flatten()
+    assert np.allclose(got, half.descriptors(poses) @ (on / on.norm()).numpy(), atol=1e-5)
+    # the basis is orthonormal, and stored tables rebuild only with a basis of their shape
+    assert np.allclose(half.basis.T @ half.basis, np.eye(4), atol=1e-5)
+    cfg = FieldTableConfig(basis_dims=4, **kw)
+    again = FieldTable.from_arrays(field.cfg, SIDE, half.z, half.norms, cfg, half.basis)
+    assert np.array_equal(again.scores(g, poses).numpy(), got)
+    for basis in (None, half.basis[:, :3]):
+        with pytest.raises(ShapeError, match='basis'):
+            FieldTable.from_arrays(field.cfg, SIDE, half.z, half.norms, cfg, basis)
+    with pytest.raises(ConfigError, match='exceeds'):
+        FieldTable(field, img, FieldTableConfig(basis_dims=9, **kw))

@@ -61,6 +61,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     f.add_argument('--threads', type=int, default=0, help='torch threads (0: default)')
     option(f, '--max-side-m', FieldMapConfig, 'max_side_m')
     option(f, '--camera-height-m', FieldMapConfig, 'table.camera_height_m')
+    option(f, '--basis-dims', FieldMapConfig, 'table.basis_dims')
     add_config(f, FieldMapConfig)
     i = sub.add_parser('info', help='print a database\'s metadata summary')
     i.add_argument('db', type=Path)

@@ -46,6 +46,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--table-rows', type=int, default=None,
                         help='warp-field-table only: ray points per view column and pose '
                              '(default: FieldTableConfig.rows, 4)')
+    parser.add_argument('--basis-dims', type=int, default=None,
+                        help="warp-field-table only: store each table on its field's first N "
+                             'principal directions (FieldTableConfig.basis_dims; default 0: '
+                             'every dim)')
     parser.add_argument('--rerank', type=int, default=None,
                         help="warp-field-table only: re-order each query's K best aerials by "
                              "the field's teacher (the view-warp matcher) on the aerial as a "
@@ -90,8 +94,11 @@ def _check(ns: argparse.Namespace) -> None:
     problem = None
     rows = getattr(ns, 'table_rows', None)
     rerank = getattr(ns, 'rerank', None)
+    basis = getattr(ns, 'basis_dims', None)
     if rows is not None and ns.matcher != 'warp-field-table':
         problem = '--table-rows applies to --matcher warp-field-table only'
+    elif basis is not None and ns.matcher != 'warp-field-table':
+        problem = '--basis-dims applies to --matcher warp-field-table only'
     elif rerank is not None and ns.matcher != 'warp-field-table':
         problem = '--rerank applies to --matcher warp-field-table only'
     elif rerank is not None and rerank < 0:
@@ -150,8 +157,9 @@ def run(ns: argparse.Namespace) -> int:
     elif ns.matcher == 'warp-field-table':
         from rewag_ros.evaluation.warp_field_pairs import evaluate_field_table
         from rewag_ros.model.field_table import FieldTableConfig
-        table = (FieldTableConfig() if ns.table_rows is None
-                 else FieldTableConfig(rows=ns.table_rows))
+        given = {k: v for k, v in (('rows', ns.table_rows), ('basis_dims', ns.basis_dims))
+                 if v is not None}
+        table = FieldTableConfig(**given)
         path = evaluate_field_table(ns.weights, ns.data, ns.out, split=ns.split,
                                     seed=ns.seed, max_queries=ns.max_queries,
                                     headings=ns.headings, table=table,

@@ -122,6 +122,25 @@ class _TableGallery(_FieldGallery):
             out.append(d.reshape(-1))
         return np.stack(out)
 
+    def scorer(self, crop: np.ndarray, g: np.ndarray):
+        """Scores as the filter's: the frame on each table's basis (`basis_dims`), if any."""
+        if not self.table_cfg.basis_dims:
+            return None
+        return lambda tiles, east, north, bearing_deg: self.table_scores(
+            tiles, east, north, bearing_deg, g)
+
+    def table_scores(self, tiles, east: float, north: float, bearing_deg: float,
+                     g: np.ndarray) -> np.ndarray:
+        """Scores ``(len(tiles),)`` of the ground descriptor ``g`` ``(C * D,)`` at one pose."""
+        d = self.descriptors(tiles, east, north, bearing_deg)           # builds the tables
+        if not self.table_cfg.basis_dims:
+            return d @ g
+        cols, out = g.reshape(self.field.cfg.columns, -1), np.empty(len(d), np.float32)
+        for i, t in enumerate(int(t) for t in tiles):
+            on = (cols @ self._tables[t].basis.numpy()).reshape(-1)
+            out[i] = d[i] @ on / max(float(np.linalg.norm(on)), 1e-12)
+        return out
+
 
 class _CascadeGallery(_TableGallery):
     """`_TableGallery` whose ``scorer`` re-ranks the table's ``rerank`` best by the teacher."""
@@ -141,7 +160,7 @@ class _CascadeGallery(_TableGallery):
 
         def score(tiles, east: float, north: float, bearing_deg: float) -> np.ndarray:
             tiles = np.asarray(tiles)
-            s = self.descriptors(tiles, east, north, bearing_deg) @ g
+            s = self.table_scores(tiles, east, north, bearing_deg, g)
             top = np.argsort(-s, kind='stable')[:self.rerank]
             # cosines are <= 1: 2 + a cosine ranks every re-ranked tile above the others
             s[top] = 2.0 + self._teacher(tiles[top], east, north, bearing_deg) @ gt

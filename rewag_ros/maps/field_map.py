@@ -172,6 +172,8 @@ class FieldMap:
         tmp = out.with_name(out.name + '.partial')
         try:
             state = {'z': t.z, 'norms': t.norms.contiguous()}
+            if t.basis is not None:
+                state['basis'] = t.basis
             if self.aerial is not None:
                 state['aerial'] = torch.from_numpy(np.ascontiguousarray(self.aerial))
             save_file(state, str(tmp), metadata=meta)
@@ -198,7 +200,7 @@ class FieldMap:
             meta, state = read_safetensors(path, '')
         except ModelError as exc:
             raise DatabaseError(f'{exc}; {hint}') from exc
-        if meta.get('format') != FORMAT or set(state) - {'aerial'} != {'z', 'norms'}:
+        if meta.get('format') != FORMAT or set(state) - {'aerial', 'basis'} != {'z', 'norms'}:
             raise DatabaseError(f'{path}: not a field map (format {meta.get("format")!r}); '
                                 f'{hint}')
         try:
@@ -206,7 +208,7 @@ class FieldMap:
             tc = from_dict(FieldTableConfig, json.loads(meta['table_config']))
             stored = tuple(json.loads(meta['bounds']))
             table = FieldTable.from_arrays(fc, int(meta['side_px']), state['z'],
-                                           state['norms'], tc)
+                                           state['norms'], tc, state.get('basis'))
             aerial = state['aerial'].numpy() if 'aerial' in state else None
             if aerial is not None and (aerial.dtype != np.uint8 or aerial.ndim != 3
                                        or aerial.shape[2] != 3

@@ -73,6 +73,21 @@ def storage_dtype(storage: str) -> torch.dtype:
     return STORAGE[storage]
 
 
+def _basis(z: torch.Tensor, n: int, samples: int = 200_000) -> torch.Tensor | None:
+    """First ``n`` eigenvectors ``(D, n)`` of the second moment of ``z``'s non-zero vectors."""
+    if not n:
+        return None
+    flat = z.reshape(-1, z.shape[-1])
+    if n > flat.shape[1]:
+        raise ConfigError(f'basis_dims {n} exceeds the field\'s {flat.shape[1]} dims')
+    flat = flat[flat.abs().amax(1) > 0]
+    if len(flat) > samples:           # evenly spaced rows: deterministic, a map-wide sample
+        flat = flat[torch.linspace(0, len(flat) - 1, samples).long()]
+    m = flat.double().T @ flat.double()
+    _, vec = torch.linalg.eigh(m)                                        # ascending
+    return vec[:, -n:].flip(1).float().contiguous()
+
+
 @dataclass(frozen=True)
 class FieldTableConfig:
     """How finely a tabulated warp field reads its poses."""
@@ -87,6 +102,10 @@ class FieldTableConfig:
     camera_height_m: float | None = param(
         None, "height of the robot's camera above the ground (m) for the ray patterns; unset: "
         "the field's own view (its training camera)", (0.1, 100.0))
+    basis_dims: int = param(
+        0, "store the field's vectors on their first N principal directions (uncentred, over "
+        "the table's cells): N numbers instead of the field's dims per cell and direction, a "
+        'table that many times smaller, scores approximated (0: keep every dim)', (0, 1024))
     storage: Literal['auto', 'float16', 'bfloat16'] = param(
         'auto', "type of the stored per-cell field: 'float16', or 'bfloat16', whose per-frame "
         'product runs in bfloat16 (several times faster on CPUs with AVX512-BF16 or AMX, '
@@ -134,6 +153,9 @@ class FieldTable:
         with torch.no_grad():
             z = field.mlp(field.encode(taps).permute(1, 2, 0))           # (h, w, K * D)
         z = z.view(*z.shape[:2], fc.directions, fc.dims)
+        self.basis = _basis(z, cfg.basis_dims)                           # (D, N) or None
+        if self.basis is not None:
+            z = z @ self.basis                                            # (h, w, K, N)
         m = self.margin
         # stored in 16 bits (half the memory of a map); read back into float32 per use
         self.z = torch.nn.functional.pad(z, (0, 0, 0, 0, m, m, m, m)) \
@@ -143,20 +165,25 @@ class FieldTable:
 
     @classmethod
     def from_arrays(cls, field_cfg: WarpFieldConfig, side: int, z: torch.Tensor,
-                    norms: torch.Tensor, cfg: FieldTableConfig = FieldTableConfig()
-                    ) -> FieldTable:
-        """Rebuild a table from its stored ``z`` (`FieldTable.z`) and ``norms``, no field run."""
+                    norms: torch.Tensor, cfg: FieldTableConfig = FieldTableConfig(),
+                    basis: torch.Tensor | None = None) -> FieldTable:
+        """Rebuild a table from its stored ``z``, ``norms`` and ``basis``, no field run."""
         table = cls.__new__(cls)
         table._geometry(field_cfg, cfg, side)
         cells = -(-side // STRIDE) + 2 * table.margin
         n = table.norm_side
+        dims = cfg.basis_dims or field_cfg.dims
+        want_basis = (field_cfg.dims, dims) if cfg.basis_dims else None
         if z.ndim != 4 or min(z.shape[:2]) < cells \
-                or tuple(z.shape[2:]) != (field_cfg.directions, field_cfg.dims) \
-                or tuple(norms.shape) != (n, n, cfg.norm_headings):
+                or tuple(z.shape[2:]) != (field_cfg.directions, dims) \
+                or tuple(norms.shape) != (n, n, cfg.norm_headings) \
+                or (None if basis is None else tuple(basis.shape)) != want_basis:
             raise ShapeError(f'field table arrays: expected z (>={cells}, >={cells}, '
-                             f'{field_cfg.directions}, {field_cfg.dims}) and norms '
-                             f'{(n, n, cfg.norm_headings)} for a {side} px aerial, got '
-                             f'{tuple(z.shape)} and {tuple(norms.shape)}')
+                             f'{field_cfg.directions}, {dims}), norms '
+                             f'{(n, n, cfg.norm_headings)} and basis {want_basis} for a {side} '
+                             f'px aerial, got {tuple(z.shape)}, {tuple(norms.shape)} and '
+                             f'{None if basis is None else tuple(basis.shape)}')
+        table.basis = None if basis is None else basis.float().contiguous()
         table.z = z.to(storage_dtype(cfg.storage)).contiguous()
         table.norms = norms.float()
         table._norm_floor()
@@ -315,6 +342,9 @@ class FieldTable:
         if ground.shape != (ncol, dims):
             raise ShapeError(f'ground: expected ({ncol}, {dims}) columns, got '
                              f'{tuple(ground.shape)}')
+        if self.basis is not None:        # the frame on the table's basis, as its cells
+            ground = ground @ self.basis
+            dims = ground.shape[1]
         if cols.shape[1] == 0:
             return torch.zeros(0)
         cy, cx, b, a, hb, norm_index = self._locate_columns(*torch.from_numpy(cols))
