@@ -353,7 +353,7 @@ def test_a_table_on_a_basis_scores_as_the_full_one_at_full_rank_and_close_below(
     torch.manual_seed(0)
     field = WarpField(WarpFieldConfig(hidden=16, dims=8, color=False), lite0)
     img = _textured(SIDE)
-    kw = dict(rows=3, norm_headings=8, storage='float16')
+    kw = {'rows': 3, 'norm_headings': 8, 'storage': 'float16'}
     full = FieldTable(field, img, FieldTableConfig(**kw))
     rng = np.random.default_rng(0)
     poses = np.c_[rng.uniform(-30, 30, (200, 2)), rng.uniform(0, 2 * math.pi, 200)]
