@@ -59,6 +59,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='ray points per view column and pose')
     parser.add_argument('--storage', choices=list(STORAGE), default=FieldTableConfig.storage,
                         help='type of the stored per-cell field (default: %(default)s)')
+    parser.add_argument('--basis-dims', type=int, default=FieldTableConfig.basis_dims,
+                        help='FieldTableConfig.basis_dims of the table (0: every dim)')
     parser.add_argument('--repeats', type=int, default=11)
     parser.add_argument('--subset', type=int, default=300,
                         help='poses the exact field is timed on')
@@ -85,7 +87,8 @@ def run_benchmark(ns) -> dict:
     side = round(ns.area_m / cfg.aerial_mpp) // 16 * 16
     image = _aerial(side, cfg.color, rng)
     t = time.perf_counter()
-    table = FieldTable(field, image, FieldTableConfig(rows=ns.rows, storage=ns.storage))
+    table = FieldTable(field, image, FieldTableConfig(rows=ns.rows, storage=ns.storage,
+                                                      basis_dims=ns.basis_dims))
     build_s = time.perf_counter() - t
     v = cfg.view
     frame = rng.integers(0, 255, (1, v.height_px, v.width_px, 3)).astype(np.uint8)
@@ -186,7 +189,8 @@ def run(ns: argparse.Namespace) -> int:
     """Run the benchmark, print the medians and write the JSON result."""
     res = run_benchmark(ns)
     print(f'field table, P = {res["particles"]}, {res["rows"]} rows x {res["columns"]} '
-          f'columns, {res["dims"]} dims, {res["threads"]} threads, load average '
+          f'columns, {res["dims"]} dims (stored on {res["table"]["basis_dims"] or "all"}), '
+          f'{res["threads"]} threads, load average '
           f'{res["load_average_1min"]:.1f}')
     print(f'  table of {res["area_m"]:.0f} m square: {res["table_build_s"]:.1f} s, '
           f'{res["table_mb"]:.0f} MB; ground columns {res["ground_ms"]:.1f} ms per frame')
