@@ -425,3 +425,15 @@ def test_a_field_teacher_with_an_identity_projection_is_the_view_warp_matcher(tm
     with pytest.raises(SystemExit):
         rewag(['eval-pairs', '--matcher', 'warp-field-teacher', '--data', str(tmp_path / 'cv'),
                '--out', str(tmp_path / 'x')])
+
+
+def test_a_wide_aerial_runs_through_the_backbone_in_tiles_with_the_same_taps(lite0):
+    field = WarpField(WarpFieldConfig(hidden=16), lite0)
+    img = np.repeat(_textured(512, seed=5)[..., None], 3, axis=2)
+    with torch.no_grad():
+        whole, n = field.frozen(img, tile_px=1024)
+        tiled, m = field.frozen(img, tile_px=160, halo_px=256)    # 4 x 4 tiles, edge ones cut
+    assert n == m == 512 and tiled.shape == whole.shape == (232, 64, 64)
+    assert float((tiled - whole).abs().max()) <= 1e-5 * float(whole.abs().max())
+    with pytest.raises(ShapeError, match='multiples of 16'):
+        field.frozen(img, tile_px=100)

@@ -150,16 +150,23 @@ class FieldTable:
                              'sampled vectors per pose and cannot be tabulated; train it '
                              'without them')
         self._geometry(fc, cfg, side)
+        m, dt, d = self.margin, storage_dtype(cfg.storage), cfg.basis_dims or fc.dims
         with torch.no_grad():
-            z = field.mlp(field.encode(taps).permute(1, 2, 0))           # (h, w, K * D)
-        z = z.view(*z.shape[:2], fc.directions, fc.dims)
-        self.basis = _basis(z, cfg.basis_dims)                           # (D, N) or None
-        if self.basis is not None:
-            z = z @ self.basis                                            # (h, w, K, N)
-        m = self.margin
-        # stored in 16 bits (half the memory of a map); read back into float32 per use
-        self.z = torch.nn.functional.pad(z, (0, 0, 0, 0, m, m, m, m)) \
-            .to(storage_dtype(cfg.storage)).contiguous()
+            enc = field.encode(taps).permute(1, 2, 0)                       # (h, w, C)
+            h, w = enc.shape[:2]
+            # stored in 16 bits (half the memory of a map), zero-padded by the rays' reach,
+            # written a band of rows at a time: a map's field is never all in float32 at once
+            self.z = torch.zeros(h + 2 * m, w + 2 * m, fc.directions, d, dtype=dt)
+            full = torch.empty(h, w, fc.directions, fc.dims) if cfg.basis_dims else None
+            for r in range(0, h, 64):
+                band = field.mlp(enc[r:r + 64]).view(-1, w, fc.directions, fc.dims)
+                if full is None:
+                    self.z[m + r:m + r + len(band), m:m + w] = band
+                else:
+                    full[r:r + 64] = band
+            self.basis = None if full is None else _basis(full, cfg.basis_dims)  # (D, N)
+            if full is not None:
+                self.z[m:m + h, m:m + w] = full @ self.basis
         self.norms = self._norm_grid()                                   # (n, n, bins)
         self._norm_floor()
 
@@ -258,13 +265,9 @@ class FieldTable:
         return ((fy >> shift) + self.margin, (fx >> shift) + self.margin, fy & (ph - 1),
                 fx & (ph - 1), hb, (i * n + j) * cfg.norm_headings + k)
 
-    def _cells(self, poses: torch.Tensor):
-        """Poses ``(P, 3)`` -> padded cell row, col, phase row, phase col, heading bin ``(P,)``."""
-        return self._locate(poses)[:5]
-
     def _points(self, poses: torch.Tensor):
         """Poses ``(P, 3)`` -> padded cell rows, cols, bins of their ray points, ``(P, R, C)``."""
-        cy, cx, b, a, hb = self._cells(poses)
+        cy, cx, b, a, hb = self._locate(poses)[:5]      # cell, phase row / col, heading bin
         py = cy[:, None, None] + self.off_y[hb, b]
         px = cx[:, None, None] + self.off_x[hb, a]
         return py, px, self.bins_k[hb][:, None, :].expand_as(py)

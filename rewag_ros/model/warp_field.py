@@ -167,13 +167,17 @@ class WarpField(nn.Module):
 
     # ---- aerial side ---------------------------------------------------------------------
     @torch.no_grad()
-    def frozen(self, image: np.ndarray) -> tuple[torch.Tensor, int]:
+    def frozen(self, image: np.ndarray, tile_px: int = 2048,
+               halo_px: int = 256) -> tuple[torch.Tensor, int]:
         """
         Aerial at ``cfg.aerial_mpp`` -> ``(232, S'/8, S'/8)`` taps, S'.
 
         ``image``: ``(S, S) uint8`` gray, or ``(S, S, 3) uint8`` RGB when ``cfg.color``. It is
         edge-padded to S' (a multiple of 16) on its right and bottom, so the field's pixel
-        frame keeps the image's own origin.
+        frame keeps the image's own origin. An image wider than ``tile_px`` runs through the
+        backbone in tiles of that size, each with ``halo_px`` of its surroundings (cut off
+        again), so memory stays that of one tile; a map's taps then differ from one pass
+        only by what the backbone sees beyond the halo.
         """
         image = np.asarray(image)
         want = '(S, S, 3) uint8 RGB' if self.cfg.color else '(S, S) uint8 gray'
@@ -184,6 +188,25 @@ class WarpField(nn.Module):
         side = image.shape[0]
         pad = (-side) % 16
         img = np.pad(image, ((0, pad), (0, pad)) + ((0, 0),) * (image.ndim - 2), mode='edge')
+        n = img.shape[0]
+        if n <= tile_px:
+            return self._taps(img), n
+        if tile_px % 16 or halo_px % 16:
+            raise ShapeError(f'tile_px {tile_px} and halo_px {halo_px} must be multiples of 16')
+        out = torch.empty(FROZEN_CHANNELS, n // STRIDE, n // STRIDE)
+        for r in range(0, n, tile_px):
+            for c in range(0, n, tile_px):
+                r0, c0 = max(r - halo_px, 0), max(c - halo_px, 0)
+                r1, c1 = min(r + tile_px + halo_px, n), min(c + tile_px + halo_px, n)
+                t = self._taps(img[r0:r1, c0:c1])                      # (232, h', w')
+                rows, cols = min(tile_px, n - r) // STRIDE, min(tile_px, n - c) // STRIDE
+                dr, dc = (r - r0) // STRIDE, (c - c0) // STRIDE
+                out[:, r // STRIDE:r // STRIDE + rows, c // STRIDE:c // STRIDE + cols] = \
+                    t[:, dr:dr + rows, dc:dc + cols]
+        return out, n
+
+    def _taps(self, img: np.ndarray) -> torch.Tensor:
+        """Return the taps ``(232, H/8, W/8)`` of a padded image ``(H, W[, 3]) uint8``."""
         x = torch.from_numpy(np.ascontiguousarray(img)).float()
         x = x.permute(2, 0, 1)[None] if self.cfg.color else x[None, None].expand(1, 3, -1, -1)
         x = (x / 255.0 - self.mean) / self.std
@@ -197,7 +220,7 @@ class WarpField(nn.Module):
         h, w = taps[0].shape[2:]
         taps = [t if t.shape[2] == h else
                 F.interpolate(t, size=(h, w), mode='bilinear', align_corners=False) for t in taps]
-        return torch.cat(taps, 1)[0], img.shape[0]
+        return torch.cat(taps, 1)[0]
 
     def encode(self, taps: torch.Tensor) -> torch.Tensor:
         """Frozen taps ``(232, h, w)`` -> the map `columns` samples (``context`` convs)."""
