@@ -12,8 +12,8 @@ works on real imagery (doc/model.md).
   (about 145 MB per km² at 112 dims, 64 MB on a 48-dim basis: ``table.basis_dims``);
   ``max_side_m`` bounds it.
 * **Stored** as ``field_map.safetensors`` in the database folder: the table (``z`` in float16,
-  the norm grid, and its ``basis`` if it has one), the rendered imagery (``aerial``, RGB at the field's ``aerial_mpp``: 12 MB
-  per km² at 0.5 m/px, what `view_at` warps for a
+  the norm grid, and its ``basis`` if it has one), the rendered imagery (``aerial``, RGB at
+  the field's ``aerial_mpp``: 12 MB per km² at 0.5 m/px, what `view_at` warps for a
   `rewag_ros.localization.mode_check.ModeCheck`), and in its metadata the field's and the
   table's config, the field's identity and the database's bounds. Written atomically (a
   ``.partial`` file renamed), and ``field_map.yaml`` beside it holds the resolved config.
