@@ -14,6 +14,7 @@ from rewag_ros.maps.field_map import (
     FILE_NAME,
     FieldMap,
     FieldMapConfig,
+    _mb_per_km2,
     _render,
     open_field,
 )
@@ -285,9 +286,11 @@ def test_db_field_from_a_real_geotiff_lines_up_with_the_imagery(tmp_path, capsys
     assert np.corrcoef(fmap.similarity(g, xy, yaw), want)[0, 1] > 0.999
 
 
-def test_a_field_map_on_a_basis_is_stored_and_loaded_with_it(setup, tmp_path):
-    field, _, db, _, _ = setup
+def test_a_field_map_on_a_basis_is_stored_and_loaded_with_it(setup, tmp_path, capsys):
     import shutil
+
+    from rewag_ros.cli.main import main as rewag
+    field, _, db, _, _ = setup
     small = tmp_path / 'db'
     shutil.copytree(db.path, small)
     cfg = FieldMapConfig(table=FieldTableConfig(rows=3, norm_headings=8, basis_dims=3))
@@ -298,3 +301,8 @@ def test_a_field_map_on_a_basis_is_stored_and_loaded_with_it(setup, tmp_path):
     xy, yaw = _cloud(seed=4)
     g = torch.randn(16, 8, generator=torch.Generator().manual_seed(5))
     assert np.array_equal(loaded.similarity(g, xy, yaw), fmap.similarity(g, xy, yaw))
+    assert rewag(['db', 'info', str(small)]) == 0
+    assert 'on a 3-dim basis, with imagery' in capsys.readouterr().out
+    # the size a refusal names follows the basis: 145 MB per km² at 112 dims, 8 directions
+    assert _mb_per_km2(field, cfg) == pytest.approx(145 * 3 / 112)
+    assert _mb_per_km2(field, FieldMapConfig()) == pytest.approx(145 * 8 / 112)

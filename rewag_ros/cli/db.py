@@ -147,8 +147,10 @@ def _field_info(db: Path) -> None:
         meta = f.metadata() or {}
         imagery = 'aerial' in f.keys()  # noqa: SIM118 - a safetensors handle, not a dict
     table = json.loads(meta.get('table_config', '{}'))
+    basis = table.get('basis_dims') or 0
     print(f'field map: {meta.get("identity", "?")}, {meta.get("side_px", "?")} px square, '
           f'{path.stat().st_size / 2 ** 20:.0f} MB, storage {table.get("storage", "?")}, '
+          + (f'on a {basis}-dim basis, ' if basis else '')
           + ('with imagery (mode check)' if imagery else
              'no imagery: rebuild it with `rewag db field` for the mode check'))
 

@@ -81,7 +81,8 @@ class FieldMap:
         if side_m > cfg.max_side_m:
             raise ConfigError(f'field map: the database is {side_m:.0f} m across, more than '
                               f'max_side_m {cfg.max_side_m:.0f} m (the table would take about '
-                              f'{145 * (side_m / 1000) ** 2:.0f} MB); raise max_side_m if the '
+                              f'{_mb_per_km2(field_model, cfg) * (side_m / 1000) ** 2:.0f} '
+                              'MB); raise max_side_m if the '
                               'memory is there, or build the database over a smaller area')
         mpp = field_model.cfg.aerial_mpp
         px = max(16, math.ceil(side_m / mpp))
@@ -206,7 +207,10 @@ class FieldMap:
                                 f'{hint}')
         try:
             fc = from_dict(WarpFieldConfig, json.loads(meta['warp_field_config']))
-            tc = from_dict(FieldTableConfig, json.loads(meta['table_config']))
+            table_cfg = json.loads(meta['table_config'])
+            # maps from before basis_dims hold every dim, whatever the default becomes
+            table_cfg.setdefault('basis_dims', 0)
+            tc = from_dict(FieldTableConfig, table_cfg)
             stored = tuple(json.loads(meta['bounds']))
             table = FieldTable.from_arrays(fc, int(meta['side_px']), state['z'],
                                            state['norms'], tc, state.get('basis'))
@@ -217,7 +221,7 @@ class FieldMap:
                 raise ShapeError(f'aerial: expected a square (S, S, 3) uint8 image, got '
                                  f'{tuple(aerial.shape)} {aerial.dtype}')
             fmap = cls(table, json.loads(meta['centre']), stored, meta['identity'], aerial)
-        except (ConfigError, ShapeError, KeyError, ValueError, TypeError) as exc:
+        except (ConfigError, ShapeError, KeyError, ValueError, TypeError, AttributeError) as exc:
             raise DatabaseError(f'{path}: corrupt field map: {exc}; {hint}') from exc
         if bounds is not None and not np.allclose(stored, bounds, atol=1e-6):
             raise DatabaseError(f'{path}: built for bounds {stored}, the database has '
@@ -243,6 +247,12 @@ def _render(source, x0: float, y1: float, mpp: float, px: int, block: int = 512)
                                     f'{part.dtype}, expected ({block}, {block}, 3) uint8')
             img[r:r + block, c:c + block] = part[:px - r, :px - c]
     return img
+
+
+def _mb_per_km2(field_model: WarpField, cfg: FieldMapConfig) -> float:
+    """About how much table a km² takes: 145 MB at 112 dims, less on a basis."""
+    dims = field_model.cfg.dims
+    return 145.0 * (cfg.table.basis_dims or dims) / 112 * field_model.cfg.directions / 8
 
 
 def _note(msg: str) -> None:
