@@ -94,13 +94,10 @@ def _check(ns: argparse.Namespace) -> None:
     problem = None
     rows = getattr(ns, 'table_rows', None)
     rerank = getattr(ns, 'rerank', None)
-    basis = getattr(ns, 'basis_dims', None)
-    if rows is not None and ns.matcher != 'warp-field-table':
-        problem = '--table-rows applies to --matcher warp-field-table only'
-    elif basis is not None and ns.matcher != 'warp-field-table':
-        problem = '--basis-dims applies to --matcher warp-field-table only'
-    elif rerank is not None and ns.matcher != 'warp-field-table':
-        problem = '--rerank applies to --matcher warp-field-table only'
+    table_only = [flag for flag, v in (('--table-rows', rows), ('--basis-dims',
+                  getattr(ns, 'basis_dims', None)), ('--rerank', rerank)) if v is not None]
+    if table_only and ns.matcher != 'warp-field-table':
+        problem = f'{table_only[0]} applies to --matcher warp-field-table only'
     elif rerank is not None and rerank < 0:
         problem = f'--rerank must be >= 0, got {rerank}'
     elif rows is not None and not 1 <= rows <= 64:

@@ -70,9 +70,8 @@ class WarpedGallery:
 
 def _scorer(gallery, crop: np.ndarray, g: np.ndarray):
     """Return the gallery's own ``scorer`` for this query, else dot products with ``g``."""
-    own = gallery.scorer(crop, g) if hasattr(gallery, 'scorer') else None
-    if own is not None:
-        return own
+    if hasattr(gallery, 'scorer'):
+        return gallery.scorer(crop, g)
 
     def dot(tiles, east: float, north: float, bearing_deg: float) -> np.ndarray:
         return gallery.descriptors(tiles, east, north, bearing_deg) @ g

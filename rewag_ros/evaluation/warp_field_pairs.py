@@ -124,8 +124,6 @@ class _TableGallery(_FieldGallery):
 
     def scorer(self, crop: np.ndarray, g: np.ndarray):
         """Scores as the filter's: the frame on each table's basis (`basis_dims`), if any."""
-        if not self.table_cfg.basis_dims:
-            return None
         return lambda tiles, east, north, bearing_deg: self.table_scores(
             tiles, east, north, bearing_deg, g)
 

@@ -95,7 +95,8 @@ class Localizer:
         self.last_update_t: float | None = None
         self.last_timing: dict[str, float] = {}
         self.last_similarity: np.ndarray | None = None
-        self._dedup = TileDedup(db.num_tiles)      # distinct tile ids without a sort
+        # distinct tile ids without a sort; a field map reads no tiles
+        self._dedup = TileDedup(db.num_tiles) if field_map is None else None
         self.mode_check = (ModeCheck(model, field_map, cfg.mode_check_modes,
                                      cfg.mode_check_sigma, db.tile_size_m)
                            if field_map is not None and cfg.mode_check_modes else None)

@@ -71,9 +71,8 @@ class FieldGround:
                 for v in views]
         hit = [self._last is not None and k == self._last[0] for k in keys]
         todo = [i for i, h in enumerate(hit) if not h]
-        fresh = self.field.teacher_columns(views[todo]) if todo else None
-        rows = iter(range(len(todo)))
-        cols = torch.stack([self._last[1] if h else fresh[next(rows)] for h in hit])
+        fresh = iter(self.field.teacher_columns(views[todo]) if todo else ())
+        cols = torch.stack([self._last[1] if h else next(fresh) for h in hit])
         if len(views) == 1:
             self._last = (keys[0], cols[0])
         return cols

@@ -157,16 +157,14 @@ class FieldTable:
             # stored in 16 bits (half the memory of a map), zero-padded by the rays' reach,
             # written a band of rows at a time: a map's field is never all in float32 at once
             self.z = torch.zeros(h + 2 * m, w + 2 * m, fc.directions, d, dtype=dt)
-            full = torch.empty(h, w, fc.directions, fc.dims) if cfg.basis_dims else None
+            # a basis is fitted on the whole field in float32, so only then is it held whole
+            dst = (torch.empty(h, w, fc.directions, fc.dims) if cfg.basis_dims
+                   else self.z[m:m + h, m:m + w])
             for r in range(0, h, 64):
-                band = field.mlp(enc[r:r + 64]).view(-1, w, fc.directions, fc.dims)
-                if full is None:
-                    self.z[m + r:m + r + len(band), m:m + w] = band
-                else:
-                    full[r:r + 64] = band
-            self.basis = None if full is None else _basis(full, cfg.basis_dims)  # (D, N)
-            if full is not None:
-                self.z[m:m + h, m:m + w] = full @ self.basis
+                dst[r:r + 64] = field.mlp(enc[r:r + 64]).view(-1, w, fc.directions, fc.dims)
+            self.basis = _basis(dst, cfg.basis_dims)                     # (D, N) or None
+            if self.basis is not None:
+                self.z[m:m + h, m:m + w] = dst @ self.basis
         self.norms = self._norm_grid()                                   # (n, n, bins)
         self._norm_floor()
 
