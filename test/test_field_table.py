@@ -237,8 +237,44 @@ def test_eval_pairs_through_the_table(tmp_path, lite0, capsys):
         if variant == 'heading_only':
             assert (v['r@1'], v['median_rank']) == (m['r@1'], m['median_rank'])
     assert m['eval_variant'] == 'rewag'
+    # a moved tile centre: the masks read from it, the true pose's reading is unchanged
+    moved = {}
+    for variant in ('rewag', 'heading_only'):
+        out = tmp_path / f'moved_{variant}'
+        assert rewag(['eval-pairs', '--matcher', 'warp-field-table', '--weights', str(w),
+                      '--table-rows', '2', '--data', str(tmp_path / 'cv'), '--headings',
+                      '0,180', '--variant', variant, '--rerank', '0', '--tile-offset-m', '20',
+                      '--out', str(out)]) == 0
+        moved[variant] = json.loads((out / 'metrics.json').read_text())
+    keys = ('r@1', 'median_rank', 'pose_acc', 'mean_sim_positive', 'mean_sim_negative')
+    assert all(moved['rewag'][k] == m[k] for k in keys) and moved['rewag']['tile_offset_m'] == 20
+    centred = json.loads((tmp_path / 'heading_only' / 'metrics.json').read_text())
+    assert moved['heading_only']['mean_sim_positive'] != centred['mean_sim_positive']
+    from rewag_ros.evaluation import view_warp_pairs as vwp
+    from rewag_ros.evaluation.warp_field_pairs import (
+        _FieldGallery,
+        _FieldMatcher,
+        _TableGallery,
+    )
+    seen = []
+
+    class Spy(_TableGallery):
+        def descriptors(self, tiles, east, north, bearing_deg):
+            seen.append((*self.reference, east, north))
+            return super().descriptors(tiles, east, north, bearing_deg)
+
+    vwp.evaluate(tmp_path / 'cv', tmp_path / 'spy', field.cfg.view, headings=[0.0],
+                 matcher=_FieldMatcher(field), progress=False, tile_offset_m=20.0,
+                 gallery_factory=lambda mt, t, mp: Spy(mt, t, mp, FieldTableConfig(rows=2),
+                                                       'heading_only'))
+    seen = np.array(seen)                 # (calls, 4): reference east, north; pose east, north
+    true = seen[np.all(seen[:, 2:] == 0.0, axis=1)]     # the true poses (not the 30 m test's)
+    assert len(true) >= 3 and np.all(np.abs(true[:, :2]) <= 20.0) and np.ptp(true[:, 0]) > 1.0
+    with pytest.raises(ConfigError, match='no pose mask'):
+        vwp.evaluate(tmp_path / 'cv', tmp_path / 'vw', field.cfg.view, headings=[0.0],
+                     progress=False, tile_offset_m=20.0,
+                     matcher=_FieldMatcher(field), gallery_factory=_FieldGallery)
     # one pose: the table's own descriptor, over its grid norm as the filter scores it
-    from rewag_ros.evaluation.warp_field_pairs import _FieldMatcher, _TableGallery
     aerial = np.random.default_rng(0).integers(0, 255, (128, 128, 3), dtype=np.uint8)
     gal = _TableGallery(_FieldMatcher(field), [aerial], [0.5], FieldTableConfig(rows=2))
     want = FieldTable(field, field_image(aerial, 0.5, field.cfg.aerial_mpp, field.cfg.color),
@@ -249,7 +285,9 @@ def test_eval_pairs_through_the_table(tmp_path, lite0, capsys):
                 ['--matcher', 'warp-field-table', '--table-rows', '0'],
                 ['--matcher', 'warp-field', '--variant', 'wag'],
                 ['--matcher', 'warp-field-table', '--rerank', '-1'],
-                ['--matcher', 'warp-field', '--basis-dims', '8']):
+                ['--matcher', 'warp-field', '--basis-dims', '8'],
+                ['--matcher', 'warp-field', '--tile-offset-m', '5'],
+                ['--matcher', 'warp-field-table', '--tile-offset-m', '-1']):
         with pytest.raises(SystemExit):
             rewag(['eval-pairs', *bad, '--weights', str(w), '--data', str(tmp_path / 'cv'),
                    '--out', str(tmp_path / 'x')])

@@ -56,6 +56,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "field map stores it: the filter's mode check as a cascade "
                              f'(default {DEFAULT_RERANK}; 0: the table alone; a --variant '
                              'masks the teacher as it masks the table)')
+    parser.add_argument('--tile-offset-m', type=float, default=None,
+                        help="warp-field-table only: move each query's tile centre, which "
+                             "--variant heading_only / wag read from, so that the camera lies "
+                             'uniformly within R metres of it on each axis, as a particle lies '
+                             'anywhere in its tile (seeded by --seed; 30: a 60 m tile; default '
+                             "0: the tile centre is the aerial's centre, the camera's place in "
+                             'imported real pairs)')
     parser.add_argument('--split', default='same_area_balanced_test.txt',
                         help='split file name under splits/<City>/')
     parser.add_argument('--seed', type=int, default=0, help='seed of the query headings')
@@ -94,12 +101,16 @@ def _check(ns: argparse.Namespace) -> None:
     problem = None
     rows = getattr(ns, 'table_rows', None)
     rerank = getattr(ns, 'rerank', None)
+    offset = getattr(ns, 'tile_offset_m', None)
     table_only = [flag for flag, v in (('--table-rows', rows), ('--basis-dims',
-                  getattr(ns, 'basis_dims', None)), ('--rerank', rerank)) if v is not None]
+                  getattr(ns, 'basis_dims', None)), ('--rerank', rerank),
+                  ('--tile-offset-m', offset)) if v is not None]
     if table_only and ns.matcher != 'warp-field-table':
         problem = f'{table_only[0]} applies to --matcher warp-field-table only'
     elif rerank is not None and rerank < 0:
         problem = f'--rerank must be >= 0, got {rerank}'
+    elif offset is not None and not 0.0 <= offset <= 60.0:
+        problem = f'--tile-offset-m must be in [0, 60], got {offset:g}'
     elif rows is not None and not 1 <= rows <= 64:
         problem = f'--table-rows must be in [1, 64], got {rows}'
     elif ns.matcher == 'network':
@@ -160,7 +171,8 @@ def run(ns: argparse.Namespace) -> int:
         path = evaluate_field_table(ns.weights, ns.data, ns.out, split=ns.split,
                                     seed=ns.seed, max_queries=ns.max_queries,
                                     headings=ns.headings, table=table,
-                                    rerank=_rerank(ns), variant=ns.variant or 'rewag')
+                                    rerank=_rerank(ns), variant=ns.variant or 'rewag',
+                                    tile_offset_m=ns.tile_offset_m or 0.0)
         label = (f'warp-field-table {ns.variant or "rewag"} ({ns.weights}, {table.rows} rows'
                  + (f', teacher re-ranks the best {_rerank(ns)})' if _rerank(ns) else ')'))
     else:

@@ -11,6 +11,12 @@ pose beats the pose shifted 30 m in a random direction (same heading) on the pos
 ``pose_acc_other_tile`` is the same test on a random other tile. ``median_rank`` counts the
 gallery tiles scoring above the positive (0 = ranked first), as ``eval-pairs`` does.
 
+A pose-masked gallery (one with a ``reference`` attribute: the point its masks read from, the
+query's tile centre in the aerial's frame) reads from ``(0, 0)``. With ``tile_offset_m`` R the
+query's tile centre is moved instead: the camera's offset from it is drawn uniformly from the
+square ``[-R, R]^2`` (seeded), as a particle lies anywhere in its tile; the aerial, and so the
+true pose's reading, is unchanged.
+
 Aerial tiles are used at their native resolution; ``mpp`` comes from ``rewag_dataset.yaml``.
 """
 
@@ -25,6 +31,7 @@ import numpy as np
 from tqdm import tqdm
 
 from rewag_ros.base.config import to_dict
+from rewag_ros.base.errors import ConfigError
 from rewag_ros.io.vigor import DatasetInfo
 from rewag_ros.model.preprocess import panorama_crop
 from rewag_ros.model.view_warp import ViewWarpConfig, ViewWarpMatcher, aerial_view
@@ -88,7 +95,8 @@ def _contact_sheet(rows: list[tuple[np.ndarray, np.ndarray]], path: Path) -> Pat
 def evaluate(data_root, out, cfg: ViewWarpConfig | None = None, split: str = SPLIT,
              seed: int = 0, max_queries: int = 0, headings=None,
              matcher: ViewWarpMatcher | None = None, progress: bool = True,
-             gallery_factory=None, name: str = 'view-warp', extra: dict | None = None) -> Path:
+             gallery_factory=None, name: str = 'view-warp', extra: dict | None = None,
+             tile_offset_m: float = 0.0) -> Path:
     """
     Run the protocol of the module docstring; write metrics.json + plots, return its path.
 
@@ -97,9 +105,11 @@ def evaluate(data_root, out, cfg: ViewWarpConfig | None = None, split: str = SPL
     ``view(...)`` for the contact sheet. A gallery with a ``scorer(crop, g)`` method scores
     through the function it returns, ``(tiles, east, north, bearing_deg) -> (len(tiles),)``
     (a cascade), instead of descriptor dot products. ``name`` and ``extra`` go into
-    metrics.json.
+    metrics.json. ``tile_offset_m``: the module docstring (a masked gallery only).
     """
     cfg = cfg or ViewWarpConfig()
+    if not 0.0 <= tile_offset_m <= 60.0:
+        raise ConfigError(f'tile_offset_m must be in [0, 60] m, got {tile_offset_m}')
     roots = [Path(r) for r in (data_root if isinstance(data_root, (list, tuple))
                                else [data_root])]
     infos = [DatasetInfo.read(r) for r in roots]
@@ -116,10 +126,15 @@ def evaluate(data_root, out, cfg: ViewWarpConfig | None = None, split: str = SPL
         mpp.append(city_mpp)
     matcher = matcher or ViewWarpMatcher(cfg)
     gallery = (gallery_factory or WarpedGallery)(matcher, tiles, mpp)
+    masked = hasattr(gallery, 'reference')
+    if tile_offset_m and not masked:
+        raise ConfigError(f'tile_offset_m moves the tile centre that a pose mask reads from; '
+                          f'the {name} gallery has no pose mask')
     n_pano = len(data) if not max_queries else min(max_queries, len(data))
     qpano, qbear = query_list(data, n_pano, headings)
     rng = np.random.default_rng(seed)
     other_rng = np.random.default_rng([seed, 1])
+    offset_rng = np.random.default_rng([seed, 2])
     if qbear is None:
         given = data.given_bearing[qpano]
         qbear = np.where(np.isnan(given), rng.uniform(0.0, 360.0, len(qpano)), given)
@@ -133,6 +148,11 @@ def evaluate(data_root, out, cfg: ViewWarpConfig | None = None, split: str = SPL
         g = matcher.descriptor(crop)
         score = _scorer(gallery, crop, g)
         east, north = (float(v) for v in data.offsets_m[i, 0])
+        if masked:           # the tile centre, (0, 0) unless moved (module docstring)
+            gallery.reference = (0.0, 0.0)
+            if tile_offset_m:
+                d = offset_rng.uniform(-tile_offset_m, tile_offset_m, 2)
+                gallery.reference = (east - float(d[0]), north - float(d[1]))
         containing = data.tile_ids[i]
         pos_t = int(containing[0])
         sim = score(everything, east, north, bearing)                                 # (T,)
@@ -165,7 +185,7 @@ def evaluate(data_root, out, cfg: ViewWarpConfig | None = None, split: str = SPL
         'r@1%': float(np.mean(rank < k1)), 'hit_rate': float(np.mean(hits)),
         'pose_acc': float(np.mean(pose_ok)),
         'pose_acc_other_tile': float(np.mean(prior_ok)) if prior_ok else 0.5,
-        'median_rank': float(np.median(rank)),
+        'median_rank': float(np.median(rank)), 'tile_offset_m': float(tile_offset_m),
     }
     sims = {'positive': np.array(pos_s), 'semi_positive': np.array(semi_s),
             'negative': np.array(neg_s)}

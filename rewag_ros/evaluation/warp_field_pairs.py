@@ -40,8 +40,8 @@ from rewag_ros.model.view_warp import ViewWarpMatcher, aerial_view
 from rewag_ros.model.warp_field import WarpField, field_image, load_field
 
 # pose masks of the tabulated field, as the network's variants: 'rewag' scores each pose,
-# 'heading_only' reads the aerial from its centre (the reference position) at the pose's
-# heading, 'wag' averages the descriptors of 8 headings there (no pose at all)
+# 'heading_only' reads the aerial from the query's tile centre (the gallery's `reference`) at
+# the pose's heading, 'wag' averages the descriptors of 8 headings there (no pose at all)
 VARIANTS = ('rewag', 'heading_only', 'wag')
 
 
@@ -98,6 +98,8 @@ class _TableGallery(_FieldGallery):
         if variant not in VARIANTS:
             raise ConfigError(f'variant {variant!r} unknown; valid: {list(VARIANTS)}')
         self.table_cfg, self.variant = table_cfg, variant
+        # the query's tile centre in the aerial's frame, set per query by `evaluate`
+        self.reference = (0.0, 0.0)
         self._tables: dict[int, FieldTable] = {}
 
     def descriptors(self, tiles, east: float, north: float, bearing_deg: float) -> np.ndarray:
@@ -106,9 +108,10 @@ class _TableGallery(_FieldGallery):
         if self.variant == 'rewag':
             poses = np.array([[east, north, math.radians(bearing_deg)]], np.float32)
         elif self.variant == 'heading_only':                # the position masked
-            poses = np.array([[0.0, 0.0, math.radians(bearing_deg)]], np.float32)
+            poses = np.array([[*self.reference, math.radians(bearing_deg)]], np.float32)
         else:                                               # no pose: 8 headings averaged
-            poses = np.c_[np.zeros((8, 2)), np.arange(8) * math.pi / 4].astype(np.float32)
+            poses = np.c_[np.tile(self.reference, (8, 1)),
+                          np.arange(8) * math.pi / 4].astype(np.float32)
         out = []
         for t in (int(t) for t in tiles):
             if t not in self._tables:
@@ -169,9 +172,10 @@ class _CascadeGallery(_TableGallery):
         """Return the teacher's descriptors ``(len(tiles), D)`` under the table's pose mask."""
         if self.variant == 'rewag':
             return self.warped.descriptors(tiles, east, north, bearing_deg)
-        if self.variant == 'heading_only':                 # read from the aerial's centre
-            return self.warped.descriptors(tiles, 0.0, 0.0, bearing_deg)
-        d = np.mean([self.warped.descriptors(tiles, 0.0, 0.0, 45.0 * k) for k in range(8)], 0)
+        if self.variant == 'heading_only':                 # read from the tile centre
+            return self.warped.descriptors(tiles, *self.reference, bearing_deg)
+        d = np.mean([self.warped.descriptors(tiles, *self.reference, 45.0 * k)
+                     for k in range(8)], 0)
         return d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-12)
 
 
@@ -213,8 +217,15 @@ def evaluate_field_table(weights: str | Path, data_root, out, split: str = SPLIT
                          seed: int = 0, max_queries: int = 0, headings=None,
                          table: FieldTableConfig | None = None,
                          field: WarpField | None = None, progress: bool = True,
-                         rerank: int = 0, variant: str = 'rewag') -> Path:
-    """Evaluate the field at ``weights`` through a `FieldTable` per tile (+ ``rerank``)."""
+                         rerank: int = 0, variant: str = 'rewag',
+                         tile_offset_m: float = 0.0) -> Path:
+    """
+    Evaluate the field at ``weights`` through a `FieldTable` per tile (+ ``rerank``).
+
+    ``tile_offset_m`` R moves each query's tile centre, which the ``variant``'s mask reads
+    from, so that the camera lies uniformly within R of it on each axis
+    (`rewag_ros.evaluation.view_warp_pairs`).
+    """
     table = table or FieldTableConfig()
     if rerank < 0:
         raise ConfigError(f'rerank must be >= 0 (0: the table alone), got {rerank}')
@@ -232,4 +243,5 @@ def evaluate_field_table(weights: str | Path, data_root, out, split: str = SPLIT
                     max_queries=max_queries, headings=headings, matcher=_FieldMatcher(field),
                     progress=progress, gallery_factory=gallery, name=name,
                     extra={'weights': str(weights), 'table': to_dict(table),
-                           'rerank': int(rerank), 'eval_variant': variant})
+                           'rerank': int(rerank), 'eval_variant': variant},
+                    tile_offset_m=tile_offset_m)
