@@ -99,6 +99,33 @@ def test_scores_are_the_cosine_with_the_descriptors_and_exact_on_the_grid(lite0)
     assert storage_dtype('auto') == (torch.bfloat16 if native else torch.float16)
 
 
+def test_the_norm_grid_by_slices_equals_the_pose_by_pose_norms(lite0, monkeypatch):
+    from rewag_ros.model import field_norm
+    torch.manual_seed(1)
+    field = WarpField(WarpFieldConfig(hidden=16, dims=8, color=False), lite0)
+    img = _textured(SIDE)
+    taps = field.frozen(img)[0]
+    paths = []
+    for name in ('_by_slices', '_gathered'):          # record which paths each grid takes
+        real = getattr(field_norm, name)
+        monkeypatch.setattr(field_norm, name,
+                            lambda *a, _f=real, _n=name: paths.append(_n) or _f(*a))
+    # 4 m and 8 m steps lie on the 4 m cells (one and two cells): sliced; 3 m does not
+    for step, sliced in ((4.0, True), (8.0, True), (3.0, False)):
+        paths.clear()
+        cfg = FieldTableConfig(rows=3, norm_step_m=step, norm_headings=8)
+        table = FieldTable.from_taps(field, taps, SIDE, cfg)
+        assert ('_by_slices' in paths) == sliced and '_gathered' in paths, (step, paths)
+        n = table.norm_side
+        ax = ((np.arange(n) - n // 2) * step).astype(np.float32)
+        east, north = np.meshgrid(ax, -ax)                  # (n, n): row i north -ax[i]
+        want = field_norm._gathered(table, east.ravel(), north.ravel(),
+                                    (np.arange(8) * math.pi / 4).astype(np.float32))
+        want = want.view(n, n, 8)
+        assert table.norms.shape == (n, n, 8) and float((want > 0).float().mean()) > 0.5
+        np.testing.assert_allclose(table.norms.numpy(), want.numpy(), rtol=1e-5, atol=0)
+
+
 def test_poses_looking_off_the_aerial_keep_a_bounded_score(lite0):
     """Near an edge the grid pose's norm may be ~0 while the pose's own rays are not."""
     torch.manual_seed(0)

@@ -43,6 +43,7 @@ import torch
 
 from rewag_ros.base.config import check_ranges, param
 from rewag_ros.base.errors import ConfigError, ModelError, ShapeError
+from rewag_ros.model.field_norm import norm_grid
 from rewag_ros.model.score_kernel import compile_kernel, gather_scores
 from rewag_ros.model.warp_field import (
     FROZEN_CHANNELS,
@@ -53,7 +54,6 @@ from rewag_ros.model.warp_field import (
     check_poses,
 )
 
-_CHUNK = 4096
 STORAGE = {'auto': None, 'float16': torch.float16, 'bfloat16': torch.bfloat16}
 
 
@@ -165,7 +165,7 @@ class FieldTable:
             self.basis = _basis(dst, cfg.basis_dims)                     # (D, N) or None
             if self.basis is not None:
                 self.z[m:m + h, m:m + w] = dst @ self.basis
-        self.norms = self._norm_grid()                                   # (n, n, bins)
+        self.norms = norm_grid(self)                                     # (n, n, bins)
         self._norm_floor()
 
     @classmethod
@@ -274,18 +274,6 @@ class FieldTable:
         """Column sums of the table at ``poses: (P, 3)``: ``(P, C * D)``."""
         cy, cx, k = self._points(poses)
         return self.z[cy, cx, k].float().sum(1).flatten(1)
-
-    def _norm_grid(self) -> torch.Tensor:
-        """Norm of the column sums at every grid pose: ``(n, n, bins)``, row 0 = north."""
-        cfg = self.cfg
-        n = self.norm_side
-        ax = (np.arange(n) - n // 2) * cfg.norm_step_m
-        nn, ee, hh = np.meshgrid(-ax, ax, np.arange(cfg.norm_headings) * 2 * math.pi
-                                 / cfg.norm_headings, indexing='ij')
-        poses = torch.from_numpy(np.stack([ee, nn, hh], -1).reshape(-1, 3).astype(np.float32))
-        out = torch.cat([self._sums(poses[i:i + _CHUNK]).norm(dim=1)
-                         for i in range(0, len(poses), _CHUNK)])
-        return out.view(n, n, cfg.norm_headings)
 
     def _norm_floor(self) -> None:
         """Set the least norm a pose is divided by: a tenth of the grid's median."""

@@ -1,0 +1,96 @@
+"""
+Norm grid of a field table: the norm of its column sums at every pose of a regular grid.
+
+A `rewag_ros.model.field_table.FieldTable` divides a pose's column sums by their norm, which
+depends on the aerial and the pose but not on the camera frame, so it is tabulated once, at
+poses every ``norm_step_m`` and ``norm_headings`` headings (``(n, n, bins)``, row 0 = north).
+
+Per pose the norm is ``sqrt(sum_c |sum_r z[cell + offset(r, c), bin(c)]|^2)``: ``R * C``
+gathered ``D``-vectors. Done pose by pose that is most of a map's build (about 30 s per km²
+on one core). When the grid's poses lie on whole cells with one phase (the defaults: a 4 m
+step on 4 m cells), every grid pose of a heading shares one ray pattern, so each column's
+sum is a sum of ``R`` shifted, strided slices of one direction bin's plane: the same numbers,
+summed in another order (a test holds the two within 1e-5), about twenty times faster. Grid
+poses off that lattice (on the aerial's edge, where poses are clamped into the last cell, or
+all of them on another grid) are gathered pose by pose.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+
+_CHUNK = 4096
+
+
+@torch.no_grad()
+def norm_grid(table) -> torch.Tensor:
+    """Norms ``(n, n, norm_headings)`` of ``table`` (a `FieldTable`) at its grid poses."""
+    cfg, n = table.cfg, table.norm_side
+    ax = ((np.arange(n) - n // 2) * cfg.norm_step_m).astype(np.float32)   # east; north = -ax
+    headings = (np.arange(cfg.norm_headings) * 2 * math.pi
+                / cfg.norm_headings).astype(np.float32)
+    cy, cx, b, a = table._locate_columns(torch.from_numpy(ax), torch.from_numpy(-ax),
+                                         torch.zeros(n))[:4]
+    hb = table._locate_columns(torch.zeros(len(headings)), torch.zeros(len(headings)),
+                               torch.from_numpy(headings))[4]
+    step = int(cx[1] - cx[0]) if n > 1 else 0
+    # the aligned prefix of each axis: the last grid pose may sit on the aerial's edge,
+    # where `_locate_columns` clamps it into the last cell
+    my, mx = _aligned(cy, b, step), _aligned(cx, a, step)
+    out = torch.empty(n, n, cfg.norm_headings)
+    rest = torch.ones(n, n, dtype=torch.bool)
+    if my >= 2 and mx >= 2:
+        out[:my, :mx] = _by_slices(table, (int(cy[0]), int(cx[0]), int(b[0]), int(a[0])),
+                                   step, hb, (my, mx))
+        rest[:my, :mx] = False
+    i, j = rest.nonzero(as_tuple=True)
+    if len(i):
+        out[i, j] = _gathered(table, ax[j.numpy()], -ax[i.numpy()], headings)
+    return out
+
+
+def _aligned(cell: torch.Tensor, phase: torch.Tensor, step: int) -> int:
+    """Length of the prefix of grid poses on cells ``step`` apart at one phase (0: none)."""
+    if step < 1:
+        return 0
+    ok = (cell - cell[0] == torch.arange(len(cell)) * step) & (phase == phase[0])
+    return len(ok) if bool(ok.all()) else int((~ok).nonzero()[0, 0])
+
+
+def _by_slices(table, first: tuple[int, int, int, int], step: int, hb: torch.Tensor,
+               size: tuple[int, int]) -> torch.Tensor:
+    """Norms of the aligned block: per direction bin, its plane in float32 once, sliced."""
+    y0, x0, b0, a0 = first
+    (my, mx), bins = size, table.cfg.norm_headings
+    sy, sx = (my - 1) * step + 1, (mx - 1) * step + 1
+    sq = torch.zeros(bins, my, mx)                                      # sum over c of |s_c|^2
+    s = torch.empty(my, mx, table.z.shape[-1])                          # one column's sums
+    for kc in range(table.field_cfg.directions):
+        plane = None                 # (H, W, D) float32: one bin at a time bounds the memory
+        for k in range(bins):
+            h = int(hb[k])
+            for c in (table.bins_k[h] == kc).nonzero()[:, 0].tolist():
+                if plane is None:
+                    plane = table.z[:, :, kc].float()
+                s.zero_()
+                for r in range(table.off_y.shape[2]):
+                    oy = y0 + int(table.off_y[h, b0, r, c])
+                    ox = x0 + int(table.off_x[h, a0, r, c])
+                    s += plane[oy:oy + sy:step, ox:ox + sx:step]
+                sq[k] += s.square().sum(-1)
+    return sq.sqrt_().permute(1, 2, 0)
+
+
+def _gathered(table, east: np.ndarray, north: np.ndarray,
+              headings: np.ndarray) -> torch.Tensor:
+    """Norms ``(G, bins)`` of the poses at ``east``, ``north`` ``(G,)``, each heading, gathered."""
+    ee = np.repeat(east, len(headings))
+    nn = np.repeat(north, len(headings))
+    hh = np.tile(headings, len(east))
+    poses = torch.from_numpy(np.stack([ee, nn, hh], -1).astype(np.float32))
+    out = torch.cat([table._sums(poses[i:i + _CHUNK]).norm(dim=1)
+                     for i in range(0, len(poses), _CHUNK)])
+    return out.view(len(east), len(headings))
