@@ -96,3 +96,28 @@ def test_shipped_warp_field_finds_the_camera_among_shifted_poses_on_unseen_world
                 n += 1
     # chance is 1 in 5 (about 12 of 62): the field is measured at 27
     assert n == 62 and wins >= 21, f'true pose first in only {wins}/{n} frames'
+
+
+def test_every_training_recipe_in_models_loads_and_the_vgg16_preset_builds_from_hed():
+    """`rewag train --config models/*train*.yaml` resolves (unknown keys would be refused)."""
+    from rewag_ros.cli.main import build_parser
+    from rewag_ros.cli.train import resolve_config
+    from rewag_ros.model.backbone import VGG16Backbone
+    from rewag_ros.model.pretrained import read_hed_vgg16
+    from rewag_ros.model.weights import build_model
+    recipes = sorted((share_dir() / 'models').glob('rewag_*.yaml'))
+    recipes = [p for p in recipes if 'train' in p.name or 'finetune' in p.name]
+    assert {p.name for p in recipes} >= {'rewag_train.yaml', 'rewag_finetune.yaml',
+                                         'rewag_lite0_train.yaml', 'rewag_vgg16_train.yaml'}
+    parser = build_parser()
+    cfgs = {p.name: resolve_config(parser.parse_args(['train', '--config', str(p), '--data',
+                                                      'd', '--out', 'o'])) for p in recipes}
+    vgg = cfgs['rewag_vgg16_train.yaml']
+    assert vgg.model.backbone == 'vgg16' and vgg.model.pretrained and vgg.freeze_backbone
+    assert vgg.model.heads == 8                                  # SAFA's 8 heads
+    model = build_model(vgg.model)
+    nets = [m for m in model.modules() if isinstance(m, VGG16Backbone)]
+    hed = read_hed_vgg16(vgg.model.mean, vgg.model.std)
+    conv = nets[0].state_dict()
+    key = next(k for k in conv if k.endswith('weight'))          # conv1_1, from HED
+    assert nets and torch.allclose(conv[key], hed[key].reshape(conv[key].shape).float())

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 import rasterio
 import torch
+import yaml
 from rasterio.transform import from_origin
 from test_real_pairs import _cvusa  # the tiny CVUSA source folder
 
@@ -160,6 +161,40 @@ def test_distil_save_load_and_eval_pairs(tmp_path, lite0, capsys):
     assert m['weights'] == str(out)
     assert 0.0 <= m['pose_acc'] <= 1.0 and (ev / 'similarity_histogram.png').is_file()
     assert 'warp-field (' in capsys.readouterr().out
+
+
+def test_a_heading_only_field_reads_its_tile_centre_and_is_kept_out_of_the_filter(
+        tmp_path, lite0, capsys):
+    from rewag_ros.base.errors import ConfigError, RegistryError
+    from rewag_ros.model.field_ground import FieldGround
+    cfg = DistillConfig(samples=64, epochs=1, batch=16, variant='heading_only',
+                        field=WarpFieldConfig(hidden=16, color=False, dims=16))
+    trainer = WarpFieldTrainer(cfg, lite0, progress=False)
+    taps = {0: (trainer.model.frozen(_textured(SIDE)), SIDE)}
+    # two poses in one 60 m tile at one heading read alike; the next tile east differs
+    recs = np.array([[0, 5.0, 7.0, 1.0, 0], [0, 25.0, 50.0, 1.0, 0], [0, 70.0, 7.0, 1.0, 0]])
+    with torch.no_grad():
+        cols = trainer._predict(taps, recs)
+    assert torch.equal(cols[0], cols[1]) and not torch.allclose(cols[0], cols[2])
+    out = tmp_path / 'ho.safetensors'
+    trainer.run([_textured(SIDE)], out)
+    field = load_field(out, lite0)
+    assert field.variant == 'heading_only'
+    assert yaml.safe_load(out.with_suffix('.yaml').read_text())['variant'] == 'heading_only'
+    with pytest.raises(ConfigError, match='ablation'):
+        FieldGround(field)
+    import_pairs('cvusa', _cvusa(tmp_path / 'src', aerial=128), tmp_path / 'cv', 0.25)
+    ev = tmp_path / 'ev'
+    assert rewag(['eval-pairs', '--weights', str(out), '--rerank', '0', '--data',
+                  str(tmp_path / 'cv'), '--headings', '0', '--out', str(ev)]) == 0
+    m = json.loads((ev / 'metrics.json').read_text())   # its own mask by default
+    assert (m['eval_variant'], m['field_variant'], m['pose_acc']) == ('heading_only',
+                                                                      'heading_only', 0.5)
+    assert rewag(['eval-pairs', '--matcher', 'warp-field', '--weights', str(out), '--data',
+                  str(tmp_path / 'cv'), '--headings', '0', '--out', str(tmp_path / 'x')]) == 1
+    assert 'evaluate it with --matcher warp-field-table' in capsys.readouterr().err
+    with pytest.raises(RegistryError, match='heading_only, rewag'):
+        DistillConfig(variant='wag')
 
 
 def test_weights_that_are_not_a_field_are_refused(tmp_path, lite0):

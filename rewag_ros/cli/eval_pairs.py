@@ -38,7 +38,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='network: evaluate with this pose mask (default: the trained '
                              "variant); warp-field-table: 'heading_only' reads each aerial from "
                              "its centre at the query's heading, 'wag' averages 8 headings there "
-                             "(default: 'rewag', the query's pose)")
+                             "(default: what the field was trained for, 'rewag' (the query's "
+                             "pose) for the shipped one)")
     parser.add_argument('--camera-height-m', type=float, default=None,
                         help='view-warp only: camera height above the ground in metres '
                              '(default: ViewWarpConfig.camera_height_m; metrics.json records '
@@ -171,9 +172,10 @@ def run(ns: argparse.Namespace) -> int:
         path = evaluate_field_table(ns.weights, ns.data, ns.out, split=ns.split,
                                     seed=ns.seed, max_queries=ns.max_queries,
                                     headings=ns.headings, table=table,
-                                    rerank=_rerank(ns), variant=ns.variant or 'rewag',
+                                    rerank=_rerank(ns), variant=ns.variant,
                                     tile_offset_m=ns.tile_offset_m or 0.0)
-        label = (f'warp-field-table {ns.variant or "rewag"} ({ns.weights}, {table.rows} rows'
+        variant = json.loads(path.read_text())['eval_variant']
+        label = (f'warp-field-table {variant} ({ns.weights}, {table.rows} rows'
                  + (f', teacher re-ranks the best {_rerank(ns)})' if _rerank(ns) else ')'))
     else:
         from rewag_ros.train.evaluation import main

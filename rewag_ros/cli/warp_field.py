@@ -24,6 +24,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument('--samples', type=int, default=None, help='teacher poses in all')
     p.add_argument('--epochs', type=int, default=None)
     p.add_argument('--seed', type=int, default=None)
+    p.add_argument('--variant', default=None, choices=['rewag', 'heading_only'],
+                   help="what the field reads (DistillConfig.variant): 'rewag', each pose "
+                        "(default); 'heading_only', the ablation: the centre of the pose's "
+                        '60 m tile at its heading')
     p.add_argument('--threads', type=int, default=1, help='torch threads (0: default)')
     p.add_argument('--teacher-cache', type=Path, default=None,
                    help='.npz of the teacher samples: reused when written for the same '
@@ -66,7 +70,7 @@ def run(ns: argparse.Namespace) -> int:
         import torch
         torch.set_num_threads(ns.threads)
     cfg = load_config(DistillConfig, ns.config)
-    given = {k: getattr(ns, k) for k in ('samples', 'epochs', 'seed')
+    given = {k: getattr(ns, k) for k in ('samples', 'epochs', 'seed', 'variant')
              if getattr(ns, k) is not None}
     cfg = replace(cfg, **given)
     images = [read_square(p, cfg.field.aerial_mpp, cfg.field.color) for p in ns.imagery]

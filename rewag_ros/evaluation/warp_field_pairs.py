@@ -179,12 +179,20 @@ class _CascadeGallery(_TableGallery):
         return d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-12)
 
 
+def _read_each_pose(field: WarpField, weights) -> None:
+    """Refuse an ablation field where the matcher reads every pose as it comes."""
+    if field.variant != 'rewag':
+        raise ConfigError(f'{weights}: a {field.variant!r} field reads the tile centre; '
+                          f'evaluate it with --matcher warp-field-table (its pose mask)')
+
+
 def evaluate_field(weights: str | Path, data_root, out, split: str = SPLIT, seed: int = 0,
                    max_queries: int = 0, headings=None, field: WarpField | None = None,
                    progress: bool = True) -> Path:
     """Evaluate the warp field at ``weights``; write metrics.json + plots, return its path."""
     if field is None:
         field = load_field(weights)
+    _read_each_pose(field, weights)
     matcher = _FieldMatcher(field)
     return evaluate(data_root, out, field.cfg.view, split=split, seed=seed,
                     max_queries=max_queries, headings=headings, matcher=matcher,
@@ -199,6 +207,7 @@ def evaluate_field_teacher(weights: str | Path, data_root, out, split: str = SPL
     import cv2
     if field is None:
         field = load_field(weights)
+    _read_each_pose(field, weights)
     color = field.cfg.color
 
     def gallery(matcher, tiles, mpp):
@@ -217,13 +226,14 @@ def evaluate_field_table(weights: str | Path, data_root, out, split: str = SPLIT
                          seed: int = 0, max_queries: int = 0, headings=None,
                          table: FieldTableConfig | None = None,
                          field: WarpField | None = None, progress: bool = True,
-                         rerank: int = 0, variant: str = 'rewag',
+                         rerank: int = 0, variant: str | None = None,
                          tile_offset_m: float = 0.0) -> Path:
     """
     Evaluate the field at ``weights`` through a `FieldTable` per tile (+ ``rerank``).
 
-    ``tile_offset_m`` R moves each query's tile centre, which the ``variant``'s mask reads
-    from, so that the camera lies uniformly within R of it on each axis
+    ``variant``: a pose mask of `VARIANTS` (default: the one the field was trained for,
+    ``WarpField.variant``). ``tile_offset_m`` R moves each query's tile centre, which the
+    mask reads from, so that the camera lies uniformly within R of it on each axis
     (`rewag_ros.evaluation.view_warp_pairs`).
     """
     table = table or FieldTableConfig()
@@ -231,6 +241,7 @@ def evaluate_field_table(weights: str | Path, data_root, out, split: str = SPLIT
         raise ConfigError(f'rerank must be >= 0 (0: the table alone), got {rerank}')
     if field is None:
         field = load_field(weights)
+    variant = variant or field.variant
 
     def gallery(matcher, tiles, mpp):
         if rerank:
@@ -243,5 +254,6 @@ def evaluate_field_table(weights: str | Path, data_root, out, split: str = SPLIT
                     max_queries=max_queries, headings=headings, matcher=_FieldMatcher(field),
                     progress=progress, gallery_factory=gallery, name=name,
                     extra={'weights': str(weights), 'table': to_dict(table),
-                           'rerank': int(rerank), 'eval_variant': variant},
+                           'rerank': int(rerank), 'eval_variant': variant,
+                           'field_variant': field.variant},
                     tile_offset_m=tile_offset_m)

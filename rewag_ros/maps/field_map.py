@@ -78,6 +78,9 @@ class FieldMap:
         """Render ``source`` around ``bounds`` (map frame) and tabulate ``field_model`` on it."""
         xmin, ymin, xmax, ymax = (float(b) for b in bounds)
         side_m = max(xmax - xmin, ymax - ymin)
+        if field_model.variant != 'rewag':
+            raise ConfigError(f'field map: a {field_model.variant!r} warp field is an ablation '
+                              f'for `rewag eval-pairs`; build the map with a rewag field')
         if side_m > cfg.max_side_m:
             raise ConfigError(f'field map: the database is {side_m:.0f} m across, more than '
                               f'max_side_m {cfg.max_side_m:.0f} m (the table would take about '

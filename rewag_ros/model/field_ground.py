@@ -26,6 +26,7 @@ import numpy as np
 import torch
 
 from rewag_ros.base.config import to_dict
+from rewag_ros.base.errors import ConfigError
 from rewag_ros.model.config import ModelConfig
 from rewag_ros.model.preprocess import ground_crop_uint8
 from rewag_ros.model.warp_field import WarpField
@@ -53,6 +54,10 @@ class FieldGround:
     variant = 'field'
 
     def __init__(self, field: WarpField, tile_size_m: float = 60.0):
+        if field.variant != 'rewag':
+            raise ConfigError(f'a {field.variant!r} warp field is an ablation (`rewag eval-pairs '
+                              f'--matcher warp-field-table`); the filter scores each particle '
+                              f'at its pose: use a rewag field, e.g. the shipped one')
         self.field = field.eval()
         # the crop the camera frame is resampled to: the field's view (bag replay and the
         # node read it as they read the network's)

@@ -49,6 +49,9 @@ LITE0_TAPS = (4, 7, 10)          # last block of stages 3, 4, 5 (40 + 80 + 112 c
 FROZEN_CHANNELS = 232
 TEACHER_CHANNELS = 112
 FORMAT = 'rewag-warp-field-1'
+# what a field was trained to read (`DistillConfig.variant`): 'rewag', each pose; the
+# 'heading_only' ablation, the centre of the pose's tile at its heading
+FIELD_VARIANTS = ('rewag', 'heading_only')
 
 
 @dataclass(frozen=True)
@@ -131,6 +134,7 @@ class WarpField(nn.Module):
                  backbone: nn.Module | None = None):
         super().__init__()
         self.cfg = cfg
+        self.variant = 'rewag'           # `FIELD_VARIANTS`: set by the trainer or the file
         if backbone is None:
             from rewag_ros.model.backbone import EfficientNetLite0
             backbone = EfficientNetLite0(stages=5)
@@ -334,7 +338,8 @@ def save_field(model: WarpField, path: str | Path, extra: dict | None = None) ->
     """Write ``model``'s trained tensors (not the frozen backbone) + config metadata."""
     state = {k: v.detach().contiguous() for k, v in model.state_dict().items()
              if not k.startswith('backbone.')}
-    meta = {'format': FORMAT, 'warp_field_config': json.dumps(to_dict(model.cfg))}
+    meta = {'format': FORMAT, 'warp_field_config': json.dumps(to_dict(model.cfg)),
+            'variant': model.variant}
     meta.update({k: str(v) for k, v in (extra or {}).items()})
     path = Path(path)
     tmp = path.with_name(path.name + '.partial')
@@ -367,4 +372,9 @@ def load_field(path: str | Path, backbone: torch.nn.Module | None = None) -> War
                          f'{sorted(own - set(state))[:6]}, unexpected '
                          f'{sorted(set(state) - own)[:6]}')
     model.load_state_dict(state, strict=False)
+    # fields stored without the key read each pose (the ablation did not exist yet)
+    model.variant = meta.get('variant', 'rewag')
+    if model.variant not in FIELD_VARIANTS:
+        raise ModelError(f'{path}: unknown field variant {model.variant!r}; valid: '
+                         f'{list(FIELD_VARIANTS)}')
     return model.eval()

@@ -34,9 +34,14 @@ import torch.nn.functional as F
 from tqdm import tqdm
 
 from rewag_ros.base.config import check_ranges, dump_config, param, to_dict
-from rewag_ros.base.errors import DataError
+from rewag_ros.base.errors import DataError, check_registry
 from rewag_ros.model.view_warp import aerial_view
-from rewag_ros.model.warp_field import WarpField, WarpFieldConfig, save_field
+from rewag_ros.model.warp_field import (
+    FIELD_VARIANTS,
+    WarpField,
+    WarpFieldConfig,
+    save_field,
+)
 
 PHOTOMETRIC = ((1.0, 1.0), (0.8, 1.2), (1.2, 0.85))      # (gain, gamma) versions of each image
 
@@ -64,9 +69,16 @@ class DistillConfig:
     temperature: float = param(0.07, 'InfoNCE temperature', (1e-3, 10.0))
     cosine_weight: float = param(5.0, 'weight of 1 - cosine(pred, target)', (0.0, 100.0))
     seed: int = param(0, 'seed of the poses, the split and the initialisation')
+    variant: str = param('rewag', "what the field reads: 'rewag', each pose; 'heading_only' "
+                         "(the ablation), the centre of the pose's tile at the pose's heading, "
+                         'for a camera anywhere in the tile')
+    tile_size_m: float = param(60.0, "heading_only: side of the tiles whose centres the field "
+                               "reads (m; tile edges every tile_size_m from each aerial's "
+                               'centre)', (1.0, 1000.0))
 
     def __post_init__(self):
         check_ranges(self)
+        check_registry(dict.fromkeys(FIELD_VARIANTS), self.variant, 'field variant')
 
 
 def dihedral(gray: np.ndarray) -> list[np.ndarray]:
@@ -161,6 +173,7 @@ class WarpFieldTrainer:
         self.cfg, self.progress = cfg, progress
         torch.manual_seed(cfg.seed)
         self.model = WarpField(cfg.field, backbone)
+        self.model.variant = cfg.variant
 
     def run(self, images: list[np.ndarray], out: str | Path,
             teacher_cache: str | Path | None = None,
@@ -265,7 +278,11 @@ class WarpFieldTrainer:
     def _predict(self, taps, recs: np.ndarray) -> torch.Tensor:
         (t, padded), side = taps[int(recs[0, 0])]
         r = torch.from_numpy(recs).float()
-        return self.model.columns(self.model.encode(t), padded, side, r[:, 1], r[:, 2], r[:, 3])
+        east, north = r[:, 1], r[:, 2]
+        if self.cfg.variant == 'heading_only':      # the centre of the pose's tile
+            size = self.cfg.tile_size_m
+            east, north = ((torch.floor(v / size) + 0.5) * size for v in (east, north))
+        return self.model.columns(self.model.encode(t), padded, side, east, north, r[:, 3])
 
     def _validate(self, taps, recs, tgt, idx) -> dict:
         """Mean cosine and in-image R@1 of the held-out poses on the training images."""
