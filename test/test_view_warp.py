@@ -121,7 +121,15 @@ def test_eval_pairs_view_warp_end_to_end(tmp_path, capsys):
     assert m['view_warp_config']['camera_height_m'] == 2.2 and m['mpp'] == {'CVUSA': 0.25}
     assert 0.0 <= m['pose_acc'] <= 1.0
     assert (out / 'similarity_histogram.png').is_file() and (out / 'contact_sheet.png').is_file()
-    assert 'view-warp (h=2.2 m): R@1' in capsys.readouterr().out
+    assert 'view-warp (h=2.2 m, efficientnet_lite0): R@1' in capsys.readouterr().out
+    # the paper's backbone in its place (HED's VGG-16 weights)
+    assert rewag(['eval-pairs', '--matcher', 'view-warp', '--backbone', 'vgg16', '--data',
+                  str(tmp_path / 'cv'), '--headings', '0', '--out', str(tmp_path / 'vgg')]) == 0
+    v = json.loads((tmp_path / 'vgg' / 'metrics.json').read_text())
+    assert v['view_warp_config']['backbone'] == 'vgg16' and v['queries'] == 3
+    assert rewag(['eval-pairs', '--matcher', 'view-warp', '--backbone', 'resnet', '--data',
+                  str(tmp_path / 'cv'), '--out', str(tmp_path / 'bad')]) == 1
+    assert "unknown backbone 'resnet'" in capsys.readouterr().err
 
 
 def test_eval_pairs_refuses_options_of_the_other_matcher(tmp_path, capsys):
@@ -130,7 +138,9 @@ def test_eval_pairs_refuses_options_of_the_other_matcher(tmp_path, capsys):
                            (['--matcher', 'view-warp', '--weights', 'm.safetensors'],
                             'uses no trained network'),
                            (['--weights', 'm.safetensors', '--camera-height-m', '2'],
-                            'view-warp only')):
+                            'view-warp only'),
+                           (['--weights', 'm.safetensors', '--backbone', 'vgg16'],
+                            '--backbone applies to --matcher view-warp only')):
         with pytest.raises(SystemExit) as exc:
             rewag(base + extra)
         assert exc.value.code == 2 and message in capsys.readouterr().err

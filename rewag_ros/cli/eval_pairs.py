@@ -44,6 +44,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='view-warp only: camera height above the ground in metres '
                              '(default: ViewWarpConfig.camera_height_m; metrics.json records '
                              'the one used)')
+    parser.add_argument('--backbone', default=None,
+                        help='view-warp only: the ImageNet-pretrained backbone it compares '
+                             'with (default: ViewWarpConfig.backbone, efficientnet_lite0; '
+                             "'vgg16': the paper's, from HED)")
     parser.add_argument('--table-rows', type=int, default=None,
                         help='warp-field-table only: ray points per view column and pose '
                              '(default: FieldTableConfig.rows, 4)')
@@ -114,6 +118,8 @@ def _check(ns: argparse.Namespace) -> None:
         problem = f'--tile-offset-m must be in [0, 60], got {offset:g}'
     elif rows is not None and not 1 <= rows <= 64:
         problem = f'--table-rows must be in [1, 64], got {rows}'
+    elif getattr(ns, 'backbone', None) is not None and ns.matcher != 'view-warp':
+        problem = '--backbone applies to --matcher view-warp only'
     elif ns.matcher == 'network':
         if not ns.weights:
             problem = '--weights is required with --matcher network'
@@ -147,11 +153,12 @@ def run(ns: argparse.Namespace) -> int:
     if ns.matcher == 'view-warp':
         from rewag_ros.evaluation.view_warp_pairs import evaluate
         from rewag_ros.model.view_warp import ViewWarpConfig
-        cfg = (ViewWarpConfig() if ns.camera_height_m is None
-               else ViewWarpConfig(camera_height_m=ns.camera_height_m))
+        given = {k: v for k, v in (('camera_height_m', ns.camera_height_m),
+                                   ('backbone', ns.backbone)) if v is not None}
+        cfg = ViewWarpConfig(**given)
         path = evaluate(ns.data, ns.out, cfg, split=ns.split, seed=ns.seed,
                         max_queries=ns.max_queries, headings=ns.headings)
-        label = f'view-warp (h={cfg.camera_height_m:g} m)'
+        label = f'view-warp (h={cfg.camera_height_m:g} m, {cfg.backbone})'
     elif ns.matcher == 'warp-field':
         from rewag_ros.evaluation.warp_field_pairs import evaluate_field
         path = evaluate_field(ns.weights, ns.data, ns.out, split=ns.split, seed=ns.seed,
