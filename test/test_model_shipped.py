@@ -29,6 +29,23 @@ def test_shipped_files_and_config():
     assert (MODELS / 'rewag_default.yaml').is_file()
 
 
+def test_shipped_warp_fields_are_the_default_and_its_heading_only_ablation():
+    """Same field config, each read as it was trained; each under 25 MB."""
+    from rewag_ros.base.config import load_config
+    from rewag_ros.model.warp_field import load_field
+    from rewag_ros.train.warp_field_trainer import DistillConfig
+    fields = {v: MODELS / f'warp_field_{v}.safetensors' for v in ('default', 'heading_only')}
+    assert all(f.stat().st_size <= 25 * 2**20 for f in fields.values())
+    loaded = {v: load_field(f) for v, f in fields.items()}
+    assert (loaded['default'].variant, loaded['heading_only'].variant) == ('rewag',
+                                                                           'heading_only')
+    assert loaded['default'].cfg == loaded['heading_only'].cfg
+    recipes = {v: load_config(DistillConfig, f.with_suffix('.yaml')) for v, f in fields.items()}
+    assert recipes['heading_only'].variant == 'heading_only'
+    import dataclasses
+    assert dataclasses.replace(recipes['heading_only'], variant='rewag') == recipes['default']
+
+
 def test_default_model_prefers_true_pose_on_unseen_world():
     """On a world never trained on, camera frames score higher with the true pose than shifted."""
     model = load_model(MODELS / 'rewag_default.safetensors')
