@@ -158,6 +158,10 @@ def test_mosaic_of_halves_builds_the_same_tiles(tmp_path, model, weights, capsys
     rc = rewag(['db', 'build', '--weights', str(weights), '--imagery', *map(str, halves),
                 '--bounds', '-90', '-90', '90', '90', '--out', str(tmp_path / 'halves')])
     assert rc == 0
+    # a GeoTIFF database: the command that adds the real-imagery field map is printed
+    from rewag_ros.base.paths import default_paths
+    assert (f"rewag db field --weights {default_paths()['field']} --db {tmp_path / 'halves'} "
+            f'--imagery {" ".join(map(str, halves))}') in capsys.readouterr().out
     mosaic = TileDatabase.open(tmp_path / 'halves')
     assert mosaic.grid == whole.grid and mosaic.geo_origin == whole.geo_origin
     np.testing.assert_array_equal(mosaic.embeddings, whole.embeddings)

@@ -120,6 +120,13 @@ def run(ns: argparse.Namespace) -> int:
         b = db.meta['build']
         print(f'wrote {path}: {db.grid.nx}x{db.grid.ny} tiles, {b["tiles_per_second"]:.1f} '
               f'tiles/s, {b["bytes_embeddings"] / 2 ** 20:.2f} MB')
+    if ns.imagery is not None:
+        # the shipped network learnt the simulator's renderings: a real camera needs the field
+        from rewag_ros.base.paths import default_paths
+        files = ' '.join(str(p) for p in ns.imagery)
+        print(f"for real camera frames, add the warp field's map (the node then uses it): "
+              f"rewag db field --weights {default_paths()['field']} --db {ns.out[0]} "
+              f'--imagery {files}')
     return 0
 
 
