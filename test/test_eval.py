@@ -111,6 +111,10 @@ def test_eval_refuses_db_of_other_weights(scene, capsys):
                        root / 'other.safetensors')
     assert _eval(root, other, root / 'bad') == 1
     assert 'rebuild the database' in capsys.readouterr().err
+    # without --weights one file cannot serve every variant
+    assert rewag(['eval', '--db', str(root / 'db'), '--bag', str(root / 'bag'), '--variant',
+                  'all', '--out', str(root / 'all')]) == 1
+    assert 'give --weights (VARIANT=W for --variant all)' in capsys.readouterr().err
 
 
 def test_shipped_weights_localize_a_held_out_drive(tmp_path):
@@ -122,11 +126,13 @@ def test_shipped_weights_localize_a_held_out_drive(tmp_path):
                tmp_path / 'bag')
     assert rewag(['db', 'build', '--weights', str(weights), '--world', str(tmp_path / 'world'),
                   '--out', str(tmp_path / 'db')]) == 0
-    assert rewag(['eval', '--db', str(tmp_path / 'db'), '--weights', str(weights), '--bag',
+    # no --weights: the shipped network, as the database holds no field map
+    assert rewag(['eval', '--db', str(tmp_path / 'db'), '--bag',
                   str(tmp_path / 'bag'), '--particles', '10000', '--init-offset-m', '200',
                   '--init-std-m', '150', '--seed', '0', '--no-plots',
                   '--out', str(tmp_path / 'report')]) == 0
     m = json.loads((tmp_path / 'report' / 'metrics.json').read_text())
+    assert Path(m['weights']).resolve() == weights.resolve()
     assert m['converged_step'] is not None and not m['wrong_lock']
     assert m['final_error_m'] < FINAL_ERROR_BOUND_M, m['error_m']
     assert m['localized']

@@ -201,10 +201,12 @@ def test_the_shipped_field_localizes_a_drive_on_an_unseen_world_from_a_uniform_s
 
     from rewag_ros.cli.main import main as rewag
     root = sim_scene
-    assert rewag(['eval', '--weights', str(FIELD), '--db', str(root / 'db'), '--bag',
-                  str(root / 'bag'), '--init', 'uniform', '--out', str(root / 'ev')]) == 0
+    # no --weights: as the node, the shipped field, since the database holds its map
+    assert rewag(['eval', '--db', str(root / 'db'), '--bag', str(root / 'bag'), '--init',
+                  'uniform', '--out', str(root / 'ev')]) == 0
     m = json.loads((root / 'ev' / 'metrics.json').read_text())
     assert m['variant'] == 'field' and m['road_prior'] and m['steps'] == 61
+    assert Path(m['weights']).resolve() == FIELD.resolve()
     # the default mode check ran while the cloud had several places, and only then
     places = m['mode_check_places']
     assert len(places) == 61 and 0 < sum(p > 0 for p in places) < 61

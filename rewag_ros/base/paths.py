@@ -36,3 +36,8 @@ def default_paths() -> dict[str, Path]:
         'demo_db': root / 'data' / 'demo' / 'db',
         'demo_world': root / 'data' / 'demo' / 'world',
     }
+
+
+def default_weights(db_dir: str | Path) -> Path:
+    """Return the shipped weights for a database: the warp field if it holds a field map."""
+    return default_paths()['field' if (Path(db_dir) / FIELD_MAP_FILE).is_file() else 'model']

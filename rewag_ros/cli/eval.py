@@ -15,9 +15,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     from rewag_ros.evaluation.bag_eval import EvalConfig as C
     parser.add_argument('--db', nargs='+', required=True, metavar='[VARIANT=]DB',
                         help='tile database(s); one per variant as VARIANT=DB for --variant all')
-    parser.add_argument('--weights', nargs='+', required=True, metavar='[VARIANT=]W',
+    parser.add_argument('--weights', nargs='+', default=None, metavar='[VARIANT=]W',
                         help='weights; one per variant as VARIANT=W for --variant all (a single '
-                             'file is then run with each variant\'s pose mask applied)')
+                             'file is then run with each variant\'s pose mask applied); '
+                             'default, as the node: the shipped warp field if the database '
+                             'holds a field map, else the shipped network')
     parser.add_argument('--bag', nargs='+', required=True, type=Path, help='drive bag(s)')
     parser.add_argument('--variant', default='auto', choices=VARIANT_CHOICES)
     add_config(parser, C)
@@ -130,8 +132,14 @@ def run(ns: argparse.Namespace) -> int:
         variants = ['auto']
     else:
         variants = [ns.variant]
-    weights = _per_variant(ns.weights, variants, 'weights')
     dbs = _per_variant(ns.db, variants, 'db')
+    if ns.weights is None:
+        if variants != ['auto']:
+            raise ConfigError(f'--variant {ns.variant} runs a weights file per variant: give '
+                              f'--weights (VARIANT=W for --variant all)')
+        from rewag_ros.base.paths import default_weights
+        ns.weights = [str(default_weights(dbs['auto']))]
+    weights = _per_variant(ns.weights, variants, 'weights')
     runs = []
     for v in variants:
         if is_field_file(weights[v]):

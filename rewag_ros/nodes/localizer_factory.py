@@ -16,7 +16,7 @@ from pathlib import Path
 
 from rewag_ros.base.errors import ConfigError, DatabaseError, ModelError
 from rewag_ros.base.geodesy import LocalTangentPlane
-from rewag_ros.base.paths import FIELD_MAP_FILE, default_paths
+from rewag_ros.base.paths import default_paths, default_weights
 
 
 def resolve_paths(weights_path: str, db_path: str) -> tuple[Path, Path]:
@@ -31,7 +31,7 @@ def resolve_paths(weights_path: str, db_path: str) -> tuple[Path, Path]:
     if weights_path:
         weights = Path(weights_path).expanduser()
     else:
-        weights = defaults['field' if (db / FIELD_MAP_FILE).is_file() else 'model']
+        weights = default_weights(db)
     if not weights.is_file():
         raise ConfigError(f'weights_path: {weights} does not exist (train with `rewag train` '
                           'or point weights_path at a .safetensors file)')
