@@ -181,8 +181,8 @@ def run(ns: argparse.Namespace) -> int:
                                     headings=ns.headings, table=table,
                                     rerank=_rerank(ns), variant=ns.variant,
                                     tile_offset_m=ns.tile_offset_m or 0.0)
-        variant = json.loads(path.read_text())['eval_variant']
-        label = (f'warp-field-table {variant} ({ns.weights}, {table.rows} rows'
+        # printed after the mask the field ran under (its own by default, in metrics.json)
+        label = (f' ({ns.weights}, {table.rows} rows'
                  + (f', teacher re-ranks the best {_rerank(ns)})' if _rerank(ns) else ')'))
     else:
         from rewag_ros.train.evaluation import main
@@ -190,6 +190,8 @@ def run(ns: argparse.Namespace) -> int:
                     seed=ns.seed, max_queries=ns.max_queries, headings=ns.headings)
         label = None
     m = json.loads(path.read_text())
+    if ns.matcher == 'warp-field-table':
+        label = f'warp-field-table {m["eval_variant"]}{label}'
     print(f'{label or m["eval_variant"]}: R@1 {m["r@1"]:.3f}  R@5 {m["r@5"]:.3f}  '
           f'R@1% {m["r@1%"]:.3f}  hit {m["hit_rate"]:.3f}  pose_acc {m["pose_acc"]:.3f}  '
           f'(other tile {m["pose_acc_other_tile"]:.3f})  median rank {m["median_rank"]:g}  '
