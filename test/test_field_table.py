@@ -58,7 +58,11 @@ def test_the_table_sees_what_lies_ahead_in_the_middle_columns():
     assert np.allclose(np.tan(bearing), side / fwd)
 
 
-def test_scores_are_the_cosine_with_the_descriptors_and_exact_on_the_grid(lite0):
+def test_scores_are_the_cosine_with_the_descriptors_and_exact_on_the_grid(lite0, monkeypatch):
+    from rewag_ros.model import field_points
+    # the per-frame window product (`test_field_map_scale.py`: the per-pose gathers that
+    # score spread clouds agree with it)
+    monkeypatch.setattr(field_points, 'WINDOW_SPEEDUP', math.inf)
     torch.manual_seed(0)
     field = WarpField(WarpFieldConfig(hidden=16, dims=8, color=False), lite0)
     table = FieldTable(field, _textured(SIDE), FieldTableConfig(rows=3, norm_step_m=4.0,
@@ -402,7 +406,8 @@ def test_bench_field_writes_its_medians(tmp_path, capsys):
     res = json.loads(out.read_text())
     assert res['particles'] == 2000 and res['table']['rows'] == 4
     assert set(res['scores_ms']) == {'12_tiles_240x180m', 'converged_sigma_20m',
-                                     'uniform_whole_aerial'}
+                                     'uniform_whole_aerial',
+                                     'uniform_whole_aerial_window_only'}
     assert all(v > 0 for v in res['scores_ms'].values())
     assert res['exact_ms_estimate'] > 0 and res['table_build_s'] > 0
     for parts in res['update_ms'].values():      # a whole Localizer update through a field map
@@ -414,7 +419,10 @@ def test_bench_field_writes_its_medians(tmp_path, capsys):
     assert 'field table, P = 2000' in capsys.readouterr().out
 
 
-def test_a_table_on_a_basis_scores_as_the_full_one_at_full_rank_and_close_below(lite0):
+def test_a_table_on_a_basis_scores_as_the_full_one_at_full_rank_and_close_below(lite0,
+                                                                                monkeypatch):
+    from rewag_ros.model import field_points
+    monkeypatch.setattr(field_points, 'WINDOW_SPEEDUP', math.inf)   # the window's exact sums
     torch.manual_seed(0)
     field = WarpField(WarpFieldConfig(hidden=16, dims=8, color=False), lite0)
     img = _textured(SIDE)

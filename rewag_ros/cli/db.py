@@ -167,7 +167,7 @@ def _field(ns: argparse.Namespace) -> int:
     import time
 
     from rewag_ros.maps import tile_db, tile_db_builder
-    from rewag_ros.maps.field_map import FieldMap
+    from rewag_ros.maps.field_map import FILE_NAME, FieldMap
     from rewag_ros.model.warp_field import load_field
     if ns.threads:
         import torch
@@ -178,15 +178,15 @@ def _field(ns: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     if ns.world is not None:
         from rewag_ros.sim.map_sources import WorldSource
-        fmap = FieldMap.build(field, WorldSource(ns.world), db.bounds, cfg)
+        fmap = FieldMap.build(field, WorldSource(ns.world), db.bounds, cfg, ns.db, True)
     else:
         origin, bands = db.geo_origin, db.meta['source'].get('bands')
         # the bands and origin the database was built with, so the map lines up with its tiles
         build = tile_db_builder.DbBuildConfig(bands=None if bands is None else tuple(bands))
         with tile_db_builder.open_imagery(list(ns.imagery), build,
                                           None if origin is None else tuple(origin)) as src:
-            fmap = FieldMap.build(field, src, db.bounds, cfg)
-    out = fmap.save(ns.db, cfg)
+            fmap = FieldMap.build(field, src, db.bounds, cfg, ns.db, True)
+    out = Path(ns.db) / FILE_NAME
     print(f'wrote {out}: {fmap.table.side} px square at {field.cfg.aerial_mpp} m/px, '
           f'{out.stat().st_size / 2 ** 20:.0f} MB, {time.perf_counter() - t0:.1f} s')
     return 0

@@ -10,13 +10,17 @@ works on real imagery (doc/model.md).
   database's bounds is rendered at the field's ``aerial_mpp`` and tabulated. The square
   covers the bounds, so a field map is as large as the database's longer side squared
   (about 145 MB per km² at 112 dims, 64 MB on a 48-dim basis: ``table.basis_dims``);
-  ``max_side_m`` bounds it.
-* **Stored** as ``field_map.safetensors`` in the database folder: the table (``z`` in float16,
+  ``max_side_m`` bounds it. Built into its database folder, it is written straight into its
+  file a band of rows at a time (`rewag_ros.model.field_bands`), so the build's memory is
+  that of one band whatever the area, and the free disk space is checked first.
+* **Stored** as ``field_map.safetensors`` in the database folder: the table (``z`` in 16 bits,
   the norm grid, and its ``basis`` if it has one), the rendered imagery (``aerial``, RGB at
   the field's ``aerial_mpp``: 12 MB per km² at 0.5 m/px, what `view_at` warps for a
   `rewag_ros.localization.mode_check.ModeCheck`), and in its metadata the field's and the
   table's config, the field's identity and the database's bounds. Written atomically (a
   ``.partial`` file renamed), and ``field_map.yaml`` beside it holds the resolved config.
+  Loaded as a memory map (`rewag_ros.io.safetensors_file`): the pages are read where the
+  particles look, and shared by every process that opens the map.
 * **Scored** in the map frame: particle ``(x, y)`` (ENU, metres) and ENU ``yaw`` become the
   field's ``(east, north)`` from the square's centre and compass heading ``pi/2 - yaw``.
 """
@@ -25,6 +29,7 @@ from __future__ import annotations
 
 import json
 import math
+import shutil
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -34,13 +39,13 @@ import torch
 from safetensors.torch import save_file
 
 from rewag_ros.base.config import check_ranges, dump_config, from_dict, param, to_dict
-from rewag_ros.base.errors import ConfigError, DatabaseError, ModelError, ShapeError
+from rewag_ros.base.errors import ConfigError, DatabaseError, ShapeError
 from rewag_ros.base.paths import FIELD_MAP_FILE
+from rewag_ros.io.safetensors_file import SafetensorsWriter, open_mapped
 from rewag_ros.model.field_ground import field_identity
 from rewag_ros.model.field_table import FieldTable, FieldTableConfig
 from rewag_ros.model.view_warp import aerial_view
 from rewag_ros.model.warp_field import WarpField, WarpFieldConfig, field_image
-from rewag_ros.model.weights import read_safetensors
 
 FILE_NAME = FIELD_MAP_FILE
 CONFIG_NAME = 'field_map.yaml'
@@ -52,9 +57,10 @@ class FieldMapConfig:
     """How a field map is built over a database."""
 
     table: FieldTableConfig = field(default_factory=FieldTableConfig)
-    max_side_m: float = param(2000.0, 'longest database side a field map is built for (m): '
-                              'the table takes about 145 MB per km² of the covering square',
-                              (50.0, 20000.0))
+    max_side_m: float = param(16000.0, 'longest database side a field map is built for (m): '
+                              'the map takes about 145 MB of disk per km² of the covering '
+                              'square (64 MB on a 48-dim basis), read through a memory map',
+                              (50.0, 40000.0))
 
     def __post_init__(self):
         check_ranges(self)
@@ -74,8 +80,15 @@ class FieldMap:
 
     @classmethod
     def build(cls, field_model: WarpField, source, bounds,
-              cfg: FieldMapConfig = FieldMapConfig()) -> FieldMap:
-        """Render ``source`` around ``bounds`` (map frame) and tabulate ``field_model`` on it."""
+              cfg: FieldMapConfig = FieldMapConfig(), db_dir: str | Path | None = None,
+              progress: bool = False) -> FieldMap:
+        """
+        Render ``source`` around ``bounds`` (map frame) and tabulate ``field_model`` on it.
+
+        With ``db_dir`` the map is built straight into its file there (`save` in one pass,
+        atomically: a band of rows in memory at a time, whatever the map's size) and read
+        back memory-mapped; without, it is built in memory.
+        """
         xmin, ymin, xmax, ymax = (float(b) for b in bounds)
         side_m = max(xmax - xmin, ymax - ymin)
         if field_model.variant != 'rewag':
@@ -83,20 +96,50 @@ class FieldMap:
                               f'for `rewag eval-pairs`; build the map with a rewag field')
         if side_m > cfg.max_side_m:
             raise ConfigError(f'field map: the database is {side_m:.0f} m across, more than '
-                              f'max_side_m {cfg.max_side_m:.0f} m (the table would take about '
+                              f'max_side_m {cfg.max_side_m:.0f} m (the map would take about '
                               f'{_mb_per_km2(field_model, cfg) * (side_m / 1000) ** 2:.0f} '
                               'MB); raise max_side_m if the '
-                              'memory is there, or build the database over a smaller area')
+                              'disk is there, or build the database over a smaller area')
         mpp = field_model.cfg.aerial_mpp
         px = max(16, math.ceil(side_m / mpp))
         side_m = px * mpp
         cx, cy = (xmin + xmax) / 2, (ymin + ymax) / 2
+        fmap = cls(None, (cx, cy), (xmin, ymin, xmax, ymax), field_identity(field_model))
+        specs = FieldTable.shapes(field_model.cfg, cfg.table, px)
+        specs['aerial'] = (torch.uint8, (px, px, 3))
+        if db_dir is None:
+            out = {k: torch.zeros(shape, dtype=dt) for k, (dt, shape) in specs.items()}
+            fmap._fill(field_model, source, cfg, out, progress)
+            return fmap
+        path = Path(db_dir) / FILE_NAME
+        need = sum(math.prod(shape) * torch.empty(0, dtype=dt).element_size()
+                   for dt, shape in specs.values())
+        free = shutil.disk_usage(Path(db_dir)).free
+        if need > free:
+            raise DatabaseError(f'field map: {need / 2 ** 30:.1f} GB needed in {db_dir}, '
+                                f'{free / 2 ** 30:.1f} GB free')
+        with SafetensorsWriter(path, specs, fmap._metadata(field_model.cfg, cfg.table,
+                                                           px)) as writer:
+            fmap._fill(field_model, source, cfg, {k: writer.tensor(k) for k in specs},
+                       progress)
+            dump_config(cfg, Path(db_dir) / CONFIG_NAME)
+            writer.commit()
+        return cls.load(db_dir, fmap.bounds, fmap.identity)
+
+    def _fill(self, field_model: WarpField, source, cfg: FieldMapConfig, out: dict,
+              progress: bool) -> None:
+        """Render the imagery into ``out['aerial']``, tabulate into the rest; keep both."""
+        mpp, px = field_model.cfg.aerial_mpp, out['aerial'].shape[0]
+        side_m = px * mpp
         _note(f'field map: rendering {px} x {px} px at {mpp} m/px ({side_m:.0f} m square)')
-        img = _render(source, cx - side_m / 2, cy + side_m / 2, mpp, px)
+        img = out['aerial'].numpy()
+        _render(source, self.centre[0] - side_m / 2, self.centre[1] + side_m / 2, mpp, px, img)
         _note('field map: tabulating the field (MLP on every cell, then the norm grid)')
-        table = FieldTable(field_model, field_image(img, mpp, mpp, field_model.cfg.color),
-                           cfg.table)
-        return cls(table, (cx, cy), (xmin, ymin, xmax, ymax), field_identity(field_model), img)
+        image = img if field_model.cfg.color else field_image(img, mpp, mpp, False)
+        self.table = FieldTable(field_model, image, cfg.table, out, progress)
+        if self.table.basis is not None:
+            out['basis'].copy_(self.table.basis)
+        self.aerial = img
 
     def check_use(self, identity: str, measurement_tiles: int = 1) -> None:
         """Refuse a field of another ``identity``, or a Localizer comparing several tiles."""
@@ -169,10 +212,7 @@ class FieldMap:
         """Write ``field_map.safetensors`` (+ ``field_map.yaml``) into ``db_dir`` atomically."""
         db_dir = Path(db_dir)
         t = self.table
-        meta = {'format': FORMAT, 'identity': self.identity,
-                'warp_field_config': json.dumps(to_dict(t.field_cfg)),
-                'table_config': json.dumps(to_dict(t.cfg)), 'side_px': str(t.side),
-                'centre': json.dumps(self.centre.tolist()), 'bounds': json.dumps(self.bounds)}
+        meta = self._metadata(t.field_cfg, t.cfg, t.side)
         out = db_dir / FILE_NAME
         tmp = out.with_name(out.name + '.partial')
         try:
@@ -188,6 +228,13 @@ class FieldMap:
             tmp.unlink(missing_ok=True)
         return out
 
+    def _metadata(self, field_cfg: WarpFieldConfig, table_cfg: FieldTableConfig,
+                  side: int) -> dict:
+        return {'format': FORMAT, 'identity': self.identity,
+                'warp_field_config': json.dumps(to_dict(field_cfg)),
+                'table_config': json.dumps(to_dict(table_cfg)), 'side_px': str(side),
+                'centre': json.dumps(self.centre.tolist()), 'bounds': json.dumps(self.bounds)}
+
     @classmethod
     def load(cls, db_dir: str | Path, bounds=None, identity: str | None = None) -> FieldMap:
         """
@@ -202,9 +249,11 @@ class FieldMap:
         if not path.is_file():
             raise DatabaseError(f'{Path(db_dir)} has no field map ({FILE_NAME}); {hint}')
         try:
-            meta, state = read_safetensors(path, '')
-        except ModelError as exc:
-            raise DatabaseError(f'{exc}; {hint}') from exc
+            # memory-mapped: a city's table is read where the particles look, not all at once
+            meta, state = open_mapped(path)
+        except (OSError, ValueError) as exc:
+            raise DatabaseError(f'{path}: not a readable safetensors file ({exc}); '
+                                f'{hint}') from exc
         if meta.get('format') != FORMAT or set(state) - {'aerial', 'basis'} != {'z', 'norms'}:
             raise DatabaseError(f'{path}: not a field map (format {meta.get("format")!r}); '
                                 f'{hint}')
@@ -235,9 +284,10 @@ class FieldMap:
         return fmap
 
 
-def _render(source, x0: float, y1: float, mpp: float, px: int, block: int = 512) -> np.ndarray:
+def _render(source, x0: float, y1: float, mpp: float, px: int, img: np.ndarray | None = None,
+            block: int = 512) -> np.ndarray:
     """North-up ``(px, px, 3)`` uint8 of the square from west ``x0``, north ``y1``, by blocks."""
-    img = np.empty((px, px, 3), np.uint8)
+    img = np.empty((px, px, 3), np.uint8) if img is None else img     # or into a file's map
     # in blocks: a simulator world renders a bounded window at once
     for r in range(0, px, block):
         for c in range(0, px, block):

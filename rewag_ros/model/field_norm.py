@@ -23,11 +23,16 @@ import numpy as np
 import torch
 
 _CHUNK = 4096
+_BAND = 128                        # grid rows per band of the sliced norms (512 m at 4 m)
 
 
 @torch.no_grad()
-def norm_grid(table) -> torch.Tensor:
-    """Norms ``(n, n, norm_headings)`` of ``table`` (a `FieldTable`) at its grid poses."""
+def norm_grid(table, out: torch.Tensor | None = None) -> torch.Tensor:
+    """
+    Norms ``(n, n, norm_headings)`` of ``table`` (a `FieldTable`) at its grid poses.
+
+    ``out``: the tensor to write them into (e.g. a memory map of the field map's file).
+    """
     cfg, n = table.cfg, table.norm_side
     ax = ((np.arange(n) - n // 2) * cfg.norm_step_m).astype(np.float32)   # east; north = -ax
     headings = (np.arange(cfg.norm_headings) * 2 * math.pi
@@ -40,7 +45,7 @@ def norm_grid(table) -> torch.Tensor:
     # the aligned prefix of each axis: the last grid pose may sit on the aerial's edge,
     # where `_locate_columns` clamps it into the last cell
     my, mx = _aligned(cy, b, step), _aligned(cx, a, step)
-    out = torch.empty(n, n, cfg.norm_headings)
+    out = torch.empty(n, n, cfg.norm_headings) if out is None else out
     rest = torch.ones(n, n, dtype=torch.bool)
     if my >= 2 and mx >= 2:
         out[:my, :mx] = _by_slices(table, (int(cy[0]), int(cx[0]), int(b[0]), int(a[0])),
@@ -62,26 +67,35 @@ def _aligned(cell: torch.Tensor, phase: torch.Tensor, step: int) -> int:
 
 def _by_slices(table, first: tuple[int, int, int, int], step: int, hb: torch.Tensor,
                size: tuple[int, int]) -> torch.Tensor:
-    """Norms of the aligned block: per direction bin, its plane in float32 once, sliced."""
+    """Norms of the aligned block, by bands of grid rows: per band and bin, float32 once."""
     y0, x0, b0, a0 = first
     (my, mx), bins = size, table.cfg.norm_headings
-    sy, sx = (my - 1) * step + 1, (mx - 1) * step + 1
-    sq = torch.zeros(bins, my, mx)                                      # sum over c of |s_c|^2
-    s = torch.empty(my, mx, table.z.shape[-1])                          # one column's sums
-    for kc in range(table.field_cfg.directions):
-        plane = None                 # (H, W, D) float32: one bin at a time bounds the memory
-        for k in range(bins):
-            h = int(hb[k])
-            for c in (table.bins_k[h] == kc).nonzero()[:, 0].tolist():
-                if plane is None:
-                    plane = table.z[:, :, kc].float()
-                s.zero_()
-                for r in range(table.off_y.shape[2]):
-                    oy = y0 + int(table.off_y[h, b0, r, c])
-                    ox = x0 + int(table.off_x[h, a0, r, c])
-                    s += plane[oy:oy + sy:step, ox:ox + sx:step]
-                sq[k] += s.square().sum(-1)
-    return sq.sqrt_().permute(1, 2, 0)
+    sx = (mx - 1) * step + 1
+    oy_all = table.off_y[:, b0]
+    lo_off, hi_off = int(oy_all.min()), int(oy_all.max())
+    out = torch.empty(my, mx, bins)
+    for i0 in range(0, my, _BAND):
+        i1 = min(i0 + _BAND, my)
+        sy = (i1 - i0 - 1) * step + 1
+        top = y0 + i0 * step                                             # band's first row
+        lo, hi = top + lo_off, top + hi_off + sy
+        sq = torch.zeros(bins, i1 - i0, mx)                             # sum over c of |s_c|^2
+        s = torch.empty(i1 - i0, mx, table.z.shape[-1])                 # one column's sums
+        for kc in range(table.field_cfg.directions):
+            plane = None         # (rows, W, D) float32: one band and bin bound the memory
+            for k in range(bins):
+                h = int(hb[k])
+                for c in (table.bins_k[h] == kc).nonzero()[:, 0].tolist():
+                    if plane is None:
+                        plane = table.z[lo:hi, :, kc].float()
+                    s.zero_()
+                    for r in range(table.off_y.shape[2]):
+                        oy = top + int(table.off_y[h, b0, r, c]) - lo
+                        ox = x0 + int(table.off_x[h, a0, r, c])
+                        s += plane[oy:oy + sy:step, ox:ox + sx:step]
+                    sq[k] += s.square().sum(-1)
+        out[i0:i1] = sq.sqrt_().permute(1, 2, 0)
+    return out
 
 
 def _gathered(table, east: np.ndarray, north: np.ndarray,

@@ -32,10 +32,8 @@ centre, compass ``heading_rad`` (0 = north, clockwise).
 from __future__ import annotations
 
 import dataclasses
-import functools
 import math
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Literal
 
 import numpy as np
@@ -43,7 +41,9 @@ import torch
 
 from rewag_ros.base.config import check_ranges, param
 from rewag_ros.base.errors import ConfigError, ModelError, ShapeError
+from rewag_ros.model.field_bands import STORAGE, image_bands, storage_dtype, tabulate
 from rewag_ros.model.field_norm import norm_grid
+from rewag_ros.model.field_points import point_scores, prefer_points
 from rewag_ros.model.score_kernel import compile_kernel, gather_scores
 from rewag_ros.model.warp_field import (
     FROZEN_CHANNELS,
@@ -53,39 +53,6 @@ from rewag_ros.model.warp_field import (
     band_rays,
     check_poses,
 )
-
-STORAGE = {'auto': None, 'float16': torch.float16, 'bfloat16': torch.bfloat16}
-
-
-@functools.lru_cache(maxsize=1)
-def _cpu_has_bf16() -> bool:
-    try:
-        flags = Path('/proc/cpuinfo').read_text()
-    except OSError:              # not Linux: keep the portable float16
-        return False
-    return 'avx512_bf16' in flags or 'amx_bf16' in flags
-
-
-def storage_dtype(storage: str) -> torch.dtype:
-    """Return the torch dtype of a `FieldTableConfig.storage` (``'auto'``: for this CPU)."""
-    if storage == 'auto':
-        return torch.bfloat16 if _cpu_has_bf16() else torch.float16
-    return STORAGE[storage]
-
-
-def _basis(z: torch.Tensor, n: int, samples: int = 200_000) -> torch.Tensor | None:
-    """First ``n`` eigenvectors ``(D, n)`` of the second moment of ``z``'s non-zero vectors."""
-    if not n:
-        return None
-    flat = z.reshape(-1, z.shape[-1])
-    if n > flat.shape[1]:
-        raise ConfigError(f'basis_dims {n} exceeds the field\'s {flat.shape[1]} dims')
-    flat = flat[flat.abs().amax(1) > 0]
-    if len(flat) > samples:           # evenly spaced rows: deterministic, a map-wide sample
-        flat = flat[torch.linspace(0, len(flat) - 1, samples).long()]
-    m = flat.double().T @ flat.double()
-    _, vec = torch.linalg.eigh(m)                                        # ascending
-    return vec[:, -n:].flip(1).float().contiguous()
 
 
 @dataclass(frozen=True)
@@ -124,11 +91,17 @@ class FieldTable:
     """One aerial's warp field per cell; `scores` of poses against a frame's ground columns."""
 
     def __init__(self, field: WarpField, image: np.ndarray,
-                 cfg: FieldTableConfig = FieldTableConfig()):
-        """Tabulate ``field`` on ``image`` (as `WarpField.frozen` takes it, at ``aerial_mpp``)."""
-        with torch.no_grad():
-            taps, _ = field.frozen(image)
-        self._build(field, taps, int(np.asarray(image).shape[0]), cfg)
+                 cfg: FieldTableConfig = FieldTableConfig(), out: dict | None = None,
+                 progress: bool = False):
+        """
+        Tabulate ``field`` on ``image`` (as `WarpField.frozen` takes it, at ``aerial_mpp``).
+
+        ``out``: zero-filled ``z`` and ``norms`` of `shapes` to fill in place (e.g. memory
+        maps of a file, so a map larger than memory is built a band at a time); default: new
+        tensors in memory. ``progress``: a progress bar per band.
+        """
+        side = int(image.shape[0])
+        self._build(field, image_bands(field, image), side, cfg, out, progress)
 
     @classmethod
     def from_taps(cls, field: WarpField, taps: torch.Tensor, side: int,
@@ -139,33 +112,37 @@ class FieldTable:
             raise ShapeError(f'taps: expected ({FROZEN_CHANNELS}, h, w) with h, w >= '
                              f'side / {STRIDE} = {side / STRIDE:g}, got {tuple(taps.shape)}')
         table = cls.__new__(cls)
-        table._build(field, taps, side, cfg)
+        h, w = taps.shape[1:]
+        table._build(field, (h, w, h, lambda y: taps[:, y:]), side, cfg, None, False)
         return table
 
-    def _build(self, field: WarpField, taps: torch.Tensor, side: int,
-               cfg: FieldTableConfig) -> None:
+    @staticmethod
+    def shapes(field_cfg: WarpFieldConfig, cfg: FieldTableConfig, side: int) -> dict:
+        """``name -> (dtype, shape)`` of the stored ``z``, ``norms`` (and ``basis``)."""
+        probe = FieldTable.__new__(FieldTable)
+        probe._geometry(field_cfg, cfg, side, compile_scores=False)
+        cells = -(-side // 16) * 2 + 2 * probe.margin            # padded to 16 px, 8 px cells
+        n, d = probe.norm_side, cfg.basis_dims or field_cfg.dims
+        out = {'z': (storage_dtype(cfg.storage), (cells, cells, field_cfg.directions, d)),
+               'norms': (torch.float32, (n, n, cfg.norm_headings))}
+        if cfg.basis_dims:
+            out['basis'] = (torch.float32, (field_cfg.dims, d))
+        return out
+
+    def _build(self, field: WarpField, bands: tuple, side: int, cfg: FieldTableConfig,
+               out: dict | None, progress: bool) -> None:
         fc = field.cfg
         if fc.column_mix or fc.row_affine:
             raise ModelError('field table: a field with column_mix or row_affine mixes the '
                              'sampled vectors per pose and cannot be tabulated; train it '
                              'without them')
         self._geometry(fc, cfg, side)
-        m, dt, d = self.margin, storage_dtype(cfg.storage), cfg.basis_dims or fc.dims
-        with torch.no_grad():
-            enc = field.encode(taps).permute(1, 2, 0)                       # (h, w, C)
-            h, w = enc.shape[:2]
-            # stored in 16 bits (half the memory of a map), zero-padded by the rays' reach,
-            # written a band of rows at a time: a map's field is never all in float32 at once
-            self.z = torch.zeros(h + 2 * m, w + 2 * m, fc.directions, d, dtype=dt)
-            # a basis is fitted on the whole field in float32, so only then is it held whole
-            dst = (torch.empty(h, w, fc.directions, fc.dims) if cfg.basis_dims
-                   else self.z[m:m + h, m:m + w])
-            for r in range(0, h, 64):
-                dst[r:r + 64] = field.mlp(enc[r:r + 64]).view(-1, w, fc.directions, fc.dims)
-            self.basis = _basis(dst, cfg.basis_dims)                     # (D, N) or None
-            if self.basis is not None:
-                self.z[m:m + h, m:m + w] = dst @ self.basis
-        self.norms = norm_grid(self)                                     # (n, n, bins)
+        m, d, (h, w) = self.margin, cfg.basis_dims or fc.dims, bands[:2]
+        # stored in 16 bits (half the memory of a map), zero-padded by the rays' reach
+        self.z = torch.zeros(h + 2 * m, w + 2 * m, fc.directions, d,
+                             dtype=storage_dtype(cfg.storage)) if out is None else out['z']
+        self.basis = tabulate(field, bands, self.z, m, cfg.basis_dims, progress)
+        self.norms = norm_grid(self, None if out is None else out['norms'])   # (n, n, bins)
         self._norm_floor()
 
     @classmethod
@@ -194,11 +171,13 @@ class FieldTable:
         table._norm_floor()
         return table
 
-    def _geometry(self, fc: WarpFieldConfig, cfg: FieldTableConfig, side: int) -> None:
+    def _geometry(self, fc: WarpFieldConfig, cfg: FieldTableConfig, side: int,
+                  compile_scores: bool = True) -> None:
         """Cell size, padding margin and the ray patterns of ``fc``'s view."""
         # every table is built to be scored: compile the scoring loop with it, not in the
         # first update (about a second, once per process)
-        compile_kernel()
+        if compile_scores:
+            compile_kernel()
         self.field_cfg, self.cfg, self.side = fc, cfg, side
         self.cell_m = STRIDE * fc.aerial_mpp
         # the camera the table's rays (and a mode check's warps) are laid out for
@@ -280,7 +259,11 @@ class FieldTable:
         # A pose whose rays leave the aerial has a small norm, and the grid pose nearest to it
         # may see even less (none at all): its column sums over that norm would not be a
         # cosine. A floor keeps every score in [-1, 1] and such a pose's evidence small.
-        pos = self.norms[self.norms > 0]
+        # of at most a million evenly spaced grid norms: a city's grid holds hundreds of
+        # millions, read through a memory map
+        flat = self.norms.view(-1)
+        flat = flat[::max(1, flat.numel() >> 20)]
+        pos = flat[flat > 0]
         self.floor = float(pos.median()) / 10 if pos.numel() else 1e-9
 
     def _norm(self, poses: torch.Tensor) -> torch.Tensor:
@@ -336,7 +319,8 @@ class FieldTable:
             dims = ground.shape[1]
         if cols.shape[1] == 0:
             return torch.zeros(0)
-        cy, cx, b, a, hb, norm_index = self._locate_columns(*torch.from_numpy(cols))
+        located = self._locate_columns(*torch.from_numpy(cols))
+        cy, cx, b, a, hb, norm_index = located
         # only the direction bins the poses' rays read (with a compass, 2-3 of 8), and only
         # the window of cells they reach (with a compass, little behind the poses)
         hb_used = torch.bincount(hb, minlength=self.cfg.headings).nonzero()[:, 0]
@@ -352,6 +336,10 @@ class FieldTable:
         bins_used = used.nonzero()[:, 0]
         slot = torch.cumsum(used.long(), 0) - 1                          # bin -> its slot
         nb = len(bins_used)
+        if prefer_points((y1 - y0) * (x1 - x0), nb, ncol, len(cy), self.off_y.shape[2] * ncol):
+            # a cloud spread over much of a large map: gather per pose, not per window cell
+            return point_scores(self, ground, located, self._norm_at(norm_index),
+                                float(ground.norm()))
         # per-bin slices stacked: faster than index_select over the third dimension
         win = torch.stack([self.z[y0:y1, x0:x1, k] for k in bins_used.tolist()], 2)
         # win: (h', w', K', D)

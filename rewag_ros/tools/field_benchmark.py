@@ -9,8 +9,11 @@ field's ``aerial_mpp``; timing does not depend on the picture or the weights):
 * ``ground_ms``: the frame's projected ground columns (Lite0 on the camera crop), once per frame;
 * ``scores_ms``: `FieldTable.scores` for P particles, the per-update cost given the frame's
   ground columns, for particles in a 240 m x 180 m box (the area of 12 tiles of 60 m), a
-  Gaussian cloud of sigma 20 m (converged), and uniform over the whole aerial; their headings
-  are the filter's, one compass bearing with 1 % of a turn of noise;
+  Gaussian cloud of sigma 20 m (converged), and uniform over the whole aerial (a global
+  search: scored by gathering each pose's ray points once the window would cost more,
+  `rewag_ros.model.field_points`; ``uniform_whole_aerial_window_only`` the same cloud
+  through the window product); their headings are the filter's, one compass bearing with
+  1 % of a turn of noise;
 * ``update_ms``: a whole `Localizer` update given the frame's ground columns (prediction,
   the field map's scores, weighting and resampling every time) for the 12-tile box and the
   converged cloud, on a synthetic tile DB of the aerial's area with this table as its field
@@ -41,6 +44,7 @@ from tqdm import tqdm
 
 from rewag_ros.base.config import to_dict
 from rewag_ros.localization.localizer import LocalizerConfig
+from rewag_ros.model import field_points
 from rewag_ros.model.field_table import STORAGE, FieldTable, FieldTableConfig
 from rewag_ros.model.warp_field import WarpField, WarpFieldConfig, load_field
 from rewag_ros.tools.model_benchmark import median_ms
@@ -113,6 +117,14 @@ def run_benchmark(ns) -> dict:
         poses = np.c_[xy, heading].astype(np.float32)
         res['scores_ms'][name] = median_ms(lambda: table.scores(g, poses),  # noqa: B023
                                            ns.repeats)
+    # the spread cloud again with the per-frame window product only (no per-pose gathers)
+    speedup, field_points.WINDOW_SPEEDUP = field_points.WINDOW_SPEEDUP, math.inf
+    poses = np.c_[clouds['uniform_whole_aerial'], heading].astype(np.float32)
+    try:
+        res['scores_ms']['uniform_whole_aerial_window_only'] = median_ms(
+            lambda: table.scores(g, poses), ns.repeats)
+    finally:
+        field_points.WINDOW_SPEEDUP = speedup
     res['update_ms'] = _updates(field, table, image, g, frame, clouds, heading, ns)
     res['mode_check_ms'] = res['update_ms'].pop('mode_check_ms')
     sub = torch.from_numpy(np.c_[clouds['converged_sigma_20m'][:ns.subset],
