@@ -202,3 +202,24 @@ def test_a_map_that_does_not_fit_the_disk_or_fails_midway_leaves_nothing(
     with pytest.raises(OSError, match='unreadable'):
         FieldMap.build(field, Failing(), db.bounds, FieldMapConfig(table=TABLE), db.path)
     assert sorted(p.name for p in db.path.iterdir()) == before
+
+
+def test_the_mode_checks_warp_reads_only_the_imagery_around_the_pose(tmp_path, lite0):
+    from rewag_ros.model.view_warp import aerial_view, view_reach_m
+    field = _field(lite0, color=True)
+    _, db = stripe_model_and_db(tmp_path / 'db')
+    # a camera 0.3 m up sees 36 m far: a window of 148 px of the 480 px imagery
+    table = FieldTableConfig(rows=3, norm_headings=8, camera_height_m=0.3)
+    fmap = FieldMap.build(field, PixelStripes(), db.bounds, FieldMapConfig(table=table))
+    view = fmap.table.view
+    assert 30 < view_reach_m(view) < 40
+    for x, y, yaw in ((120.0, 90.0, 0.3), (5.0, 170.0, 2.0), (238.0, -25.0, -1.0),
+                      (200.3, 12.7, 1.1), (-40.0, 90.0, 0.0)):  # the last one off the imagery
+        e, n, h = fmap.field_poses([[x, y]], [yaw])[0]
+        want = aerial_view(fmap.aerial, 0.5, view, float(e), float(n), float(h)).astype(int)
+        got = fmap.view_at(x, y, yaw).astype(int)
+        # the same warp; only the coordinates' float32 rounding, shifted by the window's
+        # corner, moves a few samples by one level
+        diff = np.abs(got - want)
+        assert diff.max() <= 1 and (diff > 0).mean() < 1e-3, (x, y, diff.max())
+        assert (got != view.fill_value).mean() > 0.3 or x < 0

@@ -44,7 +44,7 @@ from rewag_ros.base.paths import FIELD_MAP_FILE
 from rewag_ros.io.safetensors_file import SafetensorsWriter, open_mapped
 from rewag_ros.model.field_ground import field_identity
 from rewag_ros.model.field_table import FieldTable, FieldTableConfig
-from rewag_ros.model.view_warp import aerial_view
+from rewag_ros.model.view_warp import aerial_view, view_reach_m
 from rewag_ros.model.warp_field import WarpField, WarpFieldConfig, field_image
 
 FILE_NAME = FIELD_MAP_FILE
@@ -133,7 +133,8 @@ class FieldMap:
         side_m = px * mpp
         _note(f'field map: rendering {px} x {px} px at {mpp} m/px ({side_m:.0f} m square)')
         img = out['aerial'].numpy()
-        _render(source, self.centre[0] - side_m / 2, self.centre[1] + side_m / 2, mpp, px, img)
+        _render(source, self.centre[0] - side_m / 2, self.centre[1] + side_m / 2, mpp, px, img,
+                progress=progress)
         _note('field map: tabulating the field (MLP on every cell, then the norm grid)')
         image = img if field_model.cfg.color else field_image(img, mpp, mpp, False)
         self.table = FieldTable(field_model, image, cfg.table, out, progress)
@@ -179,9 +180,22 @@ class FieldMap:
         if self.aerial is None:
             raise DatabaseError('this field map holds no imagery (built by an older version); '
                                 'rebuild it with `rewag db field`')
-        e, n, h = self._field_columns(*self._checked([[x, y]], [yaw]))
-        return aerial_view(self.aerial, self.table.field_cfg.aerial_mpp, self.table.view,
-                           float(e[0]), float(n[0]), float(h[0]))
+        e, n, h = (float(v[0]) for v in self._field_columns(*self._checked([[x, y]], [yaw])))
+        mpp, view = self.table.field_cfg.aerial_mpp, self.table.view
+        side = self.aerial.shape[0]
+        half = math.ceil(view_reach_m(view) / mpp) + 2
+        if 2 * half >= side:
+            return aerial_view(self.aerial, mpp, view, e, n, h)
+        # a city's imagery is far larger than what the view reaches (and than cv2.remap
+        # takes): warp the square around the pose, filled beyond the imagery as the warp is
+        u, v = side / 2 + e / mpp, side / 2 - n / mpp                   # the pose, in pixels
+        c0, r0 = round(u) - half, round(v) - half
+        crop = np.full((2 * half, 2 * half, 3), view.fill_value, np.uint8)
+        a0, b0 = max(r0, 0), max(c0, 0)
+        a1, b1 = min(r0 + 2 * half, side), min(c0 + 2 * half, side)
+        if a1 > a0 and b1 > b0:
+            crop[a0 - r0:a1 - r0, b0 - c0:b1 - c0] = self.aerial[a0:a1, b0:b1]
+        return aerial_view(crop, mpp, view, (u - c0 - half) * mpp, (r0 + half - v) * mpp, h)
 
     def inside(self, xy) -> np.ndarray:
         """Whether points ``(N, 2)`` lie within the database's bounds: bool ``(N,)``."""
@@ -285,11 +299,13 @@ class FieldMap:
 
 
 def _render(source, x0: float, y1: float, mpp: float, px: int, img: np.ndarray | None = None,
-            block: int = 512) -> np.ndarray:
+            block: int = 512, progress: bool = False) -> np.ndarray:
     """North-up ``(px, px, 3)`` uint8 of the square from west ``x0``, north ``y1``, by blocks."""
+    from tqdm import tqdm
     img = np.empty((px, px, 3), np.uint8) if img is None else img     # or into a file's map
     # in blocks: a simulator world renders a bounded window at once
-    for r in range(0, px, block):
+    for r in tqdm(range(0, px, block), desc='field map imagery', unit='row of blocks',
+                  disable=not progress):
         for c in range(0, px, block):
             # square blocks (what every source renders), the last ones cropped
             out = source.render_satellite(x0 + c * mpp, y1 - (r + block) * mpp,

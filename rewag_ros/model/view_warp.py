@@ -108,6 +108,12 @@ def _check_pose(east_m: float, north_m: float, heading_rad: float) -> None:
             raise GeometryError(f'aerial_view: {name} must be finite, got {value!r}')
 
 
+def view_reach_m(cfg: ViewWarpConfig = ViewWarpConfig()) -> float:
+    """Farthest ground distance (m) any pixel of the camera's view reads."""
+    fwd, right, below = _ground_rays(cfg)
+    return float(np.hypot(fwd, right)[below].max()) if below.any() else 0.0
+
+
 def aerial_view(aerial: np.ndarray, mpp: float, cfg: ViewWarpConfig = ViewWarpConfig(),
                 east_m: float = 0.0, north_m: float = 0.0,
                 heading_rad: float = 0.0) -> np.ndarray:
