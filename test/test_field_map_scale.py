@@ -223,3 +223,10 @@ def test_the_mode_checks_warp_reads_only_the_imagery_around_the_pose(tmp_path, l
         diff = np.abs(got - want)
         assert diff.max() <= 1 and (diff > 0).mean() < 1e-3, (x, y, diff.max())
         assert (got != view.fill_value).mean() > 0.3 or x < 0
+
+
+def test_the_imagery_renders_the_same_in_forked_workers():
+    from rewag_ros.maps.field_map import _render
+    one = _render(PixelStripes(), 0.0, 210.0, 0.5, 700, block=128)
+    two = _render(PixelStripes(), 0.0, 210.0, 0.5, 700, block=128, workers=2)
+    assert one.shape == (700, 700, 3) and np.array_equal(one, two)

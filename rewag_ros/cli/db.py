@@ -60,6 +60,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     fsrc.add_argument('--world', type=Path, help='the simulator world it was built from')
     f.add_argument('--threads', type=int, default=0, help='torch threads (0: default)')
     option(f, '--max-side-m', FieldMapConfig, 'max_side_m')
+    option(f, '--workers', FieldMapConfig, 'workers')
     option(f, '--camera-height-m', FieldMapConfig, 'table.camera_height_m')
     option(f, '--basis-dims', FieldMapConfig, 'table.basis_dims')
     add_config(f, FieldMapConfig)

@@ -61,6 +61,8 @@ class FieldMapConfig:
                               'the map takes about 145 MB of disk per km² of the covering '
                               'square (64 MB on a 48-dim basis), read through a memory map',
                               (50.0, 40000.0))
+    workers: int = param(1, 'processes rendering the imagery (forked; each renders 512 px '
+                         'blocks)', (1, 64))
 
     def __post_init__(self):
         check_ranges(self)
@@ -134,7 +136,7 @@ class FieldMap:
         _note(f'field map: rendering {px} x {px} px at {mpp} m/px ({side_m:.0f} m square)')
         img = out['aerial'].numpy()
         _render(source, self.centre[0] - side_m / 2, self.centre[1] + side_m / 2, mpp, px, img,
-                progress=progress)
+                progress=progress, workers=cfg.workers)
         _note('field map: tabulating the field (MLP on every cell, then the norm grid)')
         image = img if field_model.cfg.color else field_image(img, mpp, mpp, False)
         self.table = FieldTable(field_model, image, cfg.table, out, progress)
@@ -299,22 +301,26 @@ class FieldMap:
 
 
 def _render(source, x0: float, y1: float, mpp: float, px: int, img: np.ndarray | None = None,
-            block: int = 512, progress: bool = False) -> np.ndarray:
-    """North-up ``(px, px, 3)`` uint8 of the square from west ``x0``, north ``y1``, by blocks."""
+            block: int = 512, progress: bool = False, workers: int = 1) -> np.ndarray:
+    """
+    North-up ``(px, px, 3)`` uint8 of the square from west ``x0``, north ``y1``, by blocks.
+
+    Into ``img`` when given (a memory map of the field map's file); ``workers`` > 1 renders
+    the blocks in that many forked processes, as `rewag db build --workers` does.
+    """
     from tqdm import tqdm
-    img = np.empty((px, px, 3), np.uint8) if img is None else img     # or into a file's map
-    # in blocks: a simulator world renders a bounded window at once
-    for r in tqdm(range(0, px, block), desc='field map imagery', unit='row of blocks',
-                  disable=not progress):
-        for c in range(0, px, block):
-            # square blocks (what every source renders), the last ones cropped
-            out = source.render_satellite(x0 + c * mpp, y1 - (r + block) * mpp,
-                                          x0 + (c + block) * mpp, y1 - r * mpp, block)
-            part = np.asarray(out[0] if isinstance(out, tuple) else out)
-            if part.shape != (block, block, 3) or part.dtype != np.uint8:
-                raise DatabaseError(f'field map: the source rendered {part.shape} '
-                                    f'{part.dtype}, expected ({block}, {block}, 3) uint8')
-            img[r:r + block, c:c + block] = part[:px - r, :px - c]
+
+    from rewag_ros.maps.tile_db_builder import _rendered
+    img = np.empty((px, px, 3), np.uint8) if img is None else img
+    # square blocks (a simulator world renders a bounded window at once), the last ones
+    # cropped
+    at = [(r, c) for r in range(0, px, block) for c in range(0, px, block)]
+    jobs = [((x0 + c * mpp, y1 - (r + block) * mpp, x0 + (c + block) * mpp, y1 - r * mpp),
+             block) for r, c in at]
+    for (r, c), (part, _) in tqdm(zip(at, _rendered(source, jobs, workers)), total=len(at),
+                                  desc='field map imagery', unit='block',
+                                  disable=not progress):
+        img[r:r + block, c:c + block] = part[:px - r, :px - c]
     return img
 
 
