@@ -230,3 +230,21 @@ def test_the_imagery_renders_the_same_in_forked_workers():
     one = _render(PixelStripes(), 0.0, 210.0, 0.5, 700, block=128)
     two = _render(PixelStripes(), 0.0, 210.0, 0.5, 700, block=128, workers=2)
     assert one.shape == (700, 700, 3) and np.array_equal(one, two)
+
+
+def test_bench_field_times_a_stored_map_each_way(tmp_path, lite0, capsys):
+    import json
+
+    from rewag_ros.cli.main import main as rewag
+    _, db = stripe_model_and_db(tmp_path / 'db')
+    FieldMap.build(_field(lite0, color=True), PixelStripes(), db.bounds,
+                   FieldMapConfig(table=TABLE), db.path)
+    out = tmp_path / 'bench.json'
+    assert rewag(['bench', 'field', '--db', str(db.path), '--particles', '500', '--repeats',
+                  '1', '--out', str(out)]) == 0
+    res = json.loads(out.read_text())
+    assert res['load_s'] > 0 and res['particles'] == 500
+    assert set(res['scores_ms']) == {'uniform_whole_map', 'sigma_900m', 'converged_sigma_20m',
+                                     'uniform_whole_map_window_only', 'sigma_900m_window_only'}
+    assert all(v > 0 for v in res['scores_ms'].values())
+    assert 'opened in' in capsys.readouterr().out

@@ -21,17 +21,19 @@ import math
 
 import numpy as np
 import torch
+from tqdm import tqdm
 
 _CHUNK = 4096
 _BAND = 128                        # grid rows per band of the sliced norms (512 m at 4 m)
 
 
 @torch.no_grad()
-def norm_grid(table, out: torch.Tensor | None = None) -> torch.Tensor:
+def norm_grid(table, out: torch.Tensor | None = None, progress: bool = False) -> torch.Tensor:
     """
     Norms ``(n, n, norm_headings)`` of ``table`` (a `FieldTable`) at its grid poses.
 
-    ``out``: the tensor to write them into (e.g. a memory map of the field map's file).
+    ``out``: the tensor to write them into (e.g. a memory map of the field map's file);
+    ``progress``: a progress bar per band of grid rows.
     """
     cfg, n = table.cfg, table.norm_side
     ax = ((np.arange(n) - n // 2) * cfg.norm_step_m).astype(np.float32)   # east; north = -ax
@@ -49,7 +51,7 @@ def norm_grid(table, out: torch.Tensor | None = None) -> torch.Tensor:
     rest = torch.ones(n, n, dtype=torch.bool)
     if my >= 2 and mx >= 2:
         out[:my, :mx] = _by_slices(table, (int(cy[0]), int(cx[0]), int(b[0]), int(a[0])),
-                                   step, hb, (my, mx))
+                                   step, hb, (my, mx), progress)
         rest[:my, :mx] = False
     i, j = rest.nonzero(as_tuple=True)
     if len(i):
@@ -66,7 +68,7 @@ def _aligned(cell: torch.Tensor, phase: torch.Tensor, step: int) -> int:
 
 
 def _by_slices(table, first: tuple[int, int, int, int], step: int, hb: torch.Tensor,
-               size: tuple[int, int]) -> torch.Tensor:
+               size: tuple[int, int], progress: bool = False) -> torch.Tensor:
     """Norms of the aligned block, by bands of grid rows: per band and bin, float32 once."""
     y0, x0, b0, a0 = first
     (my, mx), bins = size, table.cfg.norm_headings
@@ -74,7 +76,7 @@ def _by_slices(table, first: tuple[int, int, int, int], step: int, hb: torch.Ten
     oy_all = table.off_y[:, b0]
     lo_off, hi_off = int(oy_all.min()), int(oy_all.max())
     out = torch.empty(my, mx, bins)
-    for i0 in range(0, my, _BAND):
+    for i0 in tqdm(range(0, my, _BAND), desc='field norms', unit='band', disable=not progress):
         i1 = min(i0 + _BAND, my)
         sy = (i1 - i0 - 1) * step + 1
         top = y0 + i0 * step                                             # band's first row

@@ -142,7 +142,8 @@ class FieldTable:
         self.z = torch.zeros(h + 2 * m, w + 2 * m, fc.directions, d,
                              dtype=storage_dtype(cfg.storage)) if out is None else out['z']
         self.basis = tabulate(field, bands, self.z, m, cfg.basis_dims, progress)
-        self.norms = norm_grid(self, None if out is None else out['norms'])   # (n, n, bins)
+        self.norms = norm_grid(self, None if out is None else out['norms'],   # (n, n, bins)
+                               progress)
         self._norm_floor()
 
     @classmethod

@@ -26,6 +26,11 @@ field's ``aerial_mpp``; timing does not depend on the picture or the weights):
   holds the weight: no pass);
 * ``exact_ms_estimate``: `WarpField.columns` (the MLP on all ray points of every pose) timed on
   ``--subset`` poses and extrapolated linearly to P.
+
+With ``--db DB`` it times the field map stored in a database instead (memory-mapped, as the
+filter reads it): ``load_s``, and ``scores_ms`` of P particles uniform over the whole map, in a
+Gaussian of sigma 900 m (the paper's offset start) and of sigma 20 m around its centre, with
+the path the table picks and, once each, through the window product only.
 """
 
 from __future__ import annotations
@@ -65,6 +70,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='type of the stored per-cell field (default: %(default)s)')
     parser.add_argument('--basis-dims', type=int, default=FieldTableConfig.basis_dims,
                         help='FieldTableConfig.basis_dims of the table (0: every dim)')
+    parser.add_argument('--db', type=Path, default=None,
+                        help='time the field map stored in this database (`rewag db field`) '
+                             'instead: opening it, and scores of clouds over its whole area, '
+                             'each way')
     parser.add_argument('--repeats', type=int, default=11)
     parser.add_argument('--subset', type=int, default=300,
                         help='poses the exact field is timed on')
@@ -197,8 +206,50 @@ def _mode_check(check, centre, clouds, yaw, frame, ns) -> dict:
                                    ns.repeats)}
 
 
+def stored_map(ns) -> dict:
+    """Open ``ns.db``'s field map; median scores (ms) of clouds over it, each scoring path."""
+    from rewag_ros.maps.field_map import FieldMap
+    if ns.threads:
+        torch.set_num_threads(ns.threads)
+    t = time.perf_counter()
+    fmap = FieldMap.load(ns.db)
+    res = {'db': str(ns.db), 'load_s': time.perf_counter() - t, 'particles': ns.particles,
+           'cells': list(fmap.table.z.shape), 'dtype': str(fmap.table.z.dtype).split('.')[-1],
+           'threads': torch.get_num_threads(), 'load_average_1min': os.getloadavg()[0],
+           'scores_ms': {}}
+    rng = np.random.default_rng(ns.seed)
+    xmin, ymin, xmax, ymax = fmap.bounds
+    p, fc = ns.particles, fmap.table.field_cfg
+    yaw = rng.uniform(0, 2 * math.pi) + rng.normal(0, 0.01 * 2 * math.pi, p)
+    g = torch.from_numpy(rng.normal(size=(fc.columns, fc.dims)).astype(np.float32))
+    centre = np.array([(xmin + xmax) / 2, (ymin + ymax) / 2])
+    clouds = {'uniform_whole_map': np.c_[rng.uniform(xmin, xmax, p), rng.uniform(ymin, ymax, p)],
+              'sigma_900m': centre + rng.normal(0, 900, (p, 2)),
+              'converged_sigma_20m': centre + rng.normal(0, 20, (p, 2))}
+    for name, xy in clouds.items():
+        res['scores_ms'][name] = median_ms(lambda: fmap.similarity(g, xy, yaw),  # noqa: B023
+                                           ns.repeats)
+    speedup, field_points.WINDOW_SPEEDUP = field_points.WINDOW_SPEEDUP, math.inf
+    try:                       # one call each, no warm-up: over a city it takes seconds
+        for name in ('uniform_whole_map', 'sigma_900m'):
+            t = time.perf_counter()
+            fmap.similarity(g, clouds[name], yaw)
+            res['scores_ms'][name + '_window_only'] = (time.perf_counter() - t) * 1e3
+    finally:
+        field_points.WINDOW_SPEEDUP = speedup
+    return res
+
+
 def run(ns: argparse.Namespace) -> int:
     """Run the benchmark, print the medians and write the JSON result."""
+    if ns.db is not None:
+        res = stored_map(ns)
+        print(f'field map of {res["db"]}: {res["cells"]} {res["dtype"]}, opened in '
+              f'{res["load_s"]:.2f} s; P = {res["particles"]}, {res["threads"]} threads, '
+              f'load average {res["load_average_1min"]:.1f}')
+        for name, ms in res['scores_ms'].items():
+            print(f'  scores, {name:32s} {ms:10.2f} ms (median)')
+        return _write(res, ns.out)
     res = run_benchmark(ns)
     print(f'field table, P = {res["particles"]}, {res["rows"]} rows x {res["columns"]} '
           f'columns, {res["dims"]} dims (stored on {res["table"]["basis_dims"] or "all"}), '
@@ -218,7 +269,11 @@ def run(ns: argparse.Namespace) -> int:
           f'(median)')
     print(f'  exact field (MLP on every ray point), extrapolated: '
           f'{res["exact_ms_estimate"]:.0f} ms')
-    out = Path(ns.out)
+    return _write(res, ns.out)
+
+
+def _write(res: dict, out) -> int:
+    out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     res['torch'] = torch.__version__
     res['machine'] = platform.processor() or platform.machine()
