@@ -41,6 +41,7 @@ from torch import nn
 
 from rewag_ros.base.config import check_ranges, from_dict, param, to_dict
 from rewag_ros.base.errors import ConfigError, GeometryError, ModelError, ShapeError
+from rewag_ros.model.field_bands import band_taps
 from rewag_ros.model.view_warp import ViewWarpConfig
 from rewag_ros.model.weights import read_safetensors
 
@@ -199,17 +200,8 @@ class WarpField(nn.Module):
             return self._taps(img), n
         if tile_px % 16 or halo_px % 16:
             raise ShapeError(f'tile_px {tile_px} and halo_px {halo_px} must be multiples of 16')
-        out = torch.empty(FROZEN_CHANNELS, n // STRIDE, n // STRIDE)
-        for r in range(0, n, tile_px):
-            for c in range(0, n, tile_px):
-                r0, c0 = max(r - halo_px, 0), max(c - halo_px, 0)
-                r1, c1 = min(r + tile_px + halo_px, n), min(c + tile_px + halo_px, n)
-                t = self._taps(img[r0:r1, c0:c1])                      # (232, h', w')
-                rows, cols = min(tile_px, n - r) // STRIDE, min(tile_px, n - c) // STRIDE
-                dr, dc = (r - r0) // STRIDE, (c - c0) // STRIDE
-                out[:, r // STRIDE:r // STRIDE + rows, c // STRIDE:c // STRIDE + cols] = \
-                    t[:, dr:dr + rows, dc:dc + cols]
-        return out, n
+        return torch.cat([band_taps(self, img, r, tile_px, halo_px)
+                          for r in range(0, n, tile_px)], 1), n
 
     def _taps(self, img: np.ndarray) -> torch.Tensor:
         """Return the taps ``(232, H/8, W/8)`` of a padded image ``(H, W[, 3]) uint8``."""
