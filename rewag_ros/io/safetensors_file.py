@@ -34,6 +34,15 @@ _ALIGN = 64                       # header padded so every tensor starts on a 64
 _MAX_HEADER = 100 * 2 ** 20
 
 
+def data_bytes(specs: dict[str, tuple[torch.dtype, tuple]]) -> int:
+    """Bytes of data a file of ``specs`` (name -> (torch dtype, shape)) holds."""
+    return sum(_nbytes(dtype, shape) for dtype, shape in specs.values())
+
+
+def _nbytes(dtype: torch.dtype, shape: tuple) -> int:
+    return math.prod(shape) * torch.empty(0, dtype=dtype).element_size()
+
+
 class SafetensorsWriter:
     """
     Lay out ``path`` with ``specs`` (name -> (torch dtype, shape)); fill, then `commit`.
@@ -52,7 +61,7 @@ class SafetensorsWriter:
             dtype, shape = specs[name]
             if dtype not in NAMES:
                 raise ValueError(f'{name}: dtype {dtype} has no safetensors name')
-            size = math.prod(shape) * torch.empty(0, dtype=dtype).element_size()
+            size = _nbytes(dtype, shape)
             header[name] = {'dtype': NAMES[dtype], 'shape': list(shape),
                             'data_offsets': [offset, offset + size]}
             self._spans[name] = (dtype, tuple(shape), offset)

@@ -41,7 +41,7 @@ from safetensors.torch import save_file
 from rewag_ros.base.config import check_ranges, dump_config, from_dict, param, to_dict
 from rewag_ros.base.errors import ConfigError, DatabaseError, ShapeError
 from rewag_ros.base.paths import FIELD_MAP_FILE
-from rewag_ros.io.safetensors_file import SafetensorsWriter, open_mapped
+from rewag_ros.io.safetensors_file import SafetensorsWriter, data_bytes, open_mapped
 from rewag_ros.model.field_ground import field_identity
 from rewag_ros.model.field_table import FieldTable, FieldTableConfig
 from rewag_ros.model.view_warp import aerial_view, view_reach_m
@@ -114,8 +114,7 @@ class FieldMap:
             fmap._fill(field_model, source, cfg, out, progress)
             return fmap
         path = Path(db_dir) / FILE_NAME
-        need = sum(math.prod(shape) * torch.empty(0, dtype=dt).element_size()
-                   for dt, shape in specs.values())
+        need = data_bytes(specs)
         free = shutil.disk_usage(Path(db_dir)).free
         if need > free:
             raise DatabaseError(f'field map: {need / 2 ** 30:.1f} GB needed in {db_dir}, '
