@@ -108,8 +108,10 @@ def _check_pose(east_m: float, north_m: float, heading_rad: float) -> None:
             raise GeometryError(f'aerial_view: {name} must be finite, got {value!r}')
 
 
+@functools.lru_cache(maxsize=8)
 def view_reach_m(cfg: ViewWarpConfig = ViewWarpConfig()) -> float:
     """Farthest ground distance (m) any pixel of the camera's view reads."""
+    # cached: the mode check asks for every place it warps, and the rays cost 0.4 ms
     fwd, right, below = _ground_rays(cfg)
     return float(np.hypot(fwd, right)[below].max()) if below.any() else 0.0
 
