@@ -11,7 +11,7 @@ import yaml
 from rasterio.transform import from_origin
 from test_real_pairs import _cvusa  # the tiny CVUSA source folder
 
-from rewag_ros.base.errors import DataError, ModelError, ShapeError
+from rewag_ros.base.errors import ConfigError, DataError, ModelError, ShapeError
 from rewag_ros.cli.main import main as rewag
 from rewag_ros.io.real_pairs import import_pairs
 from rewag_ros.model.backbone import build_backbone
@@ -472,3 +472,26 @@ def test_a_wide_aerial_runs_through_the_backbone_in_tiles_with_the_same_taps(lit
     assert float((tiled - whole).abs().max()) <= 1e-5 * float(whole.abs().max())
     with pytest.raises(ShapeError, match='multiples of 16'):
         field.frozen(img, tile_px=100)
+
+
+def test_the_backbone_runs_with_folded_batch_norms_and_optionally_in_bfloat16(lite0):
+    """Folding changes only rounding; bfloat16 taps stay close to float32's, as float32."""
+    from rewag_ros.model.backbone import fold_batch_norms
+    folded = fold_batch_norms(lite0)
+    assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in folded.modules())
+    assert any(isinstance(m, torch.nn.BatchNorm2d) for m in lite0.modules())      # a copy
+    x = torch.from_numpy(np.random.default_rng(0).normal(size=(2, 3, 64, 96)).astype(np.float32))
+    with torch.no_grad():
+        a, b = lite0.eval()(x), folded(x)
+    assert not torch.equal(a, b) and float((a - b).abs().max()) <= 1e-5 * float(a.abs().max())
+    with pytest.raises(ModelError, match='EfficientNetLite0'):
+        fold_batch_norms(build_backbone('tiny'))
+    field = WarpField(WarpFieldConfig(hidden=16), lite0)
+    assert not any('fold' in k for k in field.state_dict())       # not saved with a field
+    img = np.repeat(_textured(256, seed=3)[..., None], 3, axis=2)
+    f32, b16 = field.taps(img), field.taps(img, torch.bfloat16)
+    assert b16.dtype == torch.float32 and b16.shape == f32.shape == (232, 32, 32)
+    cos = torch.nn.functional.cosine_similarity(f32.flatten(1).T, b16.flatten(1).T, dim=1)
+    assert not torch.equal(f32, b16) and float(cos.min()) > 0.99
+    with pytest.raises(ConfigError, match='valid: float32, bfloat16'):
+        field.taps(img, torch.float16)

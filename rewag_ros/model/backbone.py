@@ -93,8 +93,8 @@ class _MBConv(nn.Module):
         """Apply the block."""
         y = x
         if self.has_expand:
-            y = torch.nn.functional.relu6(self._bn0(self._expand_conv(y)))
-        y = torch.nn.functional.relu6(self._bn1(self._depthwise_conv(y)))
+            y = torch.nn.functional.relu6(self._bn0(self._expand_conv(y)), inplace=True)
+        y = torch.nn.functional.relu6(self._bn1(self._depthwise_conv(y)), inplace=True)
         y = self._bn2(self._project_conv(y))
         return x + y if self.residual else y
 
@@ -127,13 +127,51 @@ class EfficientNetLite0(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """(B, 3, H, W) -> features (B, C, H/16, W/16), or logits (B, 1000) with classifier."""
-        x = torch.nn.functional.relu6(self._bn0(self._conv_stem(x)))
+        x = torch.nn.functional.relu6(self._bn0(self._conv_stem(x)), inplace=True)
         for b in self._blocks:
             x = b(x)
         if not self.classifier:
             return x
         x = torch.nn.functional.relu6(self._bn1(self._conv_head(x)))
         return self._fc(x.mean(dim=(2, 3)))
+
+
+@torch.no_grad()
+def fold_batch_norms(net: EfficientNetLite0) -> EfficientNetLite0:
+    """
+    Return an inference copy of ``net`` with each batch norm folded into its convolution.
+
+    In eval mode a batch norm is an affine map per channel, so it folds into the preceding
+    convolution's weights and a bias: the same outputs to float rounding, without the batch
+    norms' passes over every feature map (a third of the frozen backbone's time on a CPU).
+    """
+    import copy
+    if not isinstance(net, EfficientNetLite0):
+        raise ModelError(f'fold_batch_norms: expected an EfficientNetLite0, got '
+                         f'{type(net).__name__}')
+    net = copy.deepcopy(net).eval()
+
+    def fold(owner: nn.Module, conv_name: str, bn_name: str) -> None:
+        conv, bn = getattr(owner, conv_name), getattr(owner, bn_name)
+        scale = bn.weight / torch.sqrt(bn.running_var + bn.eps)                 # (C,)
+        bias = bn.bias - bn.running_mean * scale
+        if conv.bias is not None:
+            bias = bias + conv.bias * scale
+        conv.weight.mul_(scale.view(-1, 1, 1, 1))
+        conv.bias = nn.Parameter(bias, requires_grad=False)
+        setattr(owner, bn_name, nn.Identity())
+
+    fold(net, '_conv_stem', '_bn0')
+    for block in net._blocks:
+        if block.has_expand:
+            fold(block, '_expand_conv', '_bn0')
+        fold(block, '_depthwise_conv', '_bn1')
+        fold(block, '_project_conv', '_bn2')
+    if net.classifier:
+        fold(net, '_conv_head', '_bn1')
+    for p in net.parameters():
+        p.requires_grad_(False)
+    return net
 
 
 def load_matching(module: nn.Module, state: dict[str, torch.Tensor], what: str) -> int:

@@ -25,6 +25,7 @@ import torch
 from rewag_ros.base.errors import ConfigError, ModelError, ShapeError
 
 STORAGE = {'auto': None, 'float16': torch.float16, 'bfloat16': torch.bfloat16}
+PRECISION = {'auto': None, 'float32': torch.float32, 'bfloat16': torch.bfloat16}
 SAMPLE_BANDS = 3                  # bands a basis is fitted on (evenly spread over the map)
 BASIS_SAMPLES = 200_000           # field vectors a basis is fitted on
 _MLP_ROWS = 64                    # cell rows per MLP call
@@ -44,6 +45,13 @@ def storage_dtype(storage: str) -> torch.dtype:
     if storage == 'auto':
         return torch.bfloat16 if _cpu_has_bf16() else torch.float16
     return STORAGE[storage]
+
+
+def backbone_dtype(precision: str) -> torch.dtype:
+    """Return the dtype of a `FieldTableConfig.backbone_precision` (``'auto'``: this CPU's)."""
+    if precision == 'auto':
+        return torch.bfloat16 if _cpu_has_bf16() else torch.float32
+    return PRECISION[precision]
 
 
 def fit_basis(vectors: torch.Tensor, n: int, samples: int = BASIS_SAMPLES) -> torch.Tensor:
@@ -72,27 +80,32 @@ def _region(image: np.ndarray, r0: int, r1: int, c0: int, c1: int) -> np.ndarray
     return np.pad(part, pad, mode='edge') if any(p[1] for p in pad) else part
 
 
-def band_taps(field, image: np.ndarray, r: int, tile_px: int = 2048,
-              halo_px: int = 256) -> torch.Tensor:
-    """Frozen taps ``(232, rows, n / 8)`` of the band of padded rows ``r : r + tile_px``."""
+def band_taps(field, image: np.ndarray, r: int, tile_px: int = 2048, halo_px: int = 256,
+              dtype: torch.dtype = torch.float32) -> torch.Tensor:
+    """
+    Frozen taps ``(232, rows, n / 8)`` of the band of padded rows ``r : r + tile_px``.
+
+    ``dtype``: the backbone's arithmetic (`WarpField.taps`); the taps are float32 either way.
+    """
     n = image.shape[0] + (-image.shape[0]) % 16                         # padded side
     parts = []
     for c in range(0, n, tile_px):
         r0, c0 = max(r - halo_px, 0), max(c - halo_px, 0)
         r1, c1 = min(r + tile_px + halo_px, n), min(c + tile_px + halo_px, n)
-        t = field._taps(_region(image, r0, r1, c0, c1))                # (232, h', w')
+        t = field.taps(_region(image, r0, r1, c0, c1), dtype)          # (232, h', w')
         rows, cols = min(tile_px, n - r) // 8, min(tile_px, n - c) // 8
         dr, dc = (r - r0) // 8, (c - c0) // 8
         parts.append(t[:, dr:dr + rows, dc:dc + cols])
     return torch.cat(parts, 2)
 
 
-def image_bands(field, image: np.ndarray, tile_px: int = 2048, halo_px: int = 256):
+def image_bands(field, image: np.ndarray, tile_px: int = 2048, halo_px: int = 256,
+                dtype: torch.dtype = torch.float32):
     """``(h, w, band_rows, taps_of)`` of an aerial for `tabulate`: its taps band by band."""
     n = image.shape[0] + (-image.shape[0]) % 16
 
     def taps_of(y: int) -> torch.Tensor:
-        return band_taps(field, image, y * 8, tile_px, halo_px)
+        return band_taps(field, image, y * 8, tile_px, halo_px, dtype)
     return n // 8, n // 8, tile_px // 8, taps_of
 
 

@@ -24,7 +24,9 @@ import torch
 from tqdm import tqdm
 
 _CHUNK = 4096
-_BAND = 128                        # grid rows per band of the sliced norms (512 m at 4 m)
+# grid rows per band of the sliced norms (128 m at 4 m): a band's column sums stay in the CPU's
+# cache (bands of 128 rows took twice as long)
+_BAND = 32
 
 
 @torch.no_grad()
@@ -75,6 +77,13 @@ def _by_slices(table, first: tuple[int, int, int, int], step: int, hb: torch.Ten
     sx = (mx - 1) * step + 1
     oy_all = table.off_y[:, b0]
     lo_off, hi_off = int(oy_all.min()), int(oy_all.max())
+    rows = table.off_y.shape[2]
+    jobs: dict[int, list] = {}        # direction bin -> (heading k, row offsets, column offsets)
+    for k in range(bins):
+        h = int(hb[k])
+        for c in range(table.off_y.shape[3]):
+            jobs.setdefault(int(table.bins_k[h, c]), []).append(
+                (k, table.off_y[h, b0, :, c].tolist(), table.off_x[h, a0, :, c].tolist()))
     out = torch.empty(my, mx, bins)
     for i0 in tqdm(range(0, my, _BAND), desc='field norms', unit='band', disable=not progress):
         i1 = min(i0 + _BAND, my)
@@ -83,19 +92,18 @@ def _by_slices(table, first: tuple[int, int, int, int], step: int, hb: torch.Ten
         lo, hi = top + lo_off, top + hi_off + sy
         sq = torch.zeros(bins, i1 - i0, mx)                             # sum over c of |s_c|^2
         s = torch.empty(i1 - i0, mx, table.z.shape[-1])                 # one column's sums
-        for kc in range(table.field_cfg.directions):
-            plane = None         # (rows, W, D) float32: one band and bin bound the memory
-            for k in range(bins):
-                h = int(hb[k])
-                for c in (table.bins_k[h] == kc).nonzero()[:, 0].tolist():
-                    if plane is None:
-                        plane = table.z[lo:hi, :, kc].float()
-                    s.zero_()
-                    for r in range(table.off_y.shape[2]):
-                        oy = top + int(table.off_y[h, b0, r, c]) - lo
-                        ox = x0 + int(table.off_x[h, a0, r, c])
-                        s += plane[oy:oy + sy:step, ox:ox + sx:step]
-                    sq[k] += s.square().sum(-1)
+        for kc, reads in sorted(jobs.items()):
+            plane = table.z[lo:hi, :, kc].float()    # (rows, W, D): one band and bin in float32
+            for k, oys, oxs in reads:
+                parts = [plane[top + oy - lo:top + oy - lo + sy:step, x0 + ox:x0 + ox + sx:step]
+                         for oy, ox in zip(oys, oxs)]
+                if rows == 1:
+                    s.copy_(parts[0])
+                else:
+                    torch.add(parts[0], parts[1], out=s)
+                for part in parts[2:]:
+                    s += part
+                sq[k] += torch.linalg.vecdot(s, s)
         out[i0:i1] = sq.sqrt_().permute(1, 2, 0)
     return out
 

@@ -41,7 +41,14 @@ import torch
 
 from rewag_ros.base.config import check_ranges, param
 from rewag_ros.base.errors import ConfigError, ModelError, ShapeError
-from rewag_ros.model.field_bands import STORAGE, image_bands, storage_dtype, tabulate
+from rewag_ros.model.field_bands import (
+    PRECISION,
+    STORAGE,
+    backbone_dtype,
+    image_bands,
+    storage_dtype,
+    tabulate,
+)
 from rewag_ros.model.field_norm import norm_grid
 from rewag_ros.model.field_points import point_scores, prefer_points
 from rewag_ros.model.score_kernel import compile_kernel, gather_scores
@@ -77,11 +84,19 @@ class FieldTableConfig:
         'auto', "type of the stored per-cell field: 'float16', or 'bfloat16', whose per-frame "
         'product runs in bfloat16 (several times faster on CPUs with AVX512-BF16 or AMX, '
         "slower on others); 'auto': bfloat16 on such a CPU, else float16")
+    backbone_precision: Literal['auto', 'float32', 'bfloat16'] = param(
+        'auto', "arithmetic of the frozen backbone over the aerial: 'float32', or 'bfloat16' "
+        '(about three times as fast on CPUs with AVX512-BF16 or AMX, features within a cosine '
+        "of 0.999 of float32's; emulated and slower on others); 'auto': bfloat16 on such a "
+        'CPU, else float32')
 
     def __post_init__(self):
         check_ranges(self)
         if self.storage not in STORAGE:
             raise ConfigError(f'storage {self.storage!r} unknown; valid: {list(STORAGE)}')
+        if self.backbone_precision not in PRECISION:
+            raise ConfigError(f'backbone_precision {self.backbone_precision!r} unknown; '
+                              f'valid: {list(PRECISION)}')
         if self.phases & (self.phases - 1):
             raise ConfigError(f'phases {self.phases}: must be a power of two (1, 2, 4, 8, 16 or '
                               f'32), so a pose splits into its cell and phase by bit shifts')
@@ -101,7 +116,8 @@ class FieldTable:
         tensors in memory. ``progress``: a progress bar per band.
         """
         side = int(image.shape[0])
-        self._build(field, image_bands(field, image), side, cfg, out, progress)
+        self._build(field, image_bands(field, image, dtype=backbone_dtype(cfg.backbone_precision)),
+                    side, cfg, out, progress)
 
     @classmethod
     def from_taps(cls, field: WarpField, taps: torch.Tensor, side: int,

@@ -174,8 +174,8 @@ class WarpField(nn.Module):
 
     # ---- aerial side ---------------------------------------------------------------------
     @torch.no_grad()
-    def frozen(self, image: np.ndarray, tile_px: int = 2048,
-               halo_px: int = 256) -> tuple[torch.Tensor, int]:
+    def frozen(self, image: np.ndarray, tile_px: int = 2048, halo_px: int = 256,
+               dtype: torch.dtype = torch.float32) -> tuple[torch.Tensor, int]:
         """
         Aerial at ``cfg.aerial_mpp`` -> ``(232, S'/8, S'/8)`` taps, S'.
 
@@ -184,7 +184,8 @@ class WarpField(nn.Module):
         frame keeps the image's own origin. An image wider than ``tile_px`` runs through the
         backbone in tiles of that size, each with ``halo_px`` of its surroundings (cut off
         again), so memory stays that of one tile; a map's taps then differ from one pass
-        only by what the backbone sees beyond the halo.
+        only by what the backbone sees beyond the halo. ``dtype``: the backbone's arithmetic
+        (`taps`).
         """
         image = np.asarray(image)
         want = '(S, S, 3) uint8 RGB' if self.cfg.color else '(S, S) uint8 gray'
@@ -197,28 +198,50 @@ class WarpField(nn.Module):
         img = np.pad(image, ((0, pad), (0, pad)) + ((0, 0),) * (image.ndim - 2), mode='edge')
         n = img.shape[0]
         if n <= tile_px:
-            return self._taps(img), n
+            return self.taps(img, dtype), n
         if tile_px % 16 or halo_px % 16:
             raise ShapeError(f'tile_px {tile_px} and halo_px {halo_px} must be multiples of 16')
-        return torch.cat([band_taps(self, img, r, tile_px, halo_px)
+        return torch.cat([band_taps(self, img, r, tile_px, halo_px, dtype)
                           for r in range(0, n, tile_px)], 1), n
 
-    def _taps(self, img: np.ndarray) -> torch.Tensor:
-        """Return the taps ``(232, H/8, W/8)`` of a padded image ``(H, W[, 3]) uint8``."""
+    def taps(self, img: np.ndarray, dtype: torch.dtype = torch.float32) -> torch.Tensor:
+        """
+        Return the taps ``(232, H/8, W/8)`` float32 of a padded image ``(H, W[, 3]) uint8``.
+
+        ``dtype``: the backbone's arithmetic. ``torch.bfloat16`` (CPU autocast) runs it about
+        three times as fast on a CPU with AVX512-BF16 or AMX, with taps within a cosine of
+        about 0.999 of float32's; on other CPUs it is emulated and slower.
+        """
+        if dtype not in (torch.float32, torch.bfloat16):
+            raise ConfigError(f'backbone dtype {dtype} unsupported; valid: float32, bfloat16')
         x = torch.from_numpy(np.ascontiguousarray(img)).float()
         x = x.permute(2, 0, 1)[None] if self.cfg.color else x[None, None].expand(1, 3, -1, -1)
         x = ((x / 255.0 - self.mean) / self.std).contiguous(memory_format=torch.channels_last)
-        net = self.backbone
-        y = F.relu6(net._bn0(net._conv_stem(x)))
-        taps = []
-        for i, block in enumerate(net._blocks[:LITE0_TAPS[-1] + 1]):
-            y = block(y)
-            if i in LITE0_TAPS:
-                taps.append(y)
-        h, w = taps[0].shape[2:]
-        taps = [t if t.shape[2] == h else
-                F.interpolate(t, size=(h, w), mode='bilinear', align_corners=False) for t in taps]
-        return torch.cat(taps, 1)[0]
+        net = self._folded_backbone()
+        with torch.autocast('cpu', dtype=torch.bfloat16, enabled=dtype == torch.bfloat16):
+            y = F.relu6(net._bn0(net._conv_stem(x)), inplace=True)
+            taps = []
+            for i, block in enumerate(net._blocks[:LITE0_TAPS[-1] + 1]):
+                y = block(y)
+                if i in LITE0_TAPS:
+                    taps.append(y)
+            h, w = taps[0].shape[2:]
+            taps = [t if t.shape[2] == h else
+                    F.interpolate(t, size=(h, w), mode='bilinear', align_corners=False)
+                    for t in taps]
+            return torch.cat(taps, 1)[0].float()
+
+    def _folded_backbone(self) -> nn.Module:
+        """Return the frozen backbone with its batch norms folded (rebuilt if it changed)."""
+        from rewag_ros.model.backbone import EfficientNetLite0, fold_batch_norms
+        if not isinstance(self.backbone, EfficientNetLite0):
+            return self.backbone
+        key = (id(self.backbone),) + tuple(t._version for t in self.backbone.state_dict().values())
+        cached = self.__dict__.get('_folded')        # a plain attribute: not in the state dict
+        if cached is None or cached[0] != key:
+            cached = (key, fold_batch_norms(self.backbone))
+            self.__dict__['_folded'] = cached
+        return cached[1]
 
     def encode(self, taps: torch.Tensor) -> torch.Tensor:
         """Frozen taps ``(232, h, w)`` -> the map `columns` samples (``context`` convs)."""
@@ -292,7 +315,7 @@ class WarpField(nn.Module):
             raise ShapeError(f'views: expected (N, {v.height_px}, {v.width_px}, 3) uint8, got '
                              f'shape {views.shape} dtype {views.dtype}')
         x = torch.from_numpy(np.ascontiguousarray(views)).permute(0, 3, 1, 2).float() / 255.0
-        fm = self.backbone((x - self.mean) / self.std)
+        fm = self._folded_backbone()((x - self.mean) / self.std)
         rows = fm.shape[2]
         return fm[:, :, int(rows * v.band_top_frac):int(rows * v.band_bottom_frac)].mean(2)
 
