@@ -118,7 +118,9 @@ def test_the_norm_grid_by_bands_is_the_grid_in_one_band(lite0, monkeypatch):
     field = _field(lite0)
     img = _textured(256, seed=1)
     one = FieldTable(field, img, TABLE)
-    monkeypatch.setattr(field_norm, '_BAND', 5)            # 13 bands of 5 grid rows
+    assert one.norm_side * one.norm_side * one.z.shape[-1] * 4 < field_norm._SUMS_BYTES  # 1 band
+    monkeypatch.setattr(field_norm, '_SUMS_BYTES',                 # 13 bands of 5 grid rows
+                        5 * 4 * one.norm_side * one.z.shape[-1])
     banded = FieldTable(field, img, TABLE)
     assert torch.equal(one.z, banded.z) and torch.equal(one.norms, banded.norms)
 

@@ -24,9 +24,9 @@ import torch
 from tqdm import tqdm
 
 _CHUNK = 4096
-# grid rows per band of the sliced norms (128 m at 4 m): a band's column sums stay in the CPU's
-# cache (bands of 128 rows took twice as long)
-_BAND = 32
+# bytes of one band's column sums in the sliced norms: bands this small stay in the CPU's cache
+# (11 MB bands took 1.6 times as long on a 3 km map, 128-row bands on 1 km twice as long)
+_SUMS_BYTES = 3_000_000
 
 
 @torch.no_grad()
@@ -85,8 +85,9 @@ def _by_slices(table, first: tuple[int, int, int, int], step: int, hb: torch.Ten
             jobs.setdefault(int(table.bins_k[h, c]), []).append(
                 (k, table.off_y[h, b0, :, c].tolist(), table.off_x[h, a0, :, c].tolist()))
     out = torch.empty(my, mx, bins)
-    for i0 in tqdm(range(0, my, _BAND), desc='field norms', unit='band', disable=not progress):
-        i1 = min(i0 + _BAND, my)
+    band = max(2, _SUMS_BYTES // (4 * mx * table.z.shape[-1]))             # grid rows
+    for i0 in tqdm(range(0, my, band), desc='field norms', unit='band', disable=not progress):
+        i1 = min(i0 + band, my)
         sy = (i1 - i0 - 1) * step + 1
         top = y0 + i0 * step                                             # band's first row
         lo, hi = top + lo_off, top + hi_off + sy
