@@ -61,13 +61,17 @@ class ModeCheck:
         ``xy: (N, 2)`` map positions, ``log_w: (N,)`` log-weights (need not be normalised).
         ``M`` is 0 when one cell holds ``single_mode_mass`` of the weight (or none is finite).
         """
+        return self._cells(xy, log_w)[:2]
+
+    def _cells(self, xy: np.ndarray, log_w: np.ndarray):
+        """`cells`, and the weights ``(N,)`` relative to the heaviest particle (or None)."""
         xy = np.asarray(xy, dtype=np.float64)
         log_w = np.asarray(log_w, dtype=np.float64)
         if xy.ndim != 2 or xy.shape[1] != 2 or log_w.shape != xy.shape[:1]:
             raise ShapeError(f'mode check: expected xy (N, 2) and log_w (N,), got {xy.shape} '
                              f'and {log_w.shape}')
         if not len(xy):
-            return np.zeros(0, np.int64), np.zeros(0, np.int64)
+            return np.zeros(0, np.int64), np.zeros(0, np.int64), None
         # one column at a time: axis-0 reductions of the (N, 2) array took 2.5 times as long
         # (this runs in every update)
         i = np.floor(xy[:, 0] * (1.0 / self.cell_m)).astype(np.int64)
@@ -80,14 +84,15 @@ class ModeCheck:
             _, cell = np.unique(cell, return_inverse=True)
         top = np.max(log_w)
         if not np.isfinite(top):
-            return cell, np.zeros(0, np.int64)
-        mass = np.bincount(cell, np.exp(log_w - top))
+            return cell, np.zeros(0, np.int64), None
+        w = np.exp(log_w - top)
+        mass = np.bincount(cell, w)
         mass /= mass.sum()
         order = np.argsort(-mass, kind='stable')
         if mass[order[0]] >= self.single_mode_mass:
-            return cell, np.zeros(0, np.int64)
+            return cell, np.zeros(0, np.int64), w
         order = order[:self.modes]
-        return cell, order[mass[order] > 0]
+        return cell, order[mass[order] > 0], w
 
     def log_likelihood(self, view: np.ndarray, xy: np.ndarray, yaw: np.ndarray,
                        log_w: np.ndarray) -> np.ndarray | float:
@@ -101,11 +106,10 @@ class ModeCheck:
         if yaw.shape != np.shape(log_w):
             raise ShapeError(f'mode check: yaw must be (N,) = {np.shape(log_w)}, got '
                              f'{yaw.shape}')
-        cell, top = self.cells(xy, log_w)
+        cell, top, w = self._cells(xy, log_w)
         if top.size < 2:
             self.last_poses, self.last_scores = np.zeros((0, 3)), np.zeros(0)
             return 0.0
-        w = np.exp(np.asarray(log_w, np.float64) - np.max(log_w))
         poses = np.empty((top.size, 3))
         for k, c in enumerate(top):
             sel = cell == c
