@@ -51,10 +51,13 @@ def drive_assets(tmp_path_factory):
     return weights, db, Path(bag)
 
 
-def _play_to_the_last_pose(lis, node, bag_dir, last_frame: float, domain, tmp_path) -> None:
+def _play_to_the_last_pose(lis, node, bag_dir, last_frame: float, domain, tmp_path,
+                           heading_topic: str = '/compass/bearing_deg') -> None:
     """Play the bag at rate 2 into the node; return when its pose of the last frame arrived."""
-    player = Proc(console('bag_player') + [str(bag_dir), '--rate', '2', '--wait-for',
-                                           '/camera/image_raw', '--wait-for', '/odom'],
+    # every topic the test counts must be matched before the first message: a volatile
+    # publisher's messages before the match are lost
+    waits = [a for t in ('/camera/image_raw', '/odom', heading_topic) for a in ('--wait-for', t)]
+    player = Proc(console('bag_player') + [str(bag_dir), '--rate', '2'] + waits,
                   domain, tmp_path / 'player.log')
     try:
         assert lis.spin_until(lambda: player.p.poll() is not None, 90), player.output()
@@ -89,7 +92,8 @@ def test_bag_player_into_geolocalizer(tmp_path, request, drive_assets):
         lis.subscribe(NavSatFix, '/geolocalizer/fix')
         assert lis.spin_until(lambda: diag_values(lis).get('state') == 'active', 30), \
             node.output()
-        _play_to_the_last_pose(lis, node, bag_dir, float(bag.frame_t[-1]), domain, tmp_path)
+        _play_to_the_last_pose(lis, node, bag_dir, float(bag.frame_t[-1]), domain, tmp_path,
+                               heading_topic='/imu/data')
         lis.spin_for(1.0)
         d = diag_values(lis)
     poses = [m for _, m in lis.got['/geolocalizer/pose']]

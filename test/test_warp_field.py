@@ -467,9 +467,12 @@ def test_a_wide_aerial_runs_through_the_backbone_in_tiles_with_the_same_taps(lit
     img = np.repeat(_textured(512, seed=5)[..., None], 3, axis=2)
     with torch.no_grad():
         whole, n = field.frozen(img, tile_px=1024)
-        tiled, m = field.frozen(img, tile_px=160, halo_px=256)    # 4 x 4 tiles, edge ones cut
+        tiled, m = field.frozen(img, tile_px=160)       # 4 x 4 tiles, the default halo
+        short, _ = field.frozen(img, tile_px=160, halo_px=128)
     assert n == m == 512 and tiled.shape == whole.shape == (232, 64, 64)
     assert float((tiled - whole).abs().max()) <= 1e-5 * float(whole.abs().max())
+    # the halo holds the taps' receptive field: a smaller one changes them
+    assert float((short - whole).abs().max()) > 1e-3 * float(whole.abs().max())
     with pytest.raises(ShapeError, match='multiples of 16'):
         field.frozen(img, tile_px=100)
 

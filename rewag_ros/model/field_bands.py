@@ -29,6 +29,10 @@ PRECISION = {'auto': None, 'float32': torch.float32, 'bfloat16': torch.bfloat16}
 SAMPLE_BANDS = 3                  # bands a basis is fitted on (evenly spread over the map)
 BASIS_SAMPLES = 200_000           # field vectors a basis is fitted on
 _MLP_ROWS = 64                    # cell rows per MLP call
+# surroundings each backbone tile sees (cut off again): the taps' receptive field ends within
+# it, so tiled taps equal one pass's (on a real 0.5 m/px GeoTIFF: 192 px exact, 176 px 4e-5,
+# 128 px 4e-2 of the largest tap); each interior tile costs (1 + 2 * 192 / 2048)^2
+HALO_PX = 192
 
 
 @functools.lru_cache(maxsize=1)
@@ -80,7 +84,7 @@ def _region(image: np.ndarray, r0: int, r1: int, c0: int, c1: int) -> np.ndarray
     return np.pad(part, pad, mode='edge') if any(p[1] for p in pad) else part
 
 
-def band_taps(field, image: np.ndarray, r: int, tile_px: int = 2048, halo_px: int = 256,
+def band_taps(field, image: np.ndarray, r: int, tile_px: int = 2048, halo_px: int = HALO_PX,
               dtype: torch.dtype = torch.float32) -> torch.Tensor:
     """
     Frozen taps ``(232, rows, n / 8)`` of the band of padded rows ``r : r + tile_px``.
@@ -99,7 +103,7 @@ def band_taps(field, image: np.ndarray, r: int, tile_px: int = 2048, halo_px: in
     return torch.cat(parts, 2)
 
 
-def image_bands(field, image: np.ndarray, tile_px: int = 2048, halo_px: int = 256,
+def image_bands(field, image: np.ndarray, tile_px: int = 2048, halo_px: int = HALO_PX,
                 dtype: torch.dtype = torch.float32):
     """``(h, w, band_rows, taps_of)`` of an aerial for `tabulate`: its taps band by band."""
     n = image.shape[0] + (-image.shape[0]) % 16

@@ -41,7 +41,7 @@ from torch import nn
 
 from rewag_ros.base.config import check_ranges, from_dict, param, to_dict
 from rewag_ros.base.errors import ConfigError, GeometryError, ModelError, ShapeError
-from rewag_ros.model.field_bands import band_taps
+from rewag_ros.model.field_bands import HALO_PX, band_taps
 from rewag_ros.model.view_warp import ViewWarpConfig
 from rewag_ros.model.weights import read_safetensors
 
@@ -174,7 +174,7 @@ class WarpField(nn.Module):
 
     # ---- aerial side ---------------------------------------------------------------------
     @torch.no_grad()
-    def frozen(self, image: np.ndarray, tile_px: int = 2048, halo_px: int = 256,
+    def frozen(self, image: np.ndarray, tile_px: int = 2048, halo_px: int = HALO_PX,
                dtype: torch.dtype = torch.float32) -> tuple[torch.Tensor, int]:
         """
         Aerial at ``cfg.aerial_mpp`` -> ``(232, S'/8, S'/8)`` taps, S'.
