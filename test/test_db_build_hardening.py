@@ -17,7 +17,12 @@ from test_imagery_refusals import (
 from rewag_ros.base.errors import ConfigError, DatabaseError, ImageryError
 from rewag_ros.cli.main import main as rewag
 from rewag_ros.maps.tile_db import TileDatabase
-from rewag_ros.maps.tile_db_builder import DbBuildConfig, _rendered, build, open_imagery
+from rewag_ros.maps.tile_db_builder import (
+    DbBuildConfig,
+    build,
+    open_imagery,
+    rendered_blocks,
+)
 from rewag_ros.model import ModelConfig, build_model, save_model
 
 QUIET = DbBuildConfig(show_progress=False, bounds=(-90.0, -90.0, 90.0, 90.0))
@@ -175,11 +180,11 @@ def test_render_workers_keep_order_and_stop_cleanly():
     """Forked rendering yields the one-process blocks in order; an early stop reaps the workers."""
     jobs = [((x, -60.0, x + 30.0, -30.0), 32) for x in np.arange(-90.0, 60.0, 15.0)]   # 10 boxes
     with open_imagery([SPACENET], QUIET) as src:
-        one = [img for img, _ in _rendered(src, jobs, 1)]
-        two = [img for img, _ in _rendered(src, jobs, 2)]
+        one = [img for img, _ in rendered_blocks(src, jobs, 1)]
+        two = [img for img, _ in rendered_blocks(src, jobs, 2)]
         assert len(two) == len(jobs) and all(np.array_equal(a, b) for a, b in zip(one, two))
         assert len({a.tobytes() for a in one}) == len(jobs)      # the boxes differ: order checked
-        it = _rendered(src, jobs, 2)
+        it = rendered_blocks(src, jobs, 2)
         next(it)
         it.close()                        # the consumer stops: pending jobs cancelled, none killed
     assert multiprocessing.active_children() == []

@@ -309,14 +309,14 @@ def _render(source, x0: float, y1: float, mpp: float, px: int, img: np.ndarray |
     """
     from tqdm import tqdm
 
-    from rewag_ros.maps.tile_db_builder import _rendered
+    from rewag_ros.maps.tile_db_builder import rendered_blocks
     img = np.empty((px, px, 3), np.uint8) if img is None else img
     # square blocks (a simulator world renders a bounded window at once), the last ones
     # cropped
     at = [(r, c) for r in range(0, px, block) for c in range(0, px, block)]
     jobs = [((x0 + c * mpp, y1 - (r + block) * mpp, x0 + (c + block) * mpp, y1 - r * mpp),
              block) for r, c in at]
-    for (r, c), (part, _) in tqdm(zip(at, _rendered(source, jobs, workers)), total=len(at),
+    for (r, c), (part, _) in tqdm(zip(at, rendered_blocks(source, jobs, workers)), total=len(at),
                                   desc='field map imagery', unit='block',
                                   disable=not progress):
         img[r:r + block, c:c + block] = part[:px - r, :px - c]

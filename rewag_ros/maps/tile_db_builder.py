@@ -278,7 +278,7 @@ def iter_footprints(source, grid: TileGrid, foot: float, px: int, block: int,
         for tid in range(grid.num_tiles):
             cx, cy = grid.center_of_flat([tid])[0]
             boxes.append(((cx - foot / 2, cy - foot / 2, cx + foot / 2, cy + foot / 2), px))
-        for tid, (img, mask) in enumerate(_rendered(source, boxes, workers)):
+        for tid, (img, mask) in enumerate(rendered_blocks(source, boxes, workers)):
             yield tid, img, mask
         return
     tile_px, margin_px = round(tile_px), round(margin_px)
@@ -288,7 +288,7 @@ def iter_footprints(source, grid: TileGrid, foot: float, px: int, block: int,
     side = block * s + 2 * m
     corners = [(grid.x0 + bx * s - m, grid.y0 + by * s - m) for bx, by in starts]
     boxes = [((x0, y0, x0 + side, y0 + side), big) for x0, y0 in corners]
-    for (bx, by), (img, mask) in zip(starts, _rendered(source, boxes, workers)):
+    for (bx, by), (img, mask) in zip(starts, rendered_blocks(source, boxes, workers)):
         for iy in range(by, min(by + block, grid.ny)):
             r0 = (by + block - 1 - iy) * tile_px
             for ix in range(bx, min(bx + block, grid.nx)):
@@ -313,7 +313,7 @@ def _worker_render(job) -> tuple[np.ndarray, np.ndarray | None]:
     return _render(_WORKER_SOURCE, box, px)
 
 
-def _rendered(source, jobs: list, workers: int):
+def rendered_blocks(source, jobs: list, workers: int):
     """
     ``_render`` every ``(box, px)`` job in order, in ``workers`` forked processes if > 1.
 

@@ -12,6 +12,9 @@ window path; the table picks the cheaper one per update (`prefer_points`).
 
 from __future__ import annotations
 
+import contextlib
+import math
+
 import torch
 import torch.nn.functional as F
 
@@ -20,6 +23,17 @@ import torch.nn.functional as F
 # (doc/model.md), so the window is kept while it needs fewer than twice as many products.
 WINDOW_SPEEDUP = 2.0
 _CHUNK = 256
+
+
+@contextlib.contextmanager
+def window_only():
+    """Score by the per-frame window product only inside the block (to time or test it)."""
+    global WINDOW_SPEEDUP
+    saved, WINDOW_SPEEDUP = WINDOW_SPEEDUP, math.inf
+    try:
+        yield
+    finally:
+        WINDOW_SPEEDUP = saved
 
 
 def prefer_points(window_cells: int, bins: int, columns: int, poses: int, rays: int) -> bool:

@@ -127,13 +127,10 @@ def run_benchmark(ns) -> dict:
         res['scores_ms'][name] = median_ms(lambda: table.scores(g, poses),  # noqa: B023
                                            ns.repeats)
     # the spread cloud again with the per-frame window product only (no per-pose gathers)
-    speedup, field_points.WINDOW_SPEEDUP = field_points.WINDOW_SPEEDUP, math.inf
     poses = np.c_[clouds['uniform_whole_aerial'], heading].astype(np.float32)
-    try:
+    with field_points.window_only():
         res['scores_ms']['uniform_whole_aerial_window_only'] = median_ms(
             lambda: table.scores(g, poses), ns.repeats)
-    finally:
-        field_points.WINDOW_SPEEDUP = speedup
     res['update_ms'] = _updates(field, table, image, g, frame, clouds, heading, ns)
     res['mode_check_ms'] = res['update_ms'].pop('mode_check_ms')
     sub = torch.from_numpy(np.c_[clouds['converged_sigma_20m'][:ns.subset],
@@ -229,14 +226,11 @@ def stored_map(ns) -> dict:
     for name, xy in clouds.items():
         res['scores_ms'][name] = median_ms(lambda: fmap.similarity(g, xy, yaw),  # noqa: B023
                                            ns.repeats)
-    speedup, field_points.WINDOW_SPEEDUP = field_points.WINDOW_SPEEDUP, math.inf
-    try:                       # one call each, no warm-up: over a city it takes seconds
+    with field_points.window_only():    # one call each, no warm-up: over a city it takes seconds
         for name in ('uniform_whole_map', 'sigma_900m'):
             t = time.perf_counter()
             fmap.similarity(g, clouds[name], yaw)
             res['scores_ms'][name + '_window_only'] = (time.perf_counter() - t) * 1e3
-    finally:
-        field_points.WINDOW_SPEEDUP = speedup
     return res
 
 
