@@ -118,11 +118,15 @@ def test_the_norm_grid_by_bands_is_the_grid_in_one_band(lite0, monkeypatch):
     field = _field(lite0)
     img = _textured(256, seed=1)
     one = FieldTable(field, img, TABLE)
-    assert one.norm_side * one.norm_side * one.z.shape[-1] * 4 < field_norm._SUMS_BYTES  # 1 band
-    monkeypatch.setattr(field_norm, '_SUMS_BYTES',                 # 13 bands of 5 grid rows
-                        5 * 4 * one.norm_side * one.z.shape[-1])
-    banded = FieldTable(field, img, TABLE)
-    assert torch.equal(one.z, banded.z) and torch.equal(one.norms, banded.norms)
+    n, w, d = one.norm_side, one.z.shape[1], one.z.shape[-1]
+    assert n * n * d * 4 < field_norm._SUMS_BYTES                       # one band
+    monkeypatch.setattr(field_norm, '_SUMS_BYTES', 5 * 4 * n * d)      # 7 bands of 5 grid rows
+    span = int(one.off_y.max() - one.off_y.min())
+    # the bins' planes converted once for all 7 bands, for 2 bands each (4 planes), per band
+    for plane_bytes in (field_norm._PLANE_BYTES, (10 + span) * 4 * w * d, 1):
+        monkeypatch.setattr(field_norm, '_PLANE_BYTES', plane_bytes)
+        banded = FieldTable(field, img, TABLE)
+        assert torch.equal(one.z, banded.z) and torch.equal(one.norms, banded.norms)
 
 
 # ---- scoring a spread cloud ------------------------------------------------------------------

@@ -27,6 +27,7 @@ _CHUNK = 4096
 # bytes of one band's column sums in the sliced norms: bands this small stay in the CPU's cache
 # (11 MB bands took 1.6 times as long on a 3 km map, 128-row bands on 1 km twice as long)
 _SUMS_BYTES = 3_000_000
+_PLANE_BYTES = 128_000_000          # bytes of one band's plane of a direction bin, in float32
 
 
 @torch.no_grad()
@@ -85,27 +86,34 @@ def _by_slices(table, first: tuple[int, int, int, int], step: int, hb: torch.Ten
             jobs.setdefault(int(table.bins_k[h, c]), []).append(
                 (k, table.off_y[h, b0, :, c].tolist(), table.off_x[h, a0, :, c].tolist()))
     out = torch.empty(my, mx, bins)
-    band = max(2, _SUMS_BYTES // (4 * mx * table.z.shape[-1]))             # grid rows
-    for i0 in tqdm(range(0, my, band), desc='field norms', unit='band', disable=not progress):
-        i1 = min(i0 + band, my)
-        sy = (i1 - i0 - 1) * step + 1
-        top = y0 + i0 * step                                             # band's first row
-        lo, hi = top + lo_off, top + hi_off + sy
-        sq = torch.zeros(bins, i1 - i0, mx)                             # sum over c of |s_c|^2
-        s = torch.empty(i1 - i0, mx, table.z.shape[-1])                 # one column's sums
+    d, span = table.z.shape[-1], hi_off - lo_off
+    inner = max(2, _SUMS_BYTES // (4 * mx * d))                  # grid rows summed at a time
+    # grid rows whose planes are converted at a time: each plane also holds the rays' reach
+    # (`span` rows), so a plane per inner band would convert most rows many times over
+    outer = max(1, (_PLANE_BYTES // (4 * table.z.shape[1] * d) - span) // inner) * inner
+    s_all = torch.empty(inner, mx, d)                            # one column's sums
+    for o0 in tqdm(range(0, my, outer), desc='field norms', unit='band', disable=not progress):
+        o1 = min(o0 + outer, my)
+        lo = y0 + o0 * step + lo_off
+        hi = y0 + (o1 - 1) * step + hi_off + 1
+        sq = torch.zeros(bins, o1 - o0, mx)                      # sum over c of |s_c|^2
         for kc, reads in sorted(jobs.items()):
             plane = table.z[lo:hi, :, kc].float()    # (rows, W, D): one band and bin in float32
-            for k, oys, oxs in reads:
-                parts = [plane[top + oy - lo:top + oy - lo + sy:step, x0 + ox:x0 + ox + sx:step]
-                         for oy, ox in zip(oys, oxs)]
-                if rows == 1:
-                    s.copy_(parts[0])
-                else:
-                    torch.add(parts[0], parts[1], out=s)
-                for part in parts[2:]:
-                    s += part
-                sq[k] += torch.linalg.vecdot(s, s)
-        out[i0:i1] = sq.sqrt_().permute(1, 2, 0)
+            for i0 in range(o0, o1, inner):
+                i1 = min(i0 + inner, o1)
+                sy, top = (i1 - i0 - 1) * step + 1, y0 + i0 * step - lo
+                s, acc = s_all[:i1 - i0], sq[:, i0 - o0:i1 - o0]
+                for k, oys, oxs in reads:
+                    parts = [plane[top + oy:top + oy + sy:step, x0 + ox:x0 + ox + sx:step]
+                             for oy, ox in zip(oys, oxs)]
+                    if rows == 1:
+                        s.copy_(parts[0])
+                    else:
+                        torch.add(parts[0], parts[1], out=s)
+                    for part in parts[2:]:
+                        s += part
+                    acc[k] += torch.linalg.vecdot(s, s)
+        out[o0:o1] = sq.sqrt_().permute(1, 2, 0)
     return out
 
 
