@@ -6,6 +6,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+import yaml
 from test_filter_localizer import StripeSource, stripe_model_and_db
 
 from rewag_ros.base.errors import ConfigError, DatabaseError
@@ -286,6 +287,16 @@ def test_db_field_from_a_real_geotiff_lines_up_with_the_imagery(tmp_path, capsys
     # one grey level on 0.2 % of the pixels
     assert np.allclose(fmap.similarity(g, xy, yaw), want, atol=1e-3)
     assert np.corrcoef(fmap.similarity(g, xy, yaw), want)[0, 1] > 0.999
+    # --aerial-precision: the map is tabulated, and says it is, in that arithmetic
+    assert rewag(['db', 'field', '--weights', str(FIELD), '--db', str(db), '--imagery',
+                  str(SPACENET), '--aerial-precision', 'float32']) == 0
+    assert yaml.safe_load((db / 'field_map.yaml').read_text())['table']['aerial_precision'] \
+        == 'float32'
+    fmap = FieldMap.load(db, TileDatabase.open(db).bounds, field_identity(field))
+    exact = FieldTable(field, field_image(square, 0.5, 0.5, True),
+                       FieldTableConfig(aerial_precision='float32'))
+    assert np.allclose(fmap.similarity(g, xy, yaw),
+                       exact.scores(g, fmap.field_poses(xy, yaw)).numpy(), atol=1e-3)
 
 
 def test_a_field_map_on_a_basis_is_stored_and_loaded_with_it(setup, tmp_path, capsys):

@@ -83,7 +83,9 @@ def test_bands_give_the_numbers_of_one_backbone_pass(lite0):
     # four bands of 64 px (the last one 16 px and edge-padded), each in tiles with 16 px halo
     bands = field_bands.image_bands(field, img, tile_px=64, halo_px=16)
     assert bands[:3] == (26, 26, 8)
-    assert field_bands.tabulate(field, bands, z, m) is None
+    # the MLP in the table config's arithmetic, as `from_taps` runs it
+    assert field_bands.tabulate(field, bands, z, m, dtype=field_bands.aerial_dtype(
+        TABLE.aerial_precision)) is None
     w = want.margin
     assert torch.equal(z[m:m + 26, m:m + 26], want.z[w:w + 26, w:w + 26])
     assert float(z.abs().sum()) > 0 and float(z[:m].abs().sum()) == 0
@@ -98,7 +100,8 @@ def test_a_basis_fitted_on_sampled_bands_is_orthonormal_and_keeps_the_scores(lit
                                 FieldTableConfig(rows=3, norm_headings=8))
     m = full.margin
     z = torch.zeros(32 + 2 * m, 32 + 2 * m, 8, 6, dtype=full.z.dtype)
-    basis = field_bands.tabulate(field, field_bands.image_bands(field, img, 64, 16), z, m, 6)
+    basis = field_bands.tabulate(field, field_bands.image_bands(field, img, 64, 16), z, m, 6,
+                                 dtype=field_bands.aerial_dtype(cfg.aerial_precision))
     assert basis.shape == (8, 6)
     np.testing.assert_allclose((basis.T @ basis).numpy(), np.eye(6), atol=1e-5)
     # the same projection as the full field's vectors, so its scores follow the full ones

@@ -14,7 +14,7 @@ from rewag_ros.base.errors import ConfigError, ModelError, ShapeError
 from rewag_ros.cli.main import main as rewag
 from rewag_ros.io.real_pairs import import_pairs
 from rewag_ros.model.backbone import build_backbone
-from rewag_ros.model.field_bands import backbone_dtype
+from rewag_ros.model.field_bands import aerial_dtype
 from rewag_ros.model.field_table import FieldTable, FieldTableConfig, storage_dtype
 from rewag_ros.model.score_kernel import gather_scores
 from rewag_ros.model.warp_field import (
@@ -102,16 +102,16 @@ def test_scores_are_the_cosine_with_the_descriptors_and_exact_on_the_grid(lite0,
     flags = Path('/proc/cpuinfo').read_text()
     native = 'avx512_bf16' in flags or 'amx_bf16' in flags
     assert storage_dtype('auto') == (torch.bfloat16 if native else torch.float16)
-    # the backbone's arithmetic over the aerial: 'auto' likewise, else exact float32
-    assert backbone_dtype('auto') == (torch.bfloat16 if native else torch.float32)
+    # the tabulation's arithmetic (backbone and MLP): 'auto' likewise, else exact float32
+    assert aerial_dtype('auto') == (torch.bfloat16 if native else torch.float32)
     f32 = FieldTable(field, _textured(SIDE), FieldTableConfig(
-        rows=3, norm_step_m=4.0, norm_headings=8, backbone_precision='float32'))
+        rows=3, norm_step_m=4.0, norm_headings=8, aerial_precision='float32'))
     b16 = FieldTable(field, _textured(SIDE), FieldTableConfig(
-        rows=3, norm_step_m=4.0, norm_headings=8, backbone_precision='bfloat16'))
+        rows=3, norm_step_m=4.0, norm_headings=8, aerial_precision='bfloat16'))
     a, b = f32.scores(g, compass).numpy(), b16.scores(g, compass).numpy()
     assert not np.array_equal(a, b) and np.corrcoef(a, b)[0, 1] > 0.99
     with pytest.raises(ConfigError, match="valid: \\['auto', 'float32', 'bfloat16'\\]"):
-        FieldTableConfig(backbone_precision='float16')
+        FieldTableConfig(aerial_precision='float16')
 
 
 def test_the_norm_grid_by_slices_equals_the_pose_by_pose_norms(lite0, monkeypatch):

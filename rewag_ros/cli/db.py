@@ -63,6 +63,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     option(f, '--workers', FieldMapConfig, 'workers')
     option(f, '--camera-height-m', FieldMapConfig, 'table.camera_height_m')
     option(f, '--basis-dims', FieldMapConfig, 'table.basis_dims')
+    option(f, '--aerial-precision', FieldMapConfig, 'table.aerial_precision')
     add_config(f, FieldMapConfig)
     i = sub.add_parser('info', help='print a database\'s metadata summary')
     i.add_argument('db', type=Path)

@@ -55,11 +55,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="warp-field-table only: store each table on its field's first N "
                              'principal directions (FieldTableConfig.basis_dims; default 0: '
                              'every dim)')
-    parser.add_argument('--backbone-precision', default=None,
+    parser.add_argument('--aerial-precision', default=None,
                         choices=['auto', 'float32', 'bfloat16'],
-                        help="warp-field-table only: the frozen backbone's arithmetic over "
-                             "each aerial (FieldTableConfig.backbone_precision; default 'auto': "
-                             'bfloat16 on a CPU with AVX512-BF16 or AMX, else float32)')
+                        help="warp-field-table only: the arithmetic of each aerial's table "
+                             "(frozen backbone and MLP; FieldTableConfig.aerial_precision; "
+                             "default 'auto': bfloat16 on a CPU with AVX512-BF16 or AMX, else "
+                             'float32)')
     parser.add_argument('--rerank', type=int, default=None,
                         help="warp-field-table only: re-order each query's K best aerials by "
                              "the field's teacher (the view-warp matcher) on the aerial as a "
@@ -179,7 +180,7 @@ def run(ns: argparse.Namespace) -> int:
         from rewag_ros.evaluation.warp_field_pairs import evaluate_field_table
         from rewag_ros.model.field_table import FieldTableConfig
         given = {k: v for k, v in (('rows', ns.table_rows), ('basis_dims', ns.basis_dims),
-                                   ('backbone_precision', ns.backbone_precision))
+                                   ('aerial_precision', ns.aerial_precision))
                  if v is not None}
         table = FieldTableConfig(**given)
         path = evaluate_field_table(ns.weights, ns.data, ns.out, split=ns.split,

@@ -51,8 +51,8 @@ def storage_dtype(storage: str) -> torch.dtype:
     return STORAGE[storage]
 
 
-def backbone_dtype(precision: str) -> torch.dtype:
-    """Return the dtype of a `FieldTableConfig.backbone_precision` (``'auto'``: this CPU's)."""
+def aerial_dtype(precision: str) -> torch.dtype:
+    """Return the dtype of a `FieldTableConfig.aerial_precision` (``'auto'``: this CPU's)."""
     if precision == 'auto':
         return torch.bfloat16 if _cpu_has_bf16() else torch.float32
     return PRECISION[precision]
@@ -115,13 +115,14 @@ def image_bands(field, image: np.ndarray, tile_px: int = 2048, halo_px: int = HA
 
 @torch.no_grad()
 def tabulate(field, bands: tuple, z: torch.Tensor, margin: int, basis_dims: int = 0,
-             progress: bool = False) -> torch.Tensor | None:
+             progress: bool = False, dtype: torch.dtype = torch.float32) -> torch.Tensor | None:
     """
     Fill ``z: (h + 2 margin, w + 2 margin, K, D)`` (zeros) with the field, band by band.
 
     ``bands``: ``(h, w, band_rows, taps_of)``, where ``taps_of(y)`` gives the frozen taps
     ``(232, rows, w)`` of the cell rows from ``y`` (`image_bands`: an aerial at the field's
-    ``aerial_mpp``, read a band at a time, so it may be a memory map). Returns the basis
+    ``aerial_mpp``, read a band at a time, so it may be a memory map). ``dtype``: the MLP's
+    arithmetic (bfloat16: CPU autocast, its output back in float32). Returns the basis
     ``(dims, D)`` the vectors were projected on, or None (``basis_dims`` 0).
     """
     from tqdm import tqdm
@@ -140,7 +141,9 @@ def tabulate(field, bands: tuple, z: torch.Tensor, margin: int, basis_dims: int 
         """Yield the band's MLP output by chunks of rows: ``(row0, (rows, w, K, dims))``."""
         enc = field.encode(taps_of(y)[:, :min(band_rows, h - y), :w]).permute(1, 2, 0)
         for i in range(0, enc.shape[0], _MLP_ROWS):
-            yield y + i, field.mlp(enc[i:i + _MLP_ROWS]).view(-1, w, fc.directions, fc.dims)
+            with torch.autocast('cpu', dtype=torch.bfloat16, enabled=dtype == torch.bfloat16):
+                v = field.mlp(enc[i:i + _MLP_ROWS])
+            yield y + i, v.float().view(-1, w, fc.directions, fc.dims)
 
     basis = None
     if basis_dims:

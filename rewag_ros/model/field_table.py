@@ -44,7 +44,7 @@ from rewag_ros.base.errors import ConfigError, ModelError, ShapeError
 from rewag_ros.model.field_bands import (
     PRECISION,
     STORAGE,
-    backbone_dtype,
+    aerial_dtype,
     image_bands,
     storage_dtype,
     tabulate,
@@ -84,18 +84,18 @@ class FieldTableConfig:
         'auto', "type of the stored per-cell field: 'float16', or 'bfloat16', whose per-frame "
         'product runs in bfloat16 (several times faster on CPUs with AVX512-BF16 or AMX, '
         "slower on others); 'auto': bfloat16 on such a CPU, else float16")
-    backbone_precision: Literal['auto', 'float32', 'bfloat16'] = param(
-        'auto', "arithmetic of the frozen backbone over the aerial: 'float32', or 'bfloat16' "
-        '(about three times as fast on CPUs with AVX512-BF16 or AMX, features within a cosine '
-        "of 0.999 of float32's; emulated and slower on others); 'auto': bfloat16 on such a "
-        'CPU, else float32')
+    aerial_precision: Literal['auto', 'float32', 'bfloat16'] = param(
+        'auto', "arithmetic of the tabulation (the frozen backbone and the field's MLP over the "
+        "aerial): 'float32', or 'bfloat16' (about three times as fast on CPUs with AVX512-BF16 "
+        "or AMX, within a cosine of 0.999 of float32's; emulated and slower on others); "
+        "'auto': bfloat16 on such a CPU, else float32")
 
     def __post_init__(self):
         check_ranges(self)
         if self.storage not in STORAGE:
             raise ConfigError(f'storage {self.storage!r} unknown; valid: {list(STORAGE)}')
-        if self.backbone_precision not in PRECISION:
-            raise ConfigError(f'backbone_precision {self.backbone_precision!r} unknown; '
+        if self.aerial_precision not in PRECISION:
+            raise ConfigError(f'aerial_precision {self.aerial_precision!r} unknown; '
                               f'valid: {list(PRECISION)}')
         if self.phases & (self.phases - 1):
             raise ConfigError(f'phases {self.phases}: must be a power of two (1, 2, 4, 8, 16 or '
@@ -116,7 +116,7 @@ class FieldTable:
         tensors in memory. ``progress``: a progress bar per band.
         """
         side = int(image.shape[0])
-        self._build(field, image_bands(field, image, dtype=backbone_dtype(cfg.backbone_precision)),
+        self._build(field, image_bands(field, image, dtype=aerial_dtype(cfg.aerial_precision)),
                     side, cfg, out, progress)
 
     @classmethod
@@ -157,7 +157,8 @@ class FieldTable:
         # stored in 16 bits (half the memory of a map), zero-padded by the rays' reach
         self.z = torch.zeros(h + 2 * m, w + 2 * m, fc.directions, d,
                              dtype=storage_dtype(cfg.storage)) if out is None else out['z']
-        self.basis = tabulate(field, bands, self.z, m, cfg.basis_dims, progress)
+        self.basis = tabulate(field, bands, self.z, m, cfg.basis_dims, progress,
+                              aerial_dtype(cfg.aerial_precision))
         self.norms = norm_grid(self, None if out is None else out['norms'],   # (n, n, bins)
                                progress)
         self._norm_floor()
