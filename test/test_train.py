@@ -135,6 +135,17 @@ def test_fine_tune_starts_from_init_weights(tmp_path, capsys):
                          '--init-weights', str(init)]) != 0
     assert "different model config: variant: file 'rewag' vs run 'wag'" in \
         capsys.readouterr().err
+    # the SAFA activation has the same parameters either way: a ReLU model fine-tunes into a
+    # linear one, starting from the file's weights
+    (tmp_path / 'lin.yaml').write_text(TRAIN_YAML.replace('model:\n', 'model:\n  head: linear\n'))
+    lin_args = ['--config', str(tmp_path / 'lin.yaml'), '--no-progress', '--out',
+                str(tmp_path / 'lin'), '--epochs', '0', '0', '--init-weights', str(init)]
+    assert rewag(base[:3] + lin_args) == 0
+    lin = load_model(tmp_path / 'lin' / 'model.safetensors')
+    assert lin.cfg.head == 'linear'
+    assert lin.state_dict().keys() == load_model(init).state_dict().keys()
+    assert all(torch.equal(a, b) for a, b in zip(lin.state_dict().values(),
+                                                 load_model(init).state_dict().values()))
     over = {'model': {'heads': 4}, 'init_weights': str(init)}
     cfg = load_train_config(tmp_path / 'cfg.yaml', over)
     with pytest.raises(ConfigError, match='heads'):

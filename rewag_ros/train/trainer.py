@@ -158,11 +158,13 @@ def init_from(model: RewagModel, mcfg: ModelConfig, path: str | Path) -> None:
     """
     Load the weights of ``path`` into ``model`` to fine-tune them (``init_weights``).
 
-    The file's model config must equal ``mcfg`` field by field (``pretrained`` aside: it only
-    says where a from-scratch backbone starts), else `ConfigError` names the fields.
+    The file's model config must equal ``mcfg`` field by field, else `ConfigError` names the
+    fields. Two may differ: ``pretrained`` only says where a from-scratch backbone starts, and
+    ``head`` (the SAFA activation) has the same parameters either way, so a ReLU model can be
+    fine-tuned into a linear one.
     """
     fcfg, state, _ = read_weights(path)
-    diff = config_diff(mcfg, fcfg, ignore=('pretrained',))
+    diff = config_diff(mcfg, fcfg, ignore=('pretrained', 'head'))
     if diff:
         raise ConfigError(f'init_weights {path} has a different model config: {diff}')
     load_state(model, state, str(path))
