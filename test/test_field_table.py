@@ -13,6 +13,7 @@ from test_warp_field import SIDE, _probe_field, _taps_with_square, _textured
 from rewag_ros.base.errors import ConfigError, ModelError, ShapeError
 from rewag_ros.cli.main import main as rewag
 from rewag_ros.io.real_pairs import import_pairs
+from rewag_ros.model import field_points
 from rewag_ros.model.backbone import build_backbone
 from rewag_ros.model.field_bands import aerial_dtype
 from rewag_ros.model.field_table import FieldTable, FieldTableConfig, storage_dtype
@@ -59,11 +60,16 @@ def test_the_table_sees_what_lies_ahead_in_the_middle_columns():
     assert np.allclose(np.tan(bearing), side / fwd)
 
 
-def test_scores_are_the_cosine_with_the_descriptors_and_exact_on_the_grid(lite0, monkeypatch):
-    from rewag_ros.model import field_points
+@pytest.fixture
+def window_sums():
+    """Score by the per-frame window product: exact sums (`field_points.window_only`)."""
+    with field_points.window_only():
+        yield
+
+
+def test_scores_are_the_cosine_with_the_descriptors_and_exact_on_the_grid(lite0, window_sums):
     # the per-frame window product (`test_field_map_scale.py`: the per-pose gathers that
     # score spread clouds agree with it)
-    monkeypatch.setattr(field_points, 'WINDOW_SPEEDUP', math.inf)
     torch.manual_seed(0)
     field = WarpField(WarpFieldConfig(hidden=16, dims=8, color=False), lite0)
     table = FieldTable(field, _textured(SIDE), FieldTableConfig(rows=3, norm_step_m=4.0,
@@ -431,9 +437,7 @@ def test_bench_field_writes_its_medians(tmp_path, capsys):
 
 
 def test_a_table_on_a_basis_scores_as_the_full_one_at_full_rank_and_close_below(lite0,
-                                                                                monkeypatch):
-    from rewag_ros.model import field_points
-    monkeypatch.setattr(field_points, 'WINDOW_SPEEDUP', math.inf)   # the window's exact sums
+                                                                                window_sums):
     torch.manual_seed(0)
     field = WarpField(WarpFieldConfig(hidden=16, dims=8, color=False), lite0)
     img = _textured(SIDE)
