@@ -15,10 +15,11 @@ def _poses(p, seed=0):
                       torch.stack([yaw.cos(), yaw.sin()], 1)], 1)
 
 
+@pytest.mark.parametrize('features', ['raw', 'products'])
 @pytest.mark.parametrize('variant', ['rewag', 'heading_only', 'wag'])
-def test_linear_head_fast_similarity_is_exact(variant):
+def test_linear_head_fast_similarity_is_exact(variant, features):
     """ground_similarity (affine path) == cosine of the reference embeddings with the tiles."""
-    m = build_model(ModelConfig(head='linear', variant=variant), seed=3)
+    m = build_model(ModelConfig(head='linear', variant=variant, pose_features=features), seed=3)
     base = torch.randn(1, 16, 6, 8)
     poses = _poses(3000)
     tiles = torch.randn(12, m.cfg.embedding_dim).half()
@@ -40,6 +41,33 @@ def test_linear_head_embedding_is_affine_in_pose():
              for p in (0.3 * p1 + 0.7 * p2, p1, p2)]
         gap = float((e[0] - 0.3 * e[1] - 0.7 * e[2]).abs().max())
         assert (gap < 1e-4) == affine, (head, gap)
+
+
+def test_pose_products_see_the_camera_frame_and_keep_the_variant_masks():
+    """'products' feeds 10 numbers; the masked entries stay masked for heading_only and wag."""
+    poses = _poses(50)
+    moved = poses.clone()
+    moved[:, :2] = -moved[:, :2]                      # same headings, other offsets
+    turned = poses.clone()
+    turned[:, 2:] = -turned[:, 2:]                    # same offsets, other headings
+    out = {}
+    for variant in ('rewag', 'heading_only', 'wag'):
+        m = build_model(ModelConfig(head='linear', variant=variant, pose_features='products'),
+                        seed=2)
+        assert m.ground_safa.w1p.shape[-1] == 10
+        f = m.pose_input(poses)
+        assert f.shape == (50, 10)
+        out[variant] = [torch.equal(f, m.pose_input(x)) for x in (moved, turned)]
+    dx, dy, c, s = poses.unbind(1)
+    m = build_model(ModelConfig(pose_features='products'), seed=2)
+    assert torch.allclose(m.pose_input(poses)[:, 4:8], torch.stack([dx * c, dx * s, dy * c,
+                                                                    dy * s], 1))
+    assert torch.allclose(m.pose_input(poses)[:, 8], torch.cos(2 * torch.atan2(s, c)),
+                          atol=1e-5)
+    assert out == {'rewag': [False, False], 'heading_only': [True, False], 'wag': [True, True]}
+    with pytest.raises(ConfigError, match=r"pose_features 'x' unknown; valid: \['raw', "
+                                          r"'products'\]"):
+        ModelConfig(pose_features='x')
 
 
 def test_head_field_default_keeps_old_identity_and_rejects_unknown():

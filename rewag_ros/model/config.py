@@ -11,6 +11,11 @@ VARIANTS = ('rewag', 'heading_only', 'wag')
 # SAFA head activation between its two layers: 'relu' (an MLP per pose) or 'linear' (SAFA's
 # original head: the embedding is then affine in the pose, see `RewagModel.ground_similarity`).
 HEAD_ACTIVATIONS = ('relu', 'linear')
+# What the ground head sees of a (masked) pose, and how many numbers that is. 'products' adds
+# the pose in the camera's own frame (dx, dy times cos, sin: the tile centre's forward and
+# lateral offset) and the second heading harmonic: with a linear head the embedding is then
+# affine in these 10 numbers, still O(1) per particle, and no longer only in (dx, dy, cos, sin).
+POSE_FEATURES = {'raw': 4, 'products': 10}
 # Which pose entries (dx, dy, cos psi, sin psi) each variant sees; the others are zeroed.
 POSE_MASKS = {
     'rewag': (1.0, 1.0, 1.0, 1.0),
@@ -52,6 +57,9 @@ class ModelConfig:
                             (1, None))
     head: str = param('relu', "SAFA head activation between its two layers: 'relu' or "
                       "'linear' (embedding affine in the pose: a few numbers per particle)")
+    pose_features: str = param('raw', "what the ground head sees of the pose: 'raw' (dx, dy, "
+                               "cos, sin) or 'products' (+ dx cos, dx sin, dy cos, dy sin, "
+                               "cos 2psi, sin 2psi)")
 
     def __post_init__(self):
         check_ranges(self)
@@ -59,6 +67,9 @@ class ModelConfig:
             raise ConfigError(f'variant {self.variant!r} unknown; valid: {list(VARIANTS)}')
         if self.head not in HEAD_ACTIVATIONS:
             raise ConfigError(f'head {self.head!r} unknown; valid: {list(HEAD_ACTIVATIONS)}')
+        if self.pose_features not in POSE_FEATURES:
+            raise ConfigError(f'pose_features {self.pose_features!r} unknown; valid: '
+                              f'{list(POSE_FEATURES)}')
         for name in ('sat_px', 'ground_w', 'ground_h'):
             if getattr(self, name) % 16 or getattr(self, name) < 32:
                 raise ConfigError(f'{name} must be a multiple of 16 and >= 32 '

@@ -92,7 +92,7 @@ class PoseSAFA(nn.Module):
 
     def affine(self, pre: tuple[torch.Tensor, ...]) -> tuple[torch.Tensor, torch.Tensor]:
         """
-        Linear head only: ``e(p) = e0 + p @ J`` exactly; returns ``e0 (K*C,)``, ``J (4, K*C)``.
+        Linear head only: ``e(p) = e0 + p @ J`` exactly; returns ``e0 (K*C,)``, ``J (F, K*C)``.
 
         From `precompute`: ``e0 = A (u) + c`` and ``J[j] = A (W1p[j])`` per head.
         """

@@ -20,7 +20,7 @@ from rewag_ros.base.config import config_hash, to_dict
 from rewag_ros.base.errors import ShapeError
 from rewag_ros.model import preprocess
 from rewag_ros.model.backbone import build_backbone
-from rewag_ros.model.config import POSE_MASKS, ModelConfig
+from rewag_ros.model.config import POSE_FEATURES, POSE_MASKS, ModelConfig
 from rewag_ros.model.safa import PoseSAFA
 
 
@@ -44,6 +44,20 @@ def _as_poses(poses, what: str) -> torch.Tensor:
     return poses.float()
 
 
+def pose_features(poses: torch.Tensor, kind: str) -> torch.Tensor:
+    """
+    The ground head's pose input: ``(P, 4) -> (P, F)``, F = ``POSE_FEATURES[kind]``.
+
+    Polynomial in (dx, dy, cos, sin), so a masked entry stays masked: ``wag``'s zero pose
+    gives zeros, ``heading_only``'s only heading terms.
+    """
+    if kind == 'raw':
+        return poses
+    dx, dy, c, s = poses.unbind(1)
+    return torch.stack([dx, dy, c, s, dx * c, dx * s, dy * c, dy * s, c * c - s * s,
+                        2.0 * c * s], 1)
+
+
 class RewagModel(nn.Module):
     """Pose-aware Siamese network; see the module docstring and ``doc/model.md``."""
 
@@ -58,7 +72,8 @@ class RewagModel(nn.Module):
         gh, gw = cfg.ground_feat_hw
         sh, sw = cfg.sat_feat_hw
         linear = cfg.head == 'linear'
-        self.ground_safa = PoseSAFA(gh * gw, cfg.heads, pose_dim=4, linear=linear)
+        self.ground_safa = PoseSAFA(gh * gw, cfg.heads, pose_dim=POSE_FEATURES[cfg.pose_features],
+                                    linear=linear)
         self.sat_safa = PoseSAFA(sh * sw, cfg.heads, pose_dim=0, linear=linear)
         self.register_buffer('pose_mask', torch.tensor(POSE_MASKS[cfg.variant]),
                              persistent=False)
@@ -90,6 +105,10 @@ class RewagModel(nn.Module):
         """Zero the pose entries the variant does not use: ``(P, 4) -> (P, 4)``."""
         return poses * self.pose_mask
 
+    def pose_input(self, poses: torch.Tensor) -> torch.Tensor:
+        """What the ground head sees: the masked pose's features, ``(P, 4) -> (P, F)``."""
+        return pose_features(self.masked_poses(poses), self.cfg.pose_features)
+
     def ground_head_reference(self, base: torch.Tensor, poses: torch.Tensor) -> torch.Tensor:
         """
         Materialising SAFA path (training and tests): ``(B,C,h,w), (P,4) -> (P, D)``.
@@ -101,7 +120,7 @@ class RewagModel(nn.Module):
         if base.shape[0] not in (1, poses.shape[0]):
             raise ShapeError(f'ground_head: base has {base.shape[0]} frames but there are '
                              f'{poses.shape[0]} poses (need 1 frame or one per pose)')
-        return self.ground_safa(base, self.masked_poses(poses))
+        return self.ground_safa(base, self.pose_input(poses))
 
     def ground_head(self, base: torch.Tensor, poses: torch.Tensor) -> torch.Tensor:
         """
@@ -117,7 +136,7 @@ class RewagModel(nn.Module):
         pre = self.ground_safa.precompute(base)
         out = []
         for s in range(0, poses.shape[0], self.cfg.head_chunk):
-            e = self.ground_safa.fast_unnormalised(pre, self.masked_poses(
+            e = self.ground_safa.fast_unnormalised(pre, self.pose_input(
                 poses[s:s + self.cfg.head_chunk]))                     # (p, D)
             out.append(e / e.norm(dim=1, keepdim=True).clamp_min(1e-12))
         return torch.cat(out) if out else poses.new_zeros(0, self.cfg.embedding_dim)
@@ -169,11 +188,11 @@ class RewagModel(nn.Module):
             raise ShapeError('ground_similarity: tile_idx out of range of tile_emb')
         pre = self.ground_safa.precompute(base)
         if self.cfg.head == 'linear':
-            return self._affine_similarity(pre, self.masked_poses(poses), tile_emb, tile_idx)
+            return self._affine_similarity(pre, self.pose_input(poses), tile_emb, tile_idx)
         out = torch.empty(p)
         for s in range(0, p, self.cfg.head_chunk):
             sl = slice(s, s + self.cfg.head_chunk)
-            e = self.ground_safa.fast_unnormalised(pre, self.masked_poses(poses[sl]))
+            e = self.ground_safa.fast_unnormalised(pre, self.pose_input(poses[sl]))
             t = tile_emb.index_select(0, tile_idx[sl]).float()          # (p, D)
             dot = torch.bmm(e.unsqueeze(1), t.unsqueeze(2)).view(-1)
             out[sl] = dot / (torch.linalg.vector_norm(e, dim=1)
@@ -183,10 +202,11 @@ class RewagModel(nn.Module):
     def _affine_similarity(self, pre, poses: torch.Tensor, tile_emb: torch.Tensor,
                            tile_idx: torch.Tensor) -> torch.Tensor:
         """
-        Exact cosine for the linear head: ``e(p) = e0 + p J``, ``(P, 4) -> (P,)``.
+        Exact cosine for the linear head: ``e(p) = e0 + p J``, ``poses (P, F) -> (P,)``.
 
-        Per tile in use: ``a = e0.t / |t|``, ``b = J t / |t|`` (4); per frame: ``|e0|^2``,
-        ``g = J e0`` (4), ``G = J J^T`` (4, 4); per pose:
+        ``poses`` are the head's inputs (`pose_input`). Per tile in use: ``a = e0.t / |t|``,
+        ``b = J t / |t|`` (F); per frame: ``|e0|^2``, ``g = J e0`` (F), ``G = J J^T`` (F, F);
+        per pose:
         ``cos = (a + p.b) / sqrt(|e0|^2 + 2 p.g + p G p^T)``: a few numbers per particle.
         """
         e0, jac = self.ground_safa.affine(pre)                          # (D,), (4, D)
@@ -216,4 +236,6 @@ class RewagModel(nn.Module):
         cfg = to_dict(self.cfg)
         if cfg['head'] == 'relu':        # the field's default: same identity as before it existed
             del cfg['head']
+        if cfg['pose_features'] == 'raw':
+            del cfg['pose_features']
         return f'{config_hash(cfg)}-{h.hexdigest()[:16]}'
