@@ -46,7 +46,7 @@ def _as_poses(poses, what: str) -> torch.Tensor:
 
 def pose_features(poses: torch.Tensor, kind: str) -> torch.Tensor:
     """
-    The ground head's pose input: ``(P, 4) -> (P, F)``, F = ``POSE_FEATURES[kind]``.
+    Compute the ground head's pose input: ``(P, 4) -> (P, F)``, F = ``POSE_FEATURES[kind]``.
 
     Polynomial in (dx, dy, cos, sin), so a masked entry stays masked: ``wag``'s zero pose
     gives zeros, ``heading_only``'s only heading terms.
@@ -106,7 +106,7 @@ class RewagModel(nn.Module):
         return poses * self.pose_mask
 
     def pose_input(self, poses: torch.Tensor) -> torch.Tensor:
-        """What the ground head sees: the masked pose's features, ``(P, 4) -> (P, F)``."""
+        """Give the ground head's input: the masked pose's features, ``(P, 4) -> (P, F)``."""
         return pose_features(self.masked_poses(poses), self.cfg.pose_features)
 
     def ground_head_reference(self, base: torch.Tensor, poses: torch.Tensor) -> torch.Tensor:
