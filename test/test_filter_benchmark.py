@@ -21,3 +21,5 @@ def test_bench_filter_smoke(tmp_path):
     assert r['ratio_head_per_particle_vs_fast'] > 1
     assert r['ratio_full_network_vs_fast'] > r['ratio_head_per_particle_vs_fast']
     assert r['float16_similarity_error']['max_abs'] < 5e-3
+    assert r['target_ms'] == 10.0
+    assert r['meets_target'] == {k: r['fast'][k]['update_ms'] <= 10.0 for k in r['fast']}

@@ -13,7 +13,8 @@ random unit float16 embeddings, memory-mapped exactly as a built DB; its open ti
 * ``(b) full network per particle``: ``model.embed_ground(image, pose_i)`` (backbone + head) once
   per particle; timed on ``--subset-full`` particles and extrapolated linearly to P.
 
-The ratios (a)/fast and (b)/fast are printed and written to the JSON result. The only
+The ratios (a)/fast and (b)/fast are printed and written to the JSON result, with whether each
+``fast`` update meets the 10 ms target (``meets_target``). The only
 approximation in the fast path is the float16 storage of the embeddings (tile deduplication is
 exact); its effect on the similarities is measured against the float32 originals.
 """
@@ -181,8 +182,8 @@ def run_benchmark(ns) -> dict:
         result['head_per_particle']['extrapolated_update_ms'] / ref
     result['ratio_full_network_vs_fast'] = \
         result['full_network_per_particle']['extrapolated_update_ms'] / ref
-    result['target_ms'] = 30.0
-    result['meets_target'] = bool(ref <= 30.0)
+    result['target_ms'] = 10.0
+    result['meets_target'] = {name: bool(v['update_ms'] <= 10.0) for name, v in fast.items()}
     return result
 
 
@@ -210,7 +211,8 @@ def run(ns: argparse.Namespace) -> int:
     fe = result['float16_similarity_error']
     print(f'float16 DB storage vs float32: |delta similarity| max {fe["max_abs"]:.1e}, '
           f'mean {fe["mean_abs"]:.1e}')
-    print(f'target <= 30 ms: {"met" if result["meets_target"] else "NOT met"}')
+    print('target <= 10 ms per update: ' + ', '.join(
+        f'{name} {"met" if ok else "NOT met"}' for name, ok in result['meets_target'].items()))
     ns.out.parent.mkdir(parents=True, exist_ok=True)
     ns.out.write_text(json.dumps(result, indent=2))
     print(f'wrote {ns.out}')
