@@ -17,13 +17,14 @@ def _poses(p, seed=0):
 
 @pytest.mark.parametrize('features', ['raw', 'products'])
 @pytest.mark.parametrize('variant', ['rewag', 'heading_only', 'wag'])
-def test_linear_head_fast_similarity_is_exact(variant, features):
+@pytest.mark.parametrize('tiles', [12, 5000])      # 5000 > P: only the rows in use are read
+def test_linear_head_fast_similarity_is_exact(variant, features, tiles):
     """ground_similarity (affine path) == cosine of the reference embeddings with the tiles."""
     m = build_model(ModelConfig(head='linear', variant=variant, pose_features=features), seed=3)
     base = torch.randn(1, 16, 6, 8)
     poses = _poses(3000)
-    tiles = torch.randn(12, m.cfg.embedding_dim).half()
-    idx = torch.randint(0, 12, (3000,))
+    idx = torch.randint(0, tiles, (3000,))
+    tiles = torch.randn(tiles, m.cfg.embedding_dim).half()
     fast = m.ground_similarity(base, poses, tiles, idx)
     t = torch.nn.functional.normalize(tiles.float(), dim=1)[idx]
     with torch.no_grad():

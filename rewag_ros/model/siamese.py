@@ -209,20 +209,22 @@ class RewagModel(nn.Module):
         per pose:
         ``cos = (a + p.b) / sqrt(|e0|^2 + 2 p.g + p G p^T)``: a few numbers per particle.
         """
-        e0, jac = self.ground_safa.affine(pre)                          # (D,), (4, D)
-        mark = torch.zeros(tile_emb.shape[0], dtype=torch.bool)     # O(P + T) dedup, no sort
-        mark[tile_idx] = True
-        used = mark.nonzero().squeeze(1)
-        remap = torch.empty(tile_emb.shape[0], dtype=torch.long)
-        remap[used] = torch.arange(used.numel())
-        inv = remap[tile_idx]
-        t = tile_emb.index_select(0, used).float()                       # (U, D)
+        e0, jac = self.ground_safa.affine(pre)                          # (D,), (F, D)
+        if tile_emb.shape[0] > poses.shape[0]:      # a whole DB: read only the rows in use
+            mark = torch.zeros(tile_emb.shape[0], dtype=torch.bool)  # O(P + T) dedup, no sort
+            mark[tile_idx] = True
+            used = mark.nonzero().squeeze(1)
+            remap = torch.empty(tile_emb.shape[0], dtype=torch.long)
+            remap[used] = torch.arange(used.numel())
+            tile_idx = remap[tile_idx]
+            tile_emb = tile_emb.index_select(0, used)
+        t = tile_emb.float()                                             # (U, D)
         t = t / torch.linalg.vector_norm(t, dim=1, keepdim=True).clamp_min(1e-12)
-        ab = t @ torch.cat([e0[:, None], jac.T], 1)                      # (U, 5)
-        num = ab.index_select(0, inv)                                    # (P, 5)
-        num = num[:, 0] + (num[:, 1:] * poses).sum(1)
-        g, gram = jac @ e0, jac @ jac.T
-        quad = (e0 @ e0) + 2.0 * (poses @ g) + ((poses @ gram) * poses).sum(1)
+        x = torch.cat([poses.new_ones(poses.shape[0], 1), poses], 1)    # (P, 1 + F)
+        ab = t @ torch.cat([e0[:, None], jac.T], 1)                      # (U, 1 + F)
+        num = (ab.index_select(0, tile_idx) * x).sum(1)                  # a + p.b
+        ej = torch.cat([e0[None], jac])                                  # (1 + F, D)
+        quad = ((x @ (ej @ ej.T)) * x).sum(1)                            # |e0 + p J|^2
         return num / quad.clamp_min(1e-24).sqrt()
 
     # ----------------------------------------------------------------- identity
