@@ -3,6 +3,7 @@
 import math
 
 import numpy as np
+import pytest
 import torch
 
 from rewag_ros.base.frames import bearing_deg_to_yaw
@@ -29,6 +30,22 @@ def test_shipped_files_and_config():
     assert (MODELS / 'rewag_default.yaml').is_file()
 
 
+def test_shipped_fast_model_is_the_linear_head_on_pose_products_with_its_calibration():
+    """rewag_fast: the default's geometry, linear head on pose products, calibrated for itself."""
+    from rewag_ros.localization.calibration import find_calibration
+    from rewag_ros.train.trainer import load_train_config
+    fast, default = (load_model(MODELS / f'rewag_{v}.safetensors') for v in ('fast', 'default'))
+    assert (fast.cfg.head, fast.cfg.pose_features, fast.cfg.variant) == ('linear', 'products',
+                                                                         'rewag')
+    assert {k: getattr(fast.cfg, k) for k in ('backbone', 'tile_size_m', 'sat_px', 'ground_w')} \
+        == {k: getattr(default.cfg, k) for k in ('backbone', 'tile_size_m', 'sat_px', 'ground_w')}
+    assert (MODELS / 'rewag_fast.safetensors').stat().st_size <= 25 * 2**20
+    assert find_calibration(MODELS / 'rewag_fast.safetensors', fast.identity) is not None
+    for stage in ('train', 'finetune'):
+        recipe = load_train_config(MODELS / f'rewag_fast_{stage}.yaml')
+        assert recipe.model.head == 'linear' and recipe.model.pose_features == 'products'
+
+
 def test_shipped_warp_fields_are_the_default_and_its_heading_only_ablation():
     """Same field config, each read as it was trained; each under 25 MB."""
     from rewag_ros.base.config import load_config
@@ -46,9 +63,10 @@ def test_shipped_warp_fields_are_the_default_and_its_heading_only_ablation():
     assert dataclasses.replace(recipes['heading_only'], variant='rewag') == recipes['default']
 
 
-def test_default_model_prefers_true_pose_on_unseen_world():
+@pytest.mark.parametrize('name', ['default', 'fast'])
+def test_default_model_prefers_true_pose_on_unseen_world(name):
     """On a world never trained on, camera frames score higher with the true pose than shifted."""
-    model = load_model(MODELS / 'rewag_default.safetensors')
+    model = load_model(MODELS / f'rewag_{name}.safetensors')
     world = World.procedural(seed=77, size_km=0.5)
     a, b = world.road_network().segments()
     rng = np.random.default_rng(0)
