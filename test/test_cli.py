@@ -190,6 +190,29 @@ def test_demo_and_train_flags_set_only_what_is_given():
     assert (cfg.epochs_triplet, cfg.epochs_trinomial, cfg.model.variant) == (2, 1, 'wag')
 
 
+def test_demo_with_other_weights_builds_their_db_in_its_output(tmp_path):
+    """`rewag demo --weights W` embeds the demo world with W under <out>/db, not in place."""
+    import hashlib
+
+    from rewag_ros.base.paths import default_paths
+    from rewag_ros.maps.tile_db import TileDatabase
+    from rewag_ros.model import load_model
+    from rewag_ros.tools.demo import DemoConfig, prepare
+
+    bundled = default_paths()['demo_db']
+
+    def digest():
+        return {f.name: hashlib.sha256(f.read_bytes()).hexdigest()
+                for f in sorted(bundled.iterdir()) if f.is_file()}
+
+    before = digest()
+    fast = default_paths()['model'].with_name('rewag_fast.safetensors')
+    weights, db_dir, _ = prepare(DemoConfig(weights=str(fast), drive_length_m=20.0), tmp_path)
+    assert (weights, db_dir) == (fast, tmp_path / 'db')
+    TileDatabase.open(db_dir, model=load_model(fast))          # embedded by the given weights
+    assert digest() == before
+
+
 def test_help_shows_the_field_defaults_and_descriptions(capsys):
     """Flag help comes from the config field: its description and its default."""
     with pytest.raises(SystemExit):

@@ -5,7 +5,7 @@ Steps (fixed seeds, everything cached so a second run skips straight to step 4):
 
 1. a procedural World (``data/demo/world``, seed `DemoConfig.world_seed`),
 2. its tile DB embedded by the shipped weights (``data/demo/db``; rebuilt if it was made by
-   other weights),
+   other weights); with other ``--weights``, their own DB in ``<out>/db``,
 3. a held-out drive bag (seed `DemoConfig.drive_seed`, never used for training) in
    ``<out>/drive``,
 4. ``geolocalizer`` and ``bag_player`` started as two separate processes on a private
@@ -90,6 +90,8 @@ def prepare(cfg: DemoConfig, out: Path) -> tuple[Path, Path, Path]:
     world_dir, db_dir = paths['demo_world'], paths['demo_db']
     if cfg.data_dir:
         world_dir, db_dir = Path(cfg.data_dir) / 'world', Path(cfg.data_dir) / 'db'
+    elif weights.resolve() != paths['model'].resolve():
+        db_dir = out / 'db'        # the bundled DB stays the shipped model's
     if not (world_dir / 'world.yaml').is_file():
         _log(f'creating the world (seed {cfg.world_seed}, {cfg.world_size_km} km) in {world_dir}')
         World.procedural(seed=cfg.world_seed, size_km=cfg.world_size_km).save(world_dir)
