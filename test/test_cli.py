@@ -60,7 +60,7 @@ SUBCOMMANDS = {
 CONSISTENT = {
     'LocalizerConfig': {'measurement_tiles': 4, 'alpha_slow': 0.05, 'alpha_fast': 0.5},
     'ModelConfig': {'backbone': 'vgg16', 'sat_px': 256, 'ground_w': 256, 'ground_h': 128,
-                    'variant': 'wag', 'head': 'linear'},
+                    'variant': 'wag', 'head': 'linear', 'pose_features': 'products'},
     'WorldConfig': {'size_km': 2.5},
     'DbBuildConfig': {'cover': 'inside', 'bands': [3, 2, 1], 'bounds': [0.0, 0.0, 90.0, 80.0]},
     'IdealPosteriorConfig': {'grid_phase': 'truth'},
