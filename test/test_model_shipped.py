@@ -1,5 +1,6 @@
 """The shipped weights: files, geometry, and pose-awareness on freshly simulated camera frames."""
 
+import dataclasses
 import math
 
 import numpy as np
@@ -41,6 +42,13 @@ def test_shipped_fast_model_is_the_linear_head_on_pose_products_with_its_calibra
         == {k: getattr(default.cfg, k) for k in ('backbone', 'tile_size_m', 'sat_px', 'ground_w')}
     assert (MODELS / 'rewag_fast.safetensors').stat().st_size <= 25 * 2**20
     assert find_calibration(MODELS / 'rewag_fast.safetensors', fast.identity) is not None
+    # its ablations: trained the same way, only the variant differs, each calibrated
+    for v in ('heading_only', 'wag'):
+        f = MODELS / f'rewag_fast_{v}.safetensors'
+        m = load_model(f)
+        assert m.cfg == dataclasses.replace(fast.cfg, variant=v)
+        assert f.stat().st_size <= 25 * 2**20
+        assert find_calibration(f, m.identity) is not None
     for stage in ('train', 'finetune'):
         recipe = load_train_config(MODELS / f'rewag_fast_{stage}.yaml')
         assert recipe.model.head == 'linear' and recipe.model.pose_features == 'products'
