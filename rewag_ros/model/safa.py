@@ -20,7 +20,7 @@ instead of O(K * n * (n/2 + C)), and identical up to float rounding.
 
 With ``linear=True`` (no ReLU, as in SAFA's original head) the embedding is affine in the pose,
 ``e(p) = e0 + p J`` (`affine`), so a cosine against a tile needs only ``e0 . t``, ``J t`` per
-tile and the 4 x 4 Gram ``J J^T`` per frame: O(1) per pose, whatever K and C.
+tile and the F x F Gram ``J J^T`` per frame (F pose inputs): O(1) per pose, whatever K and C.
 """
 
 from __future__ import annotations

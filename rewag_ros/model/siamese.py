@@ -58,6 +58,11 @@ def pose_features(poses: torch.Tensor, kind: str) -> torch.Tensor:
                         2.0 * c * s], 1)
 
 
+# Model fields added after weights were shipped, with their defaults: at the default a field is
+# left out of the identity, so files written before it existed keep theirs.
+_LATER_FIELDS = {'head': 'relu', 'pose_features': 'raw'}
+
+
 class RewagModel(nn.Module):
     """Pose-aware Siamese network; see the module docstring and ``doc/model.md``."""
 
@@ -221,9 +226,9 @@ class RewagModel(nn.Module):
         t = tile_emb.float()                                             # (U, D)
         t = t / torch.linalg.vector_norm(t, dim=1, keepdim=True).clamp_min(1e-12)
         x = torch.cat([poses.new_ones(poses.shape[0], 1), poses], 1)    # (P, 1 + F)
-        ab = t @ torch.cat([e0[:, None], jac.T], 1)                      # (U, 1 + F)
-        num = (ab.index_select(0, tile_idx) * x).sum(1)                  # a + p.b
         ej = torch.cat([e0[None], jac])                                  # (1 + F, D)
+        ab = t @ ej.T                                                    # (U, 1 + F)
+        num = (ab.index_select(0, tile_idx) * x).sum(1)                  # a + p.b
         quad = ((x @ (ej @ ej.T)) * x).sum(1)                            # |e0 + p J|^2
         return num / quad.clamp_min(1e-24).sqrt()
 
@@ -236,8 +241,7 @@ class RewagModel(nn.Module):
             h.update(name.encode())
             h.update(t.detach().cpu().contiguous().numpy().tobytes())
         cfg = to_dict(self.cfg)
-        if cfg['head'] == 'relu':        # the field's default: same identity as before it existed
-            del cfg['head']
-        if cfg['pose_features'] == 'raw':
-            del cfg['pose_features']
+        for name, default in _LATER_FIELDS.items():
+            if cfg[name] == default:
+                del cfg[name]
         return f'{config_hash(cfg)}-{h.hexdigest()[:16]}'
