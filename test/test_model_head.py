@@ -4,8 +4,9 @@ import numpy as np
 import pytest
 import torch
 
-from rewag_ros.base.errors import ConfigError
+from rewag_ros.base.errors import ConfigError, ShapeError
 from rewag_ros.model import ModelConfig, build_model, load_model
+from rewag_ros.model.affine_kernel import affine_cosine
 
 
 def _poses(p, seed=0):
@@ -30,6 +31,24 @@ def test_linear_head_fast_similarity_is_exact(variant, features, tiles):
     with torch.no_grad():
         ref = (m.ground_head_reference(base, poses) * t).sum(1)
     assert float((fast - ref).abs().max()) < 1e-5
+
+
+def test_affine_kernel_matches_the_quadratic_form_and_refuses_bad_shapes():
+    """The compiled loop == (a + x.b) / sqrt([1, x] G [1, x]^T) in numpy; bad input is named."""
+    rng = np.random.default_rng(0)
+    x = rng.standard_normal((1001, 10)).astype(np.float32)
+    ej = rng.standard_normal((11, 128)).astype(np.float32)
+    ab = rng.standard_normal((7, 11)).astype(np.float32)
+    idx = rng.integers(0, 7, 1001)
+    x1 = np.c_[np.ones(1001, np.float32), x]
+    gram = ej @ ej.T
+    ref = (ab[idx] * x1).sum(1) / np.sqrt(((x1 @ gram) * x1).sum(1))
+    np.testing.assert_allclose(affine_cosine(x, idx, ab, gram), ref, rtol=1e-5, atol=1e-6)
+    assert affine_cosine(x[:0], idx[:0], ab, gram).shape == (0,)
+    with pytest.raises(ShapeError, match='affine_cosine: expected'):
+        affine_cosine(x, idx, ab[:, :5], gram)
+    with pytest.raises(ShapeError, match='out of range'):
+        affine_cosine(x, idx + 7, ab, gram)
 
 
 def test_linear_head_embedding_is_affine_in_pose():

@@ -23,7 +23,6 @@ With a field map (`rewag_ros.maps.field_map`, ``field_map=``) ``model`` is a war
 `FieldGround`: the frame's ground columns are computed once and every particle is scored at its
 own map-frame pose against the map (no tiles, no views); the rest of the update is the same,
 but for a `rewag_ros.localization.mode_check.ModeCheck` of the cloud's few heaviest places.
-
 All timings of the last update are in `Localizer.last_timing` (seconds).
 """
 
@@ -47,6 +46,7 @@ from rewag_ros.localization.mode_check import ModeCheck
 from rewag_ros.localization.motion import MotionModel, OdometryAccumulator
 from rewag_ros.localization.particle_filter import Estimate, ParticleFilter
 from rewag_ros.localization.tile_dedup import TileDedup
+from rewag_ros.model.affine_kernel import compile_kernel as compile_affine_kernel
 from rewag_ros.model.field_ground import UNCALIBRATED_FIELD_SIGMA
 
 __all__ = ['INIT_MODES', 'LocalizationError', 'Localizer', 'LocalizerConfig']
@@ -97,6 +97,8 @@ class Localizer:
         self.last_similarity: np.ndarray | None = None
         # distinct tile ids without a sort; a field map reads no tiles
         self._dedup = TileDedup(db.num_tiles) if field_map is None else None
+        if field_map is None and model.cfg.head == 'linear':
+            compile_affine_kernel()      # about a second once per install, not in an update
         self.mode_check = (ModeCheck(model, field_map, cfg.mode_check_modes,
                                      cfg.mode_check_sigma, db.tile_size_m)
                            if field_map is not None and cfg.mode_check_modes else None)

@@ -19,6 +19,7 @@ from torch import nn
 from rewag_ros.base.config import config_hash, to_dict
 from rewag_ros.base.errors import ShapeError
 from rewag_ros.model import preprocess
+from rewag_ros.model.affine_kernel import affine_cosine
 from rewag_ros.model.backbone import build_backbone
 from rewag_ros.model.config import POSE_FEATURES, POSE_MASKS, ModelConfig
 from rewag_ros.model.safa import PoseSAFA
@@ -225,12 +226,11 @@ class RewagModel(nn.Module):
             tile_emb = tile_emb.index_select(0, used)
         t = tile_emb.float()                                             # (U, D)
         t = t / torch.linalg.vector_norm(t, dim=1, keepdim=True).clamp_min(1e-12)
-        x = torch.cat([poses.new_ones(poses.shape[0], 1), poses], 1)    # (P, 1 + F)
         ej = torch.cat([e0[None], jac])                                  # (1 + F, D)
         ab = t @ ej.T                                                    # (U, 1 + F)
-        num = (ab.index_select(0, tile_idx) * x).sum(1)                  # a + p.b
-        quad = ((x @ (ej @ ej.T)) * x).sum(1)                            # |e0 + p J|^2
-        return num / quad.clamp_min(1e-24).sqrt()
+        # (a + p.b) / sqrt(|e0 + p J|^2) per pose, in one compiled pass over the poses
+        return torch.from_numpy(affine_cosine(poses.numpy(), tile_idx.numpy(), ab.numpy(),
+                                              (ej @ ej.T).numpy()))
 
     # ----------------------------------------------------------------- identity
     @property
