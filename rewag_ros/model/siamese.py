@@ -225,9 +225,9 @@ class RewagModel(nn.Module):
             tile_idx = remap[tile_idx]
             tile_emb = tile_emb.index_select(0, used)
         t = tile_emb.float()                                             # (U, D)
-        t = t / torch.linalg.vector_norm(t, dim=1, keepdim=True).clamp_min(1e-12)
         ej = torch.cat([e0[None], jac])                                  # (1 + F, D)
-        ab = t @ ej.T                                                    # (U, 1 + F)
+        # (U, 1 + F): normalising the U x (1 + F) products, not the U x D rows
+        ab = (t @ ej.T).div_(torch.linalg.vector_norm(t, dim=1, keepdim=True).clamp_min(1e-12))
         # (a + p.b) / sqrt(|e0 + p J|^2) per pose, in one compiled pass over the poses
         return torch.from_numpy(affine_cosine(poses.numpy(), tile_idx.numpy(), ab.numpy(),
                                               (ej @ ej.T).numpy()))
