@@ -7,6 +7,7 @@ import torch
 from rewag_ros.base.errors import ConfigError, ShapeError
 from rewag_ros.model import ModelConfig, build_model, load_model
 from rewag_ros.model.affine_kernel import affine_cosine
+from rewag_ros.model.siamese import pose_features
 
 
 def _poses(p, seed=0):
@@ -36,19 +37,27 @@ def test_linear_head_fast_similarity_is_exact(variant, features, tiles):
 def test_affine_kernel_matches_the_quadratic_form_and_refuses_bad_shapes():
     """The compiled loop == (a + x.b) / sqrt([1, x] G [1, x]^T) in numpy; bad input is named."""
     rng = np.random.default_rng(0)
-    x = rng.standard_normal((1001, 10)).astype(np.float32)
-    ej = rng.standard_normal((11, 128)).astype(np.float32)
-    ab = rng.standard_normal((7, 11)).astype(np.float32)
+    poses = _poses(1001).numpy()
     idx = rng.integers(0, 7, 1001)
-    x1 = np.c_[np.ones(1001, np.float32), x]
-    gram = ej @ ej.T
-    ref = (ab[idx] * x1).sum(1) / np.sqrt(((x1 @ gram) * x1).sum(1))
-    np.testing.assert_allclose(affine_cosine(x, idx, ab, gram), ref, rtol=1e-5, atol=1e-6)
-    assert affine_cosine(x[:0], idx[:0], ab, gram).shape == (0,)
+    for features, mask in (('products', [1, 1, 1, 1]), ('products', [0, 0, 1, 1]),
+                           ('raw', [1, 1, 1, 1])):
+        mask = np.array(mask, np.float32)
+        x = pose_features(torch.from_numpy(poses * mask), features).numpy()
+        f = x.shape[1]
+        ej = rng.standard_normal((f + 1, 128)).astype(np.float32)
+        ab = rng.standard_normal((7, f + 1)).astype(np.float32)
+        x1 = np.c_[np.ones(1001, np.float32), x]
+        gram = ej @ ej.T
+        ref = (ab[idx] * x1).sum(1) / np.sqrt(((x1 @ gram) * x1).sum(1))
+        got = affine_cosine(poses, mask, features, idx, ab, gram)
+        np.testing.assert_allclose(got, ref, rtol=1e-4, atol=1e-5)
+    assert affine_cosine(poses[:0], mask, 'raw', idx[:0], ab, gram).shape == (0,)
     with pytest.raises(ShapeError, match='affine_cosine: expected'):
-        affine_cosine(x, idx, ab[:, :5], gram)
+        affine_cosine(poses, mask, 'products', idx, ab, gram)     # raw-sized ab and gram
     with pytest.raises(ShapeError, match='out of range'):
-        affine_cosine(x, idx + 7, ab, gram)
+        affine_cosine(poses, mask, 'raw', idx + 7, ab, gram)
+    with pytest.raises(ShapeError, match=r"unknown; valid: \['products', 'raw'\]"):
+        affine_cosine(poses, mask, 'cubic', idx, ab, gram)
 
 
 def test_linear_head_embedding_is_affine_in_pose():

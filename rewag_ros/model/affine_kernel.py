@@ -1,12 +1,13 @@
 """
 The per-pose loop of the linear head's exact cosine (`RewagModel._affine_similarity`), compiled.
 
-With the embedding affine in the head's input, ``e(x) = [1, x] EJ``, a pose's cosine with its
-tile is ``[1, x] . ab[tile] / sqrt([1, x] G [1, x]^T)`` with ``ab = t EJ^T / |t|`` per tile and
-``G = EJ EJ^T`` per frame. In torch that is a gather of a ``(P, 1 + F)`` array, a matmul and
-four more passes over ``(P, 1 + F)`` temporaries; compiled, it is F (F + 3) / 2 vectorized
-passes over ``(P,)`` columns that stay in cache (about 0.4 ms for 30,000 poses and F = 10 on
-one core, against 3-4 ms).
+With the embedding affine in the head's input ``x`` (the masked pose's features,
+`rewag_ros.model.siamese.pose_features`), ``e(x) = [1, x] EJ``, a pose's cosine with its tile
+is ``[1, x] . ab[tile] / sqrt([1, x] G [1, x]^T)`` with ``ab = t EJ^T / |t|`` per tile and
+``G = EJ EJ^T`` per frame. In torch that is the features, a gather of a ``(P, 1 + F)`` array,
+a matmul and four more passes over ``(P, 1 + F)`` temporaries; compiled, it is the F feature
+columns and F (F + 3) / 2 vectorized passes over ``(P,)`` columns that stay in cache (about
+0.6 ms for 30,000 poses and F = 10 on one core, against 3-5 ms).
 
 Compiled by numba on the first call and cached on disk as `score_kernel` is (same rules), so
 processes that never use a linear head do not import numba.
@@ -19,6 +20,7 @@ import functools
 import numpy as np
 
 from rewag_ros.base.errors import ShapeError
+from rewag_ros.model.config import POSE_FEATURES
 
 
 @functools.lru_cache(maxsize=1)
@@ -30,8 +32,27 @@ def _compiled():
         return numba.njit(nogil=True, fastmath=True)(_cosine)
 
 
-def _cosine(xt, idx, ab, gram, out):
-    f, n = xt.shape
+def _cosine(pt, mask, products, idx, ab, gram, out):
+    n = pt.shape[1]
+    f = 10 if products else 4
+    xt = np.empty((f, n), np.float32)
+    # the head's inputs, as `pose_features` makes them from the masked pose
+    for p in range(n):
+        dx = pt[0, p] * mask[0]
+        dy = pt[1, p] * mask[1]
+        c = pt[2, p] * mask[2]
+        s = pt[3, p] * mask[3]
+        xt[0, p] = dx
+        xt[1, p] = dy
+        xt[2, p] = c
+        xt[3, p] = s
+        if products:
+            xt[4, p] = dx * c
+            xt[5, p] = dx * s
+            xt[6, p] = dy * c
+            xt[7, p] = dy * s
+            xt[8, p] = c * c - s * s
+            xt[9, p] = np.float32(2.0) * c * s
     num = np.empty(n, np.float32)
     quad = np.empty(n, np.float32)
     for p in range(n):
@@ -57,29 +78,35 @@ def _cosine(xt, idx, ab, gram, out):
 def compile_kernel() -> None:
     """Compile (or load from the disk cache) the loop now, so no update waits for it."""
     # numba compiles for the argument types of a call: make one with the types used
-    affine_cosine(np.zeros((1, 1), np.float32), np.zeros(1, np.int64),
-                  np.ones((1, 2), np.float32), np.eye(2, dtype=np.float32))
+    affine_cosine(np.zeros((1, 4), np.float32), np.ones(4, np.float32), 'raw',
+                  np.zeros(1, np.int64), np.ones((1, 5), np.float32), np.eye(5, dtype=np.float32))
 
 
-def affine_cosine(x: np.ndarray, idx: np.ndarray, ab: np.ndarray,
-                  gram: np.ndarray) -> np.ndarray:
+def affine_cosine(poses: np.ndarray, mask: np.ndarray, features: str, idx: np.ndarray,
+                  ab: np.ndarray, gram: np.ndarray) -> np.ndarray:
     """
     Cosine ``(P,)`` float32 of the poses' affine embeddings with their tiles.
 
-    ``x: (P, F)`` head inputs; ``idx: (P,)`` int rows of ``ab: (U, 1 + F)`` (per tile:
+    ``poses: (P, 4)`` (dx, dy, cos, sin), ``mask: (4,)`` the variant's pose mask, ``features``
+    a `POSE_FEATURES` kind (F inputs); ``idx: (P,)`` int rows of ``ab: (U, 1 + F)`` (per tile:
     ``e0 . t / |t|``, ``J t / |t|``); ``gram: (1 + F, 1 + F)`` = ``EJ EJ^T`` (symmetric).
     """
-    p, f = x.shape if x.ndim == 2 else (-1, -1)
-    if not (x.ndim == 2 and idx.shape == (p,) and ab.ndim == 2 and ab.shape[1] == f + 1
-            and gram.shape == (f + 1, f + 1)):
-        raise ShapeError(f'affine_cosine: expected x (P, F), idx (P,), ab (U, F + 1) and gram '
-                         f'(F + 1, F + 1), got {x.shape}, {idx.shape}, {ab.shape}, '
-                         f'{gram.shape}')
+    if features not in POSE_FEATURES:
+        raise ShapeError(f'affine_cosine: pose features {features!r} unknown; valid: '
+                         f'{sorted(POSE_FEATURES)}')
+    f = POSE_FEATURES[features]
+    p = poses.shape[0] if poses.ndim == 2 else -1
+    if not (poses.shape == (p, 4) and mask.shape == (4,) and idx.shape == (p,)
+            and ab.ndim == 2 and ab.shape[1] == f + 1 and gram.shape == (f + 1, f + 1)):
+        raise ShapeError(f'affine_cosine: expected poses (P, 4), mask (4,), idx (P,), ab (U, '
+                         f'{f + 1}) and gram ({f + 1}, {f + 1}) for {features!r} features, got '
+                         f'{poses.shape}, {mask.shape}, {idx.shape}, {ab.shape}, {gram.shape}')
     if p and (int(idx.min()) < 0 or int(idx.max()) >= ab.shape[0]):
         raise ShapeError(f'affine_cosine: idx out of range of ab ({ab.shape[0]} rows)')
     out = np.empty(p, np.float32)
-    # (F, P): the kernel runs along the poses
-    _compiled()(np.ascontiguousarray(x.T, np.float32), np.ascontiguousarray(idx, np.int64),
+    # (4, P): the kernel runs along the poses
+    _compiled()(np.ascontiguousarray(poses.T, np.float32), np.ascontiguousarray(mask, np.float32),
+                features == 'products', np.ascontiguousarray(idx, np.int64),
                 np.ascontiguousarray(ab, np.float32), np.ascontiguousarray(gram, np.float32),
                 out)
     return out

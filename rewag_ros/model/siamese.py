@@ -194,7 +194,7 @@ class RewagModel(nn.Module):
             raise ShapeError('ground_similarity: tile_idx out of range of tile_emb')
         pre = self.ground_safa.precompute(base)
         if self.cfg.head == 'linear':
-            return self._affine_similarity(pre, self.pose_input(poses), tile_emb, tile_idx)
+            return self._affine_similarity(pre, poses, tile_emb, tile_idx)
         out = torch.empty(p)
         for s in range(0, p, self.cfg.head_chunk):
             sl = slice(s, s + self.cfg.head_chunk)
@@ -208,12 +208,13 @@ class RewagModel(nn.Module):
     def _affine_similarity(self, pre, poses: torch.Tensor, tile_emb: torch.Tensor,
                            tile_idx: torch.Tensor) -> torch.Tensor:
         """
-        Exact cosine for the linear head: ``e(p) = e0 + p J``, ``poses (P, F) -> (P,)``.
+        Exact cosine for the linear head: ``e(x) = e0 + x J``, ``poses (P, 4) -> (P,)``.
 
-        ``poses`` are the head's inputs (`pose_input`). Per tile in use: ``a = e0.t / |t|``,
+        ``x`` are the head's inputs (F, `pose_input`), made from ``poses`` in the compiled
+        loop (`rewag_ros.model.affine_kernel`). Per tile in use: ``a = e0.t / |t|``,
         ``b = J t / |t|`` (F); per frame: ``|e0|^2``, ``g = J e0`` (F), ``G = J J^T`` (F, F);
         per pose:
-        ``cos = (a + p.b) / sqrt(|e0|^2 + 2 p.g + p G p^T)``: a few numbers per particle.
+        ``cos = (a + x.b) / sqrt(|e0|^2 + 2 x.g + x G x^T)``: a few numbers per particle.
         """
         e0, jac = self.ground_safa.affine(pre)                          # (D,), (F, D)
         if tile_emb.shape[0] > poses.shape[0]:      # a whole DB: read only the rows in use
@@ -229,8 +230,9 @@ class RewagModel(nn.Module):
         # (U, 1 + F): normalising the U x (1 + F) products, not the U x D rows
         ab = (t @ ej.T).div_(torch.linalg.vector_norm(t, dim=1, keepdim=True).clamp_min(1e-12))
         # (a + p.b) / sqrt(|e0 + p J|^2) per pose, in one compiled pass over the poses
-        return torch.from_numpy(affine_cosine(poses.numpy(), tile_idx.numpy(), ab.numpy(),
-                                              (ej @ ej.T).numpy()))
+        return torch.from_numpy(affine_cosine(
+            poses.numpy(), self.pose_mask.numpy(), self.cfg.pose_features, tile_idx.numpy(),
+            ab.numpy(), (ej @ ej.T).numpy()))
 
     # ----------------------------------------------------------------- identity
     @property
