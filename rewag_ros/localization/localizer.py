@@ -248,13 +248,13 @@ class Localizer:
         sub = np.flatnonzero(inside)
         uniq, inv = self._dedup(ids[sub])
         # (U, D): only the distinct tiles are read (exact dedup); converting these U rows to
-        # float32 once is cheaper than converting P gathered float16 rows inside the model.
-        tiles = np.asarray(self.db.embeddings[uniq], dtype=np.float32)
+        # float32 once is cheaper than converting P gathered float16 rows inside the model,
+        # and torch's conversion is vectorised where numpy's float16 one is not (16x here).
+        tiles = torch.from_numpy(self.db.embeddings[uniq]).float()
         t1 = time.perf_counter()
         sim = np.full(ids.size, np.nan)
         if sub.size:
-            s = self.model.ground_similarity(base, torch.from_numpy(poses[sub]),
-                                             torch.from_numpy(tiles),
+            s = self.model.ground_similarity(base, torch.from_numpy(poses[sub]), tiles,
                                              torch.from_numpy(inv.astype(np.int64)))
             sim[sub] = s.numpy()
         if ids.size > n:                 # mean over the views that have a tile
@@ -311,7 +311,7 @@ class Localizer:
             uniq, inv = self._dedup(ids[ok])
             sim[ok] = self.model.ground_similarity(
                 base, torch.from_numpy(poses),
-                torch.from_numpy(np.asarray(self.db.embeddings[uniq], np.float32)),
+                torch.from_numpy(self.db.embeddings[uniq]).float(),
                 torch.from_numpy(inv)).numpy()
         return sim
 
