@@ -196,13 +196,15 @@ class RewagModel(nn.Module):
         if self.cfg.head == 'linear':
             return self._affine_similarity(pre, poses, tile_emb, tile_idx)
         out = torch.empty(p)
+        # unit tile rows once (not once per pose that reads them), then a row-wise dot
+        t_unit = tile_emb.float()
+        t_unit = t_unit / torch.linalg.vector_norm(t_unit, dim=1, keepdim=True).clamp_min(1e-12)
+        x = self.pose_input(poses)
         for s in range(0, p, self.cfg.head_chunk):
             sl = slice(s, s + self.cfg.head_chunk)
-            e = self.ground_safa.fast_unnormalised(pre, self.pose_input(poses[sl]))
-            t = tile_emb.index_select(0, tile_idx[sl]).float()          # (p, D)
-            dot = torch.bmm(e.unsqueeze(1), t.unsqueeze(2)).view(-1)
-            out[sl] = dot / (torch.linalg.vector_norm(e, dim=1)
-                             * torch.linalg.vector_norm(t, dim=1)).clamp_min(1e-12)
+            e = self.ground_safa.fast_unnormalised(pre, x[sl])               # (p, D)
+            dot = (e * t_unit.index_select(0, tile_idx[sl])).sum(1)
+            out[sl] = dot / torch.linalg.vector_norm(e, dim=1).clamp_min(1e-12)
         return out
 
     def _affine_similarity(self, pre, poses: torch.Tensor, tile_emb: torch.Tensor,
