@@ -140,7 +140,9 @@ def test_eval_pairs_refuses_options_of_the_other_matcher(tmp_path, capsys):
                            (['--weights', 'm.safetensors', '--camera-height-m', '2'],
                             'view-warp only'),
                            (['--weights', 'm.safetensors', '--backbone', 'vgg16'],
-                            '--backbone applies to --matcher view-warp only')):
+                            '--backbone applies to --matcher view-warp only'),
+                           (['--weights', 'm.safetensors', '--aerial-precision', 'float32'],
+                            '--aerial-precision applies to --matcher warp-field-table only')):
         with pytest.raises(SystemExit) as exc:
             rewag(base + extra)
         assert exc.value.code == 2 and message in capsys.readouterr().err

@@ -113,9 +113,10 @@ def _check(ns: argparse.Namespace) -> None:
     rows = getattr(ns, 'table_rows', None)
     rerank = getattr(ns, 'rerank', None)
     offset = getattr(ns, 'tile_offset_m', None)
-    table_only = [flag for flag, v in (('--table-rows', rows), ('--basis-dims',
-                  getattr(ns, 'basis_dims', None)), ('--rerank', rerank),
-                  ('--tile-offset-m', offset)) if v is not None]
+    given = (('--table-rows', rows), ('--basis-dims', getattr(ns, 'basis_dims', None)),
+             ('--aerial-precision', getattr(ns, 'aerial_precision', None)),
+             ('--rerank', rerank), ('--tile-offset-m', offset))
+    table_only = [flag for flag, v in given if v is not None]
     if table_only and ns.matcher != 'warp-field-table':
         problem = f'{table_only[0]} applies to --matcher warp-field-table only'
     elif rerank is not None and rerank < 0:
