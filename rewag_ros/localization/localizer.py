@@ -350,15 +350,15 @@ class Localizer:
         t2 = time.perf_counter()
         cal = self.calibration
         ratio = None if cal is None else cal.log_ratio(self.last_similarity)
-        resampled = monitored_update(self.filter, self.lock, ll, ratio,
-                                     1.0 if cal is None else cal.looks_per_update,
-                                     self.cfg.lock_respread_fraction)
+        resampled, est = monitored_update(self.filter, self.lock, ll, ratio,
+                                          1.0 if cal is None else cal.looks_per_update,
+                                          self.cfg.lock_respread_fraction)
         t3 = time.perf_counter()
         self.n_updates += 1
         self.last_update_t = t
         self.last_timing.update(predict_s=t1 - t0, measure_s=t2 - t1, filter_s=t3 - t2,
                                 update_s=t3 - t0, resampled=float(resampled))
-        return self.estimate()
+        return self.estimate(est)
 
     def update(self, image_rgb: np.ndarray, K: np.ndarray | None, t: float) -> Estimate:
         """One measurement update with the newest frame (time ``t`` s); returns the estimate."""
@@ -374,9 +374,9 @@ class Localizer:
         return est
 
     # ---- outputs ----------------------------------------------------------------------------
-    def estimate(self) -> Estimate:
-        """Return the filter estimate moved by the odometry not yet applied to the particles."""
-        est = self.lock.apply(self.filter.estimate())
+    def estimate(self, given: Estimate | None = None) -> Estimate:
+        """Return the filter's (or a ``given``) estimate moved by the odometry not yet applied."""
+        est = self.lock.apply(self.filter.estimate() if given is None else given)
         d = self.motion.d_map
         if np.any(d):
             h = self.motion.heading()

@@ -52,10 +52,14 @@ Without a calibration there is no ``r(s)``: the state then only goes ``global_se
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from rewag_ros.base.errors import ConfigError, ShapeError, check_registry
+
+if TYPE_CHECKING:
+    from rewag_ros.localization.particle_filter import Estimate
 
 STATES = ('global_search', 'tracking', 'lost')
 
@@ -222,14 +226,15 @@ class LockMonitor:
 
 
 def monitored_update(pf, monitor: LockMonitor, log_likelihood, log_ratio, looks: float,
-                     respread_fraction: float) -> bool:
+                     respread_fraction: float) -> tuple[bool, Estimate]:
     """
     One filter update under the lock monitor (the `Localizer`'s, and the tests' synthetic ones).
 
     ``log_likelihood`` ``(N,)`` weights the particles of ``pf`` (a `ParticleFilter`);
     ``log_ratio`` ``(N,)`` (`Calibration.log_ratio` of their similarities, or None: no
     monitoring) gives the evidence, taken over the prior weights before the update. A lost lock
-    re-spreads ``respread_fraction`` of the particles. Returns True if the filter resampled.
+    re-spreads ``respread_fraction`` of the particles. Returns whether the filter resampled and
+    ``pf.estimate()`` of the cloud as it is now (computed once: the caller reports it).
     """
     evidence = place_e = float('nan')
     if log_ratio is not None:
@@ -240,5 +245,5 @@ def monitored_update(pf, monitor: LockMonitor, log_likelihood, log_ratio, looks:
     est = pf.estimate()
     if monitor.observe(evidence, est.spread_m, place_e, est.mean):
         pf.respread(respread_fraction)
-        resampled = True
-    return resampled
+        return True, pf.estimate()
+    return resampled, est
