@@ -17,7 +17,7 @@ def _poses(p, seed=0):
                       torch.stack([yaw.cos(), yaw.sin()], 1)], 1)
 
 
-@pytest.mark.parametrize('features', ['raw', 'products'])
+@pytest.mark.parametrize('features', ['raw', 'products', 'harmonics'])
 @pytest.mark.parametrize('variant', ['rewag', 'heading_only', 'wag'])
 @pytest.mark.parametrize('tiles', [12, 5000])      # 5000 > P: only the rows in use are read
 def test_linear_head_fast_similarity_is_exact(variant, features, tiles):
@@ -40,7 +40,8 @@ def test_affine_kernel_matches_the_quadratic_form_and_refuses_bad_shapes():
     poses = _poses(1001).numpy()
     idx = rng.integers(0, 7, 1001)
     for features, mask in (('products', [1, 1, 1, 1]), ('products', [0, 0, 1, 1]),
-                           ('raw', [1, 1, 1, 1])):
+                           ('harmonics', [1, 1, 1, 1]), ('harmonics', [0, 0, 1, 1]),
+                           ('harmonics', [0, 0, 0, 0]), ('raw', [1, 1, 1, 1])):   # raw last
         mask = np.array(mask, np.float32)
         x = pose_features(torch.from_numpy(poses * mask), features).numpy()
         f = x.shape[1]
@@ -56,7 +57,7 @@ def test_affine_kernel_matches_the_quadratic_form_and_refuses_bad_shapes():
         affine_cosine(poses, mask, 'products', idx, ab, gram)     # raw-sized ab and gram
     with pytest.raises(ShapeError, match='out of range'):
         affine_cosine(poses, mask, 'raw', idx + 7, ab, gram)
-    with pytest.raises(ShapeError, match=r"unknown; valid: \['products', 'raw'\]"):
+    with pytest.raises(ShapeError, match=r"unknown; valid: \['harmonics', 'products', 'raw'\]"):
         affine_cosine(poses, mask, 'cubic', idx, ab, gram)
 
 
@@ -95,8 +96,30 @@ def test_pose_products_see_the_camera_frame_and_keep_the_variant_masks():
                           atol=1e-5)
     assert out == {'rewag': [False, False], 'heading_only': [True, False], 'wag': [True, True]}
     with pytest.raises(ConfigError, match=r"pose_features 'x' unknown; valid: \['raw', "
-                                          r"'products'\]"):
+                                          r"'products', 'harmonics'\]"):
         ModelConfig(pose_features='x')
+
+
+def test_pose_harmonics_are_the_heading_multiples_and_keep_the_variant_masks():
+    """'harmonics' adds cos, sin of 3 psi and 4 psi and the offsets times cos, sin of 2 psi."""
+    poses = _poses(50)
+    dx, dy, c, s = poses.unbind(1)
+    psi = torch.atan2(s, c)
+    f = pose_features(poses, 'harmonics')
+    assert f.shape == (50, 18)
+    assert torch.equal(f[:, :10], pose_features(poses, 'products'))
+    want = torch.stack([torch.cos(3 * psi), torch.sin(3 * psi), torch.cos(4 * psi),
+                        torch.sin(4 * psi), dx * torch.cos(2 * psi), dx * torch.sin(2 * psi),
+                        dy * torch.cos(2 * psi), dy * torch.sin(2 * psi)], 1)
+    assert torch.allclose(f[:, 10:], want, atol=1e-5)
+    for variant, zero in (('heading_only', [0, 1, 4, 5, 6, 7, 14, 15, 16, 17]),
+                          ('wag', list(range(18)))):
+        m = build_model(ModelConfig(head='linear', variant=variant, pose_features='harmonics'),
+                        seed=2)
+        assert m.ground_safa.w1p.shape[-1] == 18
+        x = m.pose_input(poses)
+        assert torch.equal(x[:, zero], torch.zeros(50, len(zero)))
+        assert bool((x[:, [j for j in range(18) if j not in zero]] != 0).all())
 
 
 def test_head_field_default_keeps_old_identity_and_rejects_unknown():

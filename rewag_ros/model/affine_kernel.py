@@ -32,11 +32,10 @@ def _compiled():
         return numba.njit(nogil=True, fastmath=True)(_cosine)
 
 
-def _cosine(pt, mask, products, idx, ab, gram, out):
+def _cosine(pt, mask, f, idx, ab, gram, out):
     n = pt.shape[1]
-    f = 10 if products else 4
     xt = np.empty((f, n), np.float32)
-    # the head's inputs, as `pose_features` makes them from the masked pose
+    # the head's inputs, as `pose_features` makes them from the masked pose (F = 4, 10 or 18)
     for p in range(n):
         dx = pt[0, p] * mask[0]
         dy = pt[1, p] * mask[1]
@@ -46,13 +45,26 @@ def _cosine(pt, mask, products, idx, ab, gram, out):
         xt[1, p] = dy
         xt[2, p] = c
         xt[3, p] = s
-        if products:
+        if f > 4:
+            c2 = c * c - s * s
+            s2 = np.float32(2.0) * c * s
             xt[4, p] = dx * c
             xt[5, p] = dx * s
             xt[6, p] = dy * c
             xt[7, p] = dy * s
-            xt[8, p] = c * c - s * s
-            xt[9, p] = np.float32(2.0) * c * s
+            xt[8, p] = c2
+            xt[9, p] = s2
+            if f > 10:
+                c3 = c2 * c - s2 * s
+                s3 = s2 * c + c2 * s
+                xt[10, p] = c3
+                xt[11, p] = s3
+                xt[12, p] = c3 * c - s3 * s
+                xt[13, p] = s3 * c + c3 * s
+                xt[14, p] = dx * c2
+                xt[15, p] = dx * s2
+                xt[16, p] = dy * c2
+                xt[17, p] = dy * s2
     num = np.empty(n, np.float32)
     quad = np.empty(n, np.float32)
     for p in range(n):
@@ -106,7 +118,7 @@ def affine_cosine(poses: np.ndarray, mask: np.ndarray, features: str, idx: np.nd
     out = np.empty(p, np.float32)
     # (4, P): the kernel runs along the poses
     _compiled()(np.ascontiguousarray(poses.T, np.float32), np.ascontiguousarray(mask, np.float32),
-                features == 'products', np.ascontiguousarray(idx, np.int64),
+                f, np.ascontiguousarray(idx, np.int64),
                 np.ascontiguousarray(ab, np.float32), np.ascontiguousarray(gram, np.float32),
                 out)
     return out

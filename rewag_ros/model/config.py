@@ -15,7 +15,7 @@ HEAD_ACTIVATIONS = ('relu', 'linear')
 # the pose in the camera's own frame (dx, dy times cos, sin: the tile centre's forward and
 # lateral offset) and the second heading harmonic: with a linear head the embedding is then
 # affine in these 10 numbers, still O(1) per particle, and no longer only in (dx, dy, cos, sin).
-POSE_FEATURES = {'raw': 4, 'products': 10}
+POSE_FEATURES = {'raw': 4, 'products': 10, 'harmonics': 18}
 # Which pose entries (dx, dy, cos psi, sin psi) each variant sees; the others are zeroed.
 POSE_MASKS = {
     'rewag': (1.0, 1.0, 1.0, 1.0),
@@ -58,8 +58,9 @@ class ModelConfig:
     head: str = param('relu', "SAFA head activation between its two layers: 'relu' or "
                       "'linear' (embedding affine in the pose: a few numbers per particle)")
     pose_features: str = param('raw', "what the ground head sees of the pose: 'raw' (dx, dy, "
-                               "cos, sin) or 'products' (+ dx cos, dx sin, dy cos, dy sin, "
-                               "cos 2psi, sin 2psi)")
+                               "cos, sin), 'products' (+ dx cos, dx sin, dy cos, dy sin, "
+                               "cos 2psi, sin 2psi) or 'harmonics' (products + cos, sin of "
+                               "3psi and 4psi + dx, dy times cos 2psi, sin 2psi)")
 
     def __post_init__(self):
         check_ranges(self)

@@ -55,8 +55,12 @@ def pose_features(poses: torch.Tensor, kind: str) -> torch.Tensor:
     if kind == 'raw':
         return poses
     dx, dy, c, s = poses.unbind(1)
-    return torch.stack([dx, dy, c, s, dx * c, dx * s, dy * c, dy * s, c * c - s * s,
-                        2.0 * c * s], 1)
+    c2, s2 = c * c - s * s, 2.0 * c * s
+    cols = [dx, dy, c, s, dx * c, dx * s, dy * c, dy * s, c2, s2]
+    if kind == 'harmonics':        # cos, sin of k psi by the angle-sum rule: no constant term
+        c3, s3 = c2 * c - s2 * s, s2 * c + c2 * s
+        cols += [c3, s3, c3 * c - s3 * s, s3 * c + c3 * s, dx * c2, dx * s2, dy * c2, dy * s2]
+    return torch.stack(cols, 1)
 
 
 # Model fields added after weights were shipped, with their defaults: at the default a field is
