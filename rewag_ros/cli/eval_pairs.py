@@ -10,6 +10,9 @@ MATCHERS = ('auto', 'network', 'view-warp', 'warp-field', 'warp-field-teacher',
 # the cascade's depth on the table's ranking when --rerank is not given (doc/model.md: the
 # depth at which it ranks as the teacher alone does on the development pairs)
 DEFAULT_RERANK = 15
+# flags that set a FieldTableConfig field (the table of --matcher warp-field-table)
+TABLE_FLAGS = {'--table-rows': 'rows', '--basis-dims': 'basis_dims',
+               '--aerial-precision': 'aerial_precision'}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -48,19 +51,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='view-warp only: the ImageNet-pretrained backbone it compares '
                              'with (default: ViewWarpConfig.backbone, efficientnet_lite0; '
                              "'vgg16': the paper's, from HED)")
-    parser.add_argument('--table-rows', type=int, default=None,
-                        help='warp-field-table only: ray points per view column and pose '
-                             '(default: FieldTableConfig.rows, 4)')
-    parser.add_argument('--basis-dims', type=int, default=None,
-                        help="warp-field-table only: store each table on its field's first N "
-                             'principal directions (FieldTableConfig.basis_dims; default 0: '
-                             'every dim)')
-    parser.add_argument('--aerial-precision', default=None,
-                        choices=['auto', 'float32', 'bfloat16'],
-                        help="warp-field-table only: the arithmetic of each aerial's table "
-                             "(frozen backbone and MLP; FieldTableConfig.aerial_precision; "
-                             "default 'auto': bfloat16 on a CPU with AVX512-BF16 or AMX, else "
-                             'float32)')
+    from rewag_ros.cli.options import field_of, option
+    from rewag_ros.model.field_table import FieldTableConfig
+    for flag, name in TABLE_FLAGS.items():       # the field's type, choices, help and default
+        text = field_of(FieldTableConfig, name)[0].metadata['description']
+        option(parser, flag, FieldTableConfig, name, help=f'warp-field-table only: {text}')
     parser.add_argument('--rerank', type=int, default=None,
                         help="warp-field-table only: re-order each query's K best aerials by "
                              "the field's teacher (the view-warp matcher) on the aerial as a "
@@ -110,13 +105,14 @@ def _check(ns: argparse.Namespace) -> None:
     """Refuse options that do not apply to the chosen matcher (argparse error, exit 2)."""
     resolve_matcher(ns)
     problem = None
-    rows = getattr(ns, 'table_rows', None)
+    from rewag_ros.cli.options import given
+    table = given(ns)
+    rows = table.get('rows')
     rerank = getattr(ns, 'rerank', None)
     offset = getattr(ns, 'tile_offset_m', None)
-    given = (('--table-rows', rows), ('--basis-dims', getattr(ns, 'basis_dims', None)),
-             ('--aerial-precision', getattr(ns, 'aerial_precision', None)),
-             ('--rerank', rerank), ('--tile-offset-m', offset))
-    table_only = [flag for flag, v in given if v is not None]
+    table_only = [flag for flag, name in TABLE_FLAGS.items() if name in table]
+    table_only += [flag for flag, v in (('--rerank', rerank), ('--tile-offset-m', offset))
+                   if v is not None]
     if table_only and ns.matcher != 'warp-field-table':
         problem = f'{table_only[0]} applies to --matcher warp-field-table only'
     elif rerank is not None and rerank < 0:
@@ -178,12 +174,10 @@ def run(ns: argparse.Namespace) -> int:
                                       headings=ns.headings)
         label = f'warp-field-teacher ({ns.weights})'
     elif ns.matcher == 'warp-field-table':
+        from rewag_ros.cli.options import resolve
         from rewag_ros.evaluation.warp_field_pairs import evaluate_field_table
         from rewag_ros.model.field_table import FieldTableConfig
-        given = {k: v for k, v in (('rows', ns.table_rows), ('basis_dims', ns.basis_dims),
-                                   ('aerial_precision', ns.aerial_precision))
-                 if v is not None}
-        table = FieldTableConfig(**given)
+        table = resolve(FieldTableConfig, ns)
         path = evaluate_field_table(ns.weights, ns.data, ns.out, split=ns.split,
                                     seed=ns.seed, max_queries=ns.max_queries,
                                     headings=ns.headings, table=table,
