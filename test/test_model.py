@@ -100,6 +100,9 @@ def test_ground_similarity_matches_cosine(model):
         assert torch.allclose(got, expect, atol=1e-5)
         assert torch.allclose(got_np, expect, atol=1e-5)
         assert torch.allclose(per_row, expect, atol=1e-5)
+        # a table with more rows than poses (a whole DB): only the rows in use are read
+        db = torch.cat([tiles, torch.randn(600, tiles.shape[1]).half()])
+        assert torch.allclose(small.ground_similarity(base, poses, db, idx), expect, atol=1e-5)
 
 
 def test_variants_differ_only_in_pose_input(model):

@@ -196,6 +196,14 @@ class RewagModel(nn.Module):
         tile_idx = tile_idx.long()
         if p and (int(tile_idx.min()) < 0 or int(tile_idx.max()) >= tile_emb.shape[0]):
             raise ShapeError('ground_similarity: tile_idx out of range of tile_emb')
+        if tile_emb.shape[0] > p:      # a whole DB: read only the rows in use
+            mark = torch.zeros(tile_emb.shape[0], dtype=torch.bool)  # O(P + T) dedup, no sort
+            mark[tile_idx] = True
+            used = mark.nonzero().squeeze(1)
+            remap = torch.empty(tile_emb.shape[0], dtype=torch.long)
+            remap[used] = torch.arange(used.numel())
+            tile_idx = remap[tile_idx]
+            tile_emb = tile_emb.index_select(0, used)
         pre = self.ground_safa.precompute(base)
         if self.cfg.head == 'linear':
             return self._affine_similarity(pre, poses, tile_emb, tile_idx)
@@ -223,14 +231,6 @@ class RewagModel(nn.Module):
         ``cos = (a + x.b) / sqrt(|e0|^2 + 2 x.g + x G x^T)``: a few numbers per particle.
         """
         e0, jac = self.ground_safa.affine(pre)                          # (D,), (F, D)
-        if tile_emb.shape[0] > poses.shape[0]:      # a whole DB: read only the rows in use
-            mark = torch.zeros(tile_emb.shape[0], dtype=torch.bool)  # O(P + T) dedup, no sort
-            mark[tile_idx] = True
-            used = mark.nonzero().squeeze(1)
-            remap = torch.empty(tile_emb.shape[0], dtype=torch.long)
-            remap[used] = torch.arange(used.numel())
-            tile_idx = remap[tile_idx]
-            tile_emb = tile_emb.index_select(0, used)
         t = tile_emb.float()                                             # (U, D)
         ej = torch.cat([e0[None], jac])                                  # (1 + F, D)
         # (U, 1 + F): normalising the U x (1 + F) products, not the U x D rows
