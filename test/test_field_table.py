@@ -331,6 +331,7 @@ def test_eval_pairs_through_the_table(tmp_path, lite0, capsys):
     assert np.array_equal(gal.descriptors([0], 3.0, -2.0, math.degrees(0.7)), want[None])
     for bad in (['--matcher', 'warp-field', '--table-rows', '2'],
                 ['--matcher', 'warp-field-table', '--table-rows', '0'],
+                ['--matcher', 'warp-field-table', '--basis-dims', '2000'],
                 ['--matcher', 'warp-field', '--variant', 'wag'],
                 ['--matcher', 'warp-field-table', '--rerank', '-1'],
                 ['--matcher', 'warp-field', '--basis-dims', '8'],

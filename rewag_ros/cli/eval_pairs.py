@@ -15,6 +15,22 @@ TABLE_FLAGS = {'--table-rows': 'rows', '--basis-dims': 'basis_dims',
                '--aerial-precision': 'aerial_precision'}
 
 
+def _out_of_range(table: dict) -> list[str]:
+    """Messages for the given table flags outside their `FieldTableConfig` field's range."""
+    from rewag_ros.base.config import field_range, range_text
+    from rewag_ros.cli.options import field_of
+    from rewag_ros.model.field_table import FieldTableConfig
+    out = []
+    for flag, name in TABLE_FLAGS.items():
+        rng = field_range(field_of(FieldTableConfig, name)[0])
+        value = table.get(name)
+        if value is None or rng is None or isinstance(value, str):
+            continue
+        if not ((rng[0] is None or rng[0] <= value) and (rng[1] is None or value <= rng[1])):
+            out.append(f'{flag} must be in {range_text(rng)}, got {value:g}')
+    return out
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Register the options of ``rewag eval-pairs``."""
     parser.add_argument('--matcher', default='auto', choices=MATCHERS,
@@ -107,7 +123,7 @@ def _check(ns: argparse.Namespace) -> None:
     problem = None
     from rewag_ros.cli.options import given
     table = given(ns)
-    rows = table.get('rows')
+    bad_range = _out_of_range(table)
     rerank = getattr(ns, 'rerank', None)
     offset = getattr(ns, 'tile_offset_m', None)
     table_only = [flag for flag, name in TABLE_FLAGS.items() if name in table]
@@ -119,8 +135,8 @@ def _check(ns: argparse.Namespace) -> None:
         problem = f'--rerank must be >= 0, got {rerank}'
     elif offset is not None and not 0.0 <= offset <= 60.0:
         problem = f'--tile-offset-m must be in [0, 60], got {offset:g}'
-    elif rows is not None and not 1 <= rows <= 64:
-        problem = f'--table-rows must be in [1, 64], got {rows}'
+    elif bad_range:
+        problem = bad_range[0]
     elif getattr(ns, 'backbone', None) is not None and ns.matcher != 'view-warp':
         problem = '--backbone applies to --matcher view-warp only'
     elif ns.matcher == 'network':
