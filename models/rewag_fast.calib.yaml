@@ -1,26 +1,26 @@
 # Measurement-model calibration (rewag calibrate); the node, rewag eval and the demo
 # use it for the weights next to it. Reproduce: see `command`.
-sigma: 0.259175932855572
-looks_per_update: 0.17721182729742116
-true_mean: 0.7462760800123215
-true_std: 0.05288039899284104
-near_mean: 0.5719640803337097
-near_std: 0.11638531344107242
-far_mean: 0.5472810898520053
-far_std: 0.10050424755160511
+sigma: 0.2651344609902585
+looks_per_update: 0.11119843582928776
+true_mean: 0.7397580151259899
+true_std: 0.050699030695176284
+near_mean: 0.5491716991613309
+near_std: 0.121048878529691
+far_mean: 0.5140043539587408
+far_std: 0.10862727167016255
 samples:
   'true': 400
   near: 1200
   far: 20000
   sequences: 48
   sequence_updates: 3746
-  autocorrelation_time_updates: 5.642964215484687
-  drive_true_mean: 0.7695509229098095
-  drive_far_mean: 0.5313777363974973
-  drive_sigma: 0.23499658539826385
-model_identity: 7d317ea8e99536f1-cb9ef992a351d460
+  autocorrelation_time_updates: 8.992932252529195
+  drive_true_mean: 0.7574734912377916
+  drive_far_mean: 0.4708869917476346
+  drive_sigma: 0.24662465906482323
+model_identity: 7d317ea8e99536f1-2099ec0e9aaa5551
 command: rewag calibrate --weights models/rewag_fast.safetensors --data ../calib/pairs
-  --bag ../calib/drive71 ../calib/drive72 ../calib/drive73 --db ../calib/db_fast --hypotheses
-  16 --offset-m 150.0 900.0 --max-queries 0 --seed 0
+  --bag ../calib/drive71 ../calib/drive72 ../calib/drive73 --db ../calib/dbF_rewag
+  --hypotheses 16 --offset-m 150.0 900.0 --max-queries 0 --seed 0
 format_version: 1
-effective_sigma: 0.6156704627450897
+effective_sigma: 0.7950910043945801

@@ -1,6 +1,6 @@
 # Fine-tuning config of models/rewag_fast.safetensors (stage 2): `rewag train --init-weights
-# <stage-1 file>` on worlds 11-26 (doc/model.md). The stage-1 weights came from
-# models/rewag_fast_train.yaml.
+# <stage-1 file>` on worlds 43-74, the default's stage-2 data (doc/model.md). The stage-1
+# weights came from models/rewag_fast_train.yaml.
 model:
   backbone: tiny
   pretrained: false

@@ -1,6 +1,6 @@
 # Training config of stage 1 of models/rewag_fast.safetensors (from scratch; the linear SAFA
-# head on pose products: O(1) per particle). Stage 2 fine-tunes with
-# models/rewag_fast_finetune.yaml. Reproduce commands: doc/model.md.
+# head on pose products: O(1) per particle) on worlds 11-42 + Helsinki, the default's stage-1
+# data. Stage 2 fine-tunes with models/rewag_fast_finetune.yaml. Reproduce commands: doc/model.md.
 model:
   backbone: tiny
   pretrained: false
