@@ -43,14 +43,19 @@ def field_range(f: dataclasses.Field) -> tuple[float | None, float | None] | Non
     return f.metadata.get('range')
 
 
+def in_range(value: float, rng: tuple[float | None, float | None]) -> bool:
+    """Return whether ``value`` lies in the inclusive `param` range ``rng`` (None: open end)."""
+    lo, hi = rng
+    return (lo is None or lo <= value) and (hi is None or value <= hi)
+
+
 def check_ranges(cfg: Any) -> None:
     """Raise `ConfigError` naming the first field of ``cfg`` outside its `param` range."""
     for f in dataclasses.fields(cfg):
         rng, value = field_range(f), getattr(cfg, f.name)
         if rng is None or value is None or isinstance(value, (tuple, list)):
             continue
-        lo, hi = rng
-        if not ((lo is None or lo <= value) and (hi is None or value <= hi)):
+        if not in_range(value, rng):
             raise ConfigError(f'{type(cfg).__name__}.{f.name} must be in '
                               f'{range_text(rng)}, got {value!r}')
 

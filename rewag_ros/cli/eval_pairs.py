@@ -17,16 +17,14 @@ TABLE_FLAGS = {'--table-rows': 'rows', '--basis-dims': 'basis_dims',
 
 def _out_of_range(table: dict) -> list[str]:
     """Messages for the given table flags outside their `FieldTableConfig` field's range."""
-    from rewag_ros.base.config import field_range, range_text
+    from rewag_ros.base.config import field_range, in_range, range_text
     from rewag_ros.cli.options import field_of
     from rewag_ros.model.field_table import FieldTableConfig
     out = []
     for flag, name in TABLE_FLAGS.items():
-        rng = field_range(field_of(FieldTableConfig, name)[0])
+        rng = field_range(field_of(FieldTableConfig, name)[0])   # None for the choice fields
         value = table.get(name)
-        if value is None or rng is None or isinstance(value, str):
-            continue
-        if not ((rng[0] is None or rng[0] <= value) and (rng[1] is None or value <= rng[1])):
+        if value is not None and rng is not None and not in_range(value, rng):
             out.append(f'{flag} must be in {range_text(rng)}, got {value:g}')
     return out
 
