@@ -80,6 +80,13 @@ def test_locate_matches_tile_grid(db_dir):
     inside = ids >= 0
     np.testing.assert_allclose(off[inside], db.grid.offset_from_center(xy[inside]))
     assert np.all(np.abs(off[inside]) <= 30.0)
+    # the compiled lookup: non-finite points are outside, exact cell edges as the grid has them
+    edges = np.array([[np.nan, 10.0], [10.0, np.inf], [-np.inf, 0.0], [60.0, 120.0],
+                      [db.bounds[0], db.bounds[1]], [db.bounds[2], 5.0], [1e300, 0.0]])
+    ids, off = db.locate(edges)
+    np.testing.assert_array_equal(ids[:3], -1)
+    np.testing.assert_array_equal(ids[3:], db.grid.flat_index(edges[3:]))
+    assert db.locate(np.zeros((0, 2)))[0].shape == (0,)
     with pytest.raises(ShapeError):
         db.locate(np.zeros((3, 3)))
 

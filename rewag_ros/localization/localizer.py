@@ -48,6 +48,7 @@ from rewag_ros.localization.particle_filter import Estimate, ParticleFilter
 from rewag_ros.localization.tile_dedup import TileDedup
 from rewag_ros.model.affine_kernel import compile_kernel as compile_affine_kernel
 from rewag_ros.model.field_ground import UNCALIBRATED_FIELD_SIGMA
+from rewag_ros.model.relu_kernel import compile_kernel as compile_relu_kernel
 
 __all__ = ['INIT_MODES', 'LocalizationError', 'Localizer', 'LocalizerConfig']
 
@@ -97,8 +98,9 @@ class Localizer:
         self.last_similarity: np.ndarray | None = None
         # distinct tile ids without a sort; a field map reads no tiles
         self._dedup = TileDedup(db.num_tiles) if field_map is None else None
-        if field_map is None and model.cfg.head == 'linear':
-            compile_affine_kernel()      # about a second once per install, not in an update
+        if field_map is None:            # about a second once per install, not in an update
+            (compile_affine_kernel if model.cfg.head == 'linear' else compile_relu_kernel)()
+        db.locate(np.zeros((0, 2)))      # the same for the compiled lookup
         self.mode_check = (ModeCheck(model, field_map, cfg.mode_check_modes,
                                      cfg.mode_check_sigma, db.tile_size_m)
                            if field_map is not None and cfg.mode_check_modes else None)

@@ -39,6 +39,7 @@ from rewag_ros.base.config import config_hash
 from rewag_ros.base.errors import DatabaseError, ShapeError
 from rewag_ros.maps.drivable import FILE_NAME as DRIVABLE_FILE
 from rewag_ros.maps.drivable import DrivableMap
+from rewag_ros.maps.locate_kernel import locate_points
 from rewag_ros.maps.tile_grid import TileGrid
 
 FORMAT = 'rewag-tile-db-1'
@@ -155,26 +156,22 @@ class TileDatabase:
         """
         Points ``(N, 2)`` -> tile ids ``(N,)`` int64 (-1: outside/invalid), offsets ``(N, 2)``.
 
-        Offsets are (east, north) metres from the centre of the point's tile (vectorised, no
-        Python loop; this is the filter's per-particle bookkeeping).
+        Offsets are (east, north) metres from the centre of the point's tile (one compiled
+        pass, `rewag_ros.maps.locate_kernel`: this is the filter's per-particle bookkeeping).
         """
         xy = np.asarray(xy, dtype=np.float64)
         if xy.ndim != 2 or xy.shape[1] != 2:
             raise ShapeError(f'points must have shape (N, 2), got {xy.shape}')
-        ij = np.floor((xy - self._origin) / self._s).astype(np.int64)
-        offsets = xy - (self._origin + (ij + 0.5) * self._s)
-        nx, ny = self.grid.nx, self.grid.ny
-        inside = (ij[:, 0] >= 0) & (ij[:, 0] < nx) & (ij[:, 1] >= 0) & (ij[:, 1] < ny)
-        flat = np.where(inside, ij[:, 1] * nx + ij[:, 0], -1)
-        if not self._all_valid:
-            flat = np.where(inside & self.valid[np.clip(flat, 0, None)], flat, -1)
-        return flat, offsets
+        return locate_points(xy, self._origin, self._s, self.grid.nx, self.grid.ny,
+                             self._valid_flags)
 
     @property
-    def _all_valid(self) -> bool:
-        if not hasattr(self, '_all_valid_cache'):
-            self._all_valid_cache = bool(np.all(self.valid))
-        return self._all_valid_cache
+    def _valid_flags(self) -> np.ndarray | None:
+        """Give ``valid`` as a bool array in memory, None if all are valid (checked once)."""
+        if not hasattr(self, '_valid_cache'):
+            valid = np.ascontiguousarray(self.valid, np.bool_)
+            self._valid_cache = None if valid.all() else valid
+        return self._valid_cache
 
     def overview(self) -> tuple[np.ndarray | None, tuple[float, float, float, float]]:
         """North-up RGB overview ``(H, W, 3)`` uint8 of the grid (None if missing) and bounds."""

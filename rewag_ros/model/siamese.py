@@ -22,6 +22,7 @@ from rewag_ros.model import preprocess
 from rewag_ros.model.affine_kernel import affine_cosine
 from rewag_ros.model.backbone import build_backbone
 from rewag_ros.model.config import POSE_FEATURES, POSE_MASKS, ModelConfig
+from rewag_ros.model.relu_kernel import relu_cosine
 from rewag_ros.model.safa import PoseSAFA
 
 
@@ -207,17 +208,8 @@ class RewagModel(nn.Module):
         pre = self.ground_safa.precompute(base)
         if self.cfg.head == 'linear':
             return self._affine_similarity(pre, poses, tile_emb, tile_idx)
-        out = torch.empty(p)
-        # unit tile rows once (not once per pose that reads them), then a row-wise dot
-        t_unit = tile_emb.float()
-        t_unit = t_unit / torch.linalg.vector_norm(t_unit, dim=1, keepdim=True).clamp_min(1e-12)
-        x = self.pose_input(poses)
-        for s in range(0, p, self.cfg.head_chunk):
-            sl = slice(s, s + self.cfg.head_chunk)
-            e = self.ground_safa.fast_unnormalised(pre, x[sl])               # (p, D)
-            dot = (e * t_unit.index_select(0, tile_idx[sl])).sum(1)
-            out[sl] = dot / torch.linalg.vector_norm(e, dim=1).clamp_min(1e-12)
-        return out
+        return relu_cosine(self.pose_input(poses), pre, tile_emb.float(), tile_idx,
+                           self.cfg.head_chunk)
 
     def _affine_similarity(self, pre, poses: torch.Tensor, tile_emb: torch.Tensor,
                            tile_idx: torch.Tensor) -> torch.Tensor:
