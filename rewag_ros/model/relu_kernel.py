@@ -30,6 +30,10 @@ import torch
 
 from rewag_ros.base.errors import ShapeError
 
+# Above this many tile rows (256 KB of float32 at D = 128) the poses are taken in tile order:
+# at 5,510 rows that is 1.5-2 ms less per 30,000 poses; below it the rows stay in cache anyway.
+_SORT_ROWS = 512
+
 
 @functools.lru_cache(maxsize=1)
 def _compiled():
@@ -38,16 +42,28 @@ def _compiled():
         jit = numba.njit(cache=True, nogil=True, fastmath=True)
     except RuntimeError:         # no writable cache location: compile in every process
         jit = numba.njit(nogil=True, fastmath=True)
-    return jit(_hidden), jit(_cosine)
+    return jit(_hidden), jit(_cosine), jit(_tile_order)
 
 
-def _hidden(x, s, n, u, w, z):
-    # z[p] = relu(u + x[s + p] @ w): rows of K * hid, which vectorize along the row
+def _tile_order(idx, rows, order):
+    # a counting sort of the poses by tile row: O(P + U), stable
+    start = np.zeros(rows + 1, np.int64)
+    for p in range(idx.shape[0]):
+        start[idx[p] + 1] += 1
+    for r in range(rows):
+        start[r + 1] += start[r]
+    for p in range(idx.shape[0]):
+        order[start[idx[p]]] = p
+        start[idx[p]] += 1
+
+
+def _hidden(x, order, s, n, u, w, z):
+    # z[p] = relu(u + x[order[s + p]] @ w): rows of K * hid, which vectorize along the row
     f = x.shape[1]
     m = u.shape[0]
     for p in range(n):
         zr = z[p]
-        xr = x[s + p]
+        xr = x[order[s + p]]
         if f == 4:               # the raw pose: one pass over the row, not four
             x0, x1, x2, x3 = xr[0], xr[1], xr[2], xr[3]
             w0, w1, w2, w3 = w[0], w[1], w[2], w[3]
@@ -66,12 +82,13 @@ def _hidden(x, s, n, u, w, z):
             zr[j] = max(zr[j], np.float32(0.0))
 
 
-def _cosine(e, cc, s, n, idx, tiles, out):
-    # e: (chunk, D) = z A^T per pose; out[s + p] = (e + c) . t / (|e + c| |t|). One loop of D
-    # per pose: loops as short as C (16) run in numba's scalar remainder, not its vector body.
+def _cosine(e, cc, order, s, n, idx, tiles, out):
+    # e: (chunk, D) = z A^T per pose; out[q] = (e + c) . t / (|e + c| |t|), q = order[s + p].
+    # One loop of D per pose: loops as short as C (16) run in numba's scalar remainder.
     d = e.shape[1]
     for p in range(n):
-        t = tiles[idx[s + p]]
+        q = order[s + p]
+        t = tiles[idx[q]]
         er = e[p]
         dot = np.float32(0.0)
         nrm = np.float32(0.0)
@@ -82,8 +99,8 @@ def _cosine(e, cc, s, n, idx, tiles, out):
             dot += v * tv
             nrm += v * v
             tt += tv * tv          # |t| here, not in a pass over the rows: t is read anyway
-        out[s + p] = dot / (np.sqrt(max(nrm, np.float32(1e-24)))
-                            * max(np.sqrt(tt), np.float32(1e-12)))
+        out[q] = dot / (np.sqrt(max(nrm, np.float32(1e-24)))
+                        * max(np.sqrt(tt), np.float32(1e-12)))
 
 
 def _live_units(x: np.ndarray, u: np.ndarray, w1p: np.ndarray, at: np.ndarray):
@@ -124,6 +141,7 @@ def compile_kernel() -> None:
     # numba compiles for the argument types of a call: make one with the types used
     pre = torch.zeros(2), torch.zeros(4, 2), torch.zeros(1, 2, 1), torch.zeros(1)
     relu_cosine(torch.zeros(2, 4), pre, torch.ones(1, 1), torch.zeros(2, dtype=torch.long), 1)
+    _compiled()[2](np.zeros(1, np.int64), 1, np.zeros(1, np.int64))
 
 
 def relu_cosine(x: torch.Tensor, pre: tuple[torch.Tensor, ...], tiles: torch.Tensor,
@@ -149,7 +167,7 @@ def relu_cosine(x: torch.Tensor, pre: tuple[torch.Tensor, ...], tiles: torch.Ten
                          f'{tuple(idx.shape)}')
     if p and (int(idx.min()) < 0 or int(idx.max()) >= tiles.shape[0]):
         raise ShapeError(f'relu_cosine: idx out of range of tiles ({tiles.shape[0]} rows)')
-    hidden, cosine = _compiled()
+    hidden, cosine, tile_order = _compiled()
     out = np.empty(p, np.float32)
     if p == 0:
         return torch.from_numpy(out)
@@ -162,13 +180,16 @@ def relu_cosine(x: torch.Tensor, pre: tuple[torch.Tensor, ...], tiles: torch.Ten
     ccn = cc.detach().contiguous().numpy()
     tn = np.ascontiguousarray(tiles.detach().numpy(), np.float32)
     ix = np.ascontiguousarray(idx.numpy(), np.int64)
+    order = np.arange(p, dtype=np.int64)
+    if tn.shape[0] > _SORT_ROWS:       # poses in tile order: each row is read while cached
+        tile_order(ix, tn.shape[0], order)
     z = torch.empty(chunk, k_heads * hid)
     e = torch.empty(chunk, k_heads, c_ch)            # each pose's D numbers in one row
     for s in range(0, p, chunk):
         n = min(chunk, p - s)
-        hidden(xn, s, n, un, wn, z.numpy())
+        hidden(xn, order, s, n, un, wn, z.numpy())
         # (K, n, hid) @ (K, hid, C) -> (K, n, C), written through a view into (n, K, C)
         torch.bmm(z[:n].view(n, k_heads, hid).transpose(0, 1), a,
                   out=e[:n].transpose(0, 1))
-        cosine(e.view(chunk, -1).numpy(), ccn, s, n, ix, tn, out)
+        cosine(e.view(chunk, -1).numpy(), ccn, order, s, n, ix, tn, out)
     return torch.from_numpy(out)
