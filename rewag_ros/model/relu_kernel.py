@@ -4,7 +4,7 @@ The ReLU head's exact cosine for many poses of one frame (`RewagModel.ground_sim
 Per pose the head computes ``z_k = relu(u_k + W1p_k x)`` (K x hid), ``e_k = A_k z_k + c_k``
 (K x C) and the cosine of ``e`` with the pose's tile. In torch that is a dozen passes over
 ``(P, K*hid)`` and ``(P, D)`` temporaries; here, once per call, the hidden units that no pose
-of the call can switch on are dropped (`_live_units`: exact, about a quarter of them when the
+of the call can switch on are dropped (`_live_units`: exact; a quarter of the matmul when the
 compass holds the headings together), then per cache-sized chunk of poses:
 
 1. ``z`` in one compiled pass (the head's inputs times ``W1p``, ReLU), written where the
@@ -14,8 +14,8 @@ compass holds the headings together), then per cache-sized chunk of poses:
 3. ``c``, the dot with the pose's tile row, ``|e|`` and ``|t|`` in one compiled pass.
 
 Same numbers as the materialising head up to float rounding (a test checks 1e-5), in about half
-the time of the torch path (`rewag bench filter`: the similarity step of 30,000 poses on one
-core 5.8-6.0 against 11.6-12.4 ms, same runs).
+the time of the torch path (`rewag bench filter`, four rounds alternating: the similarity step
+of 30,000 converged poses on one core 4.9-7.2 against 11.0-13.4 ms).
 
 Compiled by numba on the first call and cached on disk as `score_kernel` is (same rules), so
 processes that never score a ReLU head do not import numba.
@@ -31,7 +31,7 @@ import torch
 from rewag_ros.base.errors import ShapeError
 
 # Above this many tile rows (256 KB of float32 at D = 128) the poses are taken in tile order:
-# at 5,510 rows that is 1.5-2 ms less per 30,000 poses; below it the rows stay in cache anyway.
+# at 5,510 rows that is about 1 ms less per 30,000 poses; below it the rows stay cached anyway.
 _SORT_ROWS = 512
 
 
@@ -111,7 +111,8 @@ def _live_units(x: np.ndarray, u: np.ndarray, w1p: np.ndarray, at: np.ndarray):
     holds every pose it is at most ``u + sum_j max(w_j min x_j, w_j max x_j)``. Where that
     bound is clearly negative (a margin far above float32 rounding) the unit's ReLU is 0 for
     every pose: it adds nothing to any embedding. With the compass holding the headings
-    together, about a third of the units are such. Each head keeps its live units first and
+    together, about a third of the units are such (`rewag bench filter`: each head cut from
+    24 units to 18). Each head keeps its live units first and
     is cut to the largest count over the heads (the batched matmul needs one size); the few
     dead units kept to fill a head still give 0. Returns ``u, W1p, A^T`` cut to ``keep``
     units per head, and ``keep``.
