@@ -253,7 +253,8 @@ class Localizer:
         # (U, D): only the distinct tiles are read (exact dedup); converting these U rows to
         # float32 once is cheaper than converting P gathered float16 rows inside the model,
         # and torch's conversion is vectorised where numpy's float16 one is not (16x here).
-        tiles = torch.from_numpy(self.db.embeddings[uniq]).float()
+        # np.take on the plain array view: no per-call memmap wrapper (0.1 ms at 5,000 rows)
+        tiles = torch.from_numpy(np.take(np.asarray(self.db.embeddings), uniq, axis=0)).float()
         t1 = time.perf_counter()
         sim = np.full(ids.size, np.nan)
         if inv.size:
