@@ -5,8 +5,7 @@ The filter locates every particle in every update. In numpy that is about ten pa
 ``(N, 2)`` temporaries (0.5-1.3 ms for 30,000 points on one core); compiled, one pass (about
 0.1 ms) with the same floating-point operations, so the ids and offsets are identical.
 
-Compiled by numba on the first call and cached on disk as `rewag_ros.model.score_kernel` is
-(same rules).
+Compiled by numba on the first call and cached on disk (`rewag_ros.base.jit`).
 """
 
 from __future__ import annotations
@@ -15,14 +14,12 @@ import functools
 
 import numpy as np
 
+from rewag_ros.base.jit import compiled
+
 
 @functools.lru_cache(maxsize=1)
 def _compiled():
-    import numba
-    try:
-        return numba.njit(cache=True, nogil=True)(_locate)
-    except RuntimeError:         # no writable cache location: compile in every process
-        return numba.njit(nogil=True)(_locate)
+    return compiled(_locate)
 
 
 def _locate(xy, x0, y0, s, nx, ny, valid, all_valid, flat, off):

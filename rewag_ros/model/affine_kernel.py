@@ -9,7 +9,7 @@ a matmul and four more passes over ``(P, 1 + F)`` temporaries; compiled, it is t
 columns and F (F + 3) / 2 vectorized passes over ``(P,)`` columns that stay in cache (about
 0.6 ms for 30,000 poses and F = 10 on one core, against 3-5 ms).
 
-Compiled by numba on the first call and cached on disk as `score_kernel` is (same rules), so
+Compiled by numba on the first call and cached on disk (`rewag_ros.base.jit`), so
 processes that never use a linear head do not import numba.
 """
 
@@ -20,16 +20,13 @@ import functools
 import numpy as np
 
 from rewag_ros.base.errors import ShapeError
+from rewag_ros.base.jit import compiled
 from rewag_ros.model.config import POSE_FEATURES
 
 
 @functools.lru_cache(maxsize=1)
 def _compiled():
-    import numba
-    try:
-        return numba.njit(cache=True, nogil=True, fastmath=True)(_cosine)
-    except RuntimeError:         # no writable cache location: compile in every process
-        return numba.njit(nogil=True, fastmath=True)(_cosine)
+    return compiled(_cosine, fastmath=True)
 
 
 def _cosine(pt, mask, f, idx, ab, gram, out):

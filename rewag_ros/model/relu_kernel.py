@@ -17,7 +17,7 @@ Same numbers as the materialising head up to float rounding (a test checks 1e-5)
 the time of the torch path (`rewag bench filter`, four rounds alternating: the similarity step
 of 30,000 converged poses on one core 4.9-7.2 against 11.0-13.4 ms).
 
-Compiled by numba on the first call and cached on disk as `score_kernel` is (same rules), so
+Compiled by numba on the first call and cached on disk (`rewag_ros.base.jit`), so
 processes that never score a ReLU head do not import numba.
 """
 
@@ -29,6 +29,7 @@ import numpy as np
 import torch
 
 from rewag_ros.base.errors import ShapeError
+from rewag_ros.base.jit import compiled
 
 # Above this many tile rows (256 KB of float32 at D = 128) the poses are taken in tile order:
 # at 5,510 rows that is about 1 ms less per 30,000 poses; below it the rows stay cached anyway.
@@ -37,12 +38,7 @@ _SORT_ROWS = 512
 
 @functools.lru_cache(maxsize=1)
 def _compiled():
-    import numba
-    try:
-        jit = numba.njit(cache=True, nogil=True, fastmath=True)
-    except RuntimeError:         # no writable cache location: compile in every process
-        jit = numba.njit(nogil=True, fastmath=True)
-    return jit(_hidden), jit(_cosine), jit(_tile_order)
+    return tuple(compiled(f, fastmath=True) for f in (_hidden, _cosine, _tile_order))
 
 
 def _tile_order(idx, rows, order):

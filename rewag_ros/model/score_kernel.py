@@ -7,11 +7,8 @@ own cell (its ray pattern), over its grid norm. In torch that loop is four passe
 poses); compiled, it reads each pattern row and scalar once and writes one float per pose,
 and the scores of 30,000 poses take about 2 ms less on one core (4.4-5.8 against 6.3-8.5 ms).
 
-`gather_scores` is compiled by numba on its first call and cached on disk (``cache=True``:
-next to this module, or in the user's cache directory where that is not writable; where
-neither is, in every process), so only the first process after an install pays the
-compilation (about a second); numba itself is imported then too, so processes that never
-score a field do not load it.
+`gather_scores` is compiled on its first call and cached on disk (`rewag_ros.base.jit`), so
+processes that never score a field do not load numba.
 """
 
 from __future__ import annotations
@@ -21,15 +18,12 @@ import functools
 import numpy as np
 
 from rewag_ros.base.errors import ShapeError
+from rewag_ros.base.jit import compiled
 
 
 @functools.lru_cache(maxsize=1)
 def _compiled():
-    import numba
-    try:
-        return numba.njit(cache=True, nogil=True)(_gather)
-    except RuntimeError:         # no writable cache location: compile in every process
-        return numba.njit(nogil=True)(_gather)
+    return compiled(_gather)
 
 
 def _gather(base, key, pattern, frame, norm, scale, out):
