@@ -1,4 +1,4 @@
-"""Tiny VIGOR-layout data set written by the model/training tests (random images)."""
+"""Model and training test helpers: a tiny VIGOR-layout data set, random poses, cosines."""
 
 from __future__ import annotations
 
@@ -6,6 +6,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+import torch
 
 from rewag_ros.io.vigor import (
     DatasetInfo,
@@ -67,3 +68,19 @@ pano_width: 128
 max_val_pairs: 6
 threads: 1
 """
+
+
+def random_poses(p: int, seed: int = 0) -> torch.Tensor:
+    """``(p, 4)`` network poses: offsets uniform in [-1, 1], headings uniform over the circle."""
+    g = torch.Generator().manual_seed(seed)
+    yaw = torch.rand(p, generator=g) * 6.283
+    return torch.cat([torch.rand(p, 2, generator=g) * 2 - 1,
+                      torch.stack([yaw.cos(), yaw.sin()], 1)], 1)
+
+
+def reference_cosine(model, base: torch.Tensor, poses: torch.Tensor, tiles: torch.Tensor,
+                     idx: torch.Tensor) -> torch.Tensor:
+    """Cosine ``(P,)`` of the materialised ground embeddings with their tiles' rows ``idx``."""
+    t = torch.nn.functional.normalize(tiles.float(), dim=1)[idx]
+    with torch.no_grad():
+        return (model.ground_head_reference(base, poses) * t).sum(1)

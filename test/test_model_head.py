@@ -3,18 +3,12 @@
 import numpy as np
 import pytest
 import torch
+from model_fixtures import random_poses, reference_cosine
 
 from rewag_ros.base.errors import ConfigError, ShapeError
 from rewag_ros.model import ModelConfig, build_model, load_model
 from rewag_ros.model.affine_kernel import affine_cosine
 from rewag_ros.model.siamese import pose_features
-
-
-def _poses(p, seed=0):
-    g = torch.Generator().manual_seed(seed)
-    yaw = torch.rand(p, generator=g) * 6.283
-    return torch.cat([torch.rand(p, 2, generator=g) * 2 - 1,
-                      torch.stack([yaw.cos(), yaw.sin()], 1)], 1)
 
 
 @pytest.mark.parametrize('features', ['raw', 'products', 'harmonics'])
@@ -24,20 +18,18 @@ def test_linear_head_fast_similarity_is_exact(variant, features, tiles):
     """ground_similarity (affine path) == cosine of the reference embeddings with the tiles."""
     m = build_model(ModelConfig(head='linear', variant=variant, pose_features=features), seed=3)
     base = torch.randn(1, 16, 6, 8)
-    poses = _poses(3000)
+    poses = random_poses(3000)
     idx = torch.randint(0, tiles, (3000,))
     tiles = torch.randn(tiles, m.cfg.embedding_dim).half()
     fast = m.ground_similarity(base, poses, tiles, idx)
-    t = torch.nn.functional.normalize(tiles.float(), dim=1)[idx]
-    with torch.no_grad():
-        ref = (m.ground_head_reference(base, poses) * t).sum(1)
+    ref = reference_cosine(m, base, poses, tiles, idx)
     assert float((fast - ref).abs().max()) < 1e-5
 
 
 def test_affine_kernel_matches_the_quadratic_form_and_refuses_bad_shapes():
     """The compiled loop == (a + x.b) / sqrt([1, x] G [1, x]^T) in numpy; bad input is named."""
     rng = np.random.default_rng(0)
-    poses = _poses(1001).numpy()
+    poses = random_poses(1001).numpy()
     idx = rng.integers(0, 7, 1001)
     for features, mask in (('products', [1, 1, 1, 1]), ('products', [0, 0, 1, 1]),
                            ('harmonics', [1, 1, 1, 1]), ('harmonics', [0, 0, 1, 1]),
@@ -66,7 +58,7 @@ def test_linear_head_embedding_is_affine_in_pose():
     for head, affine in (('linear', True), ('relu', False)):
         m = build_model(ModelConfig(head=head), seed=1)
         pre = m.ground_safa.precompute(torch.randn(1, 16, 6, 8))
-        p1, p2 = _poses(200, 1), _poses(200, 2)
+        p1, p2 = random_poses(200, 1), random_poses(200, 2)
         e = [m.ground_safa.fast_unnormalised(pre, p).detach()
              for p in (0.3 * p1 + 0.7 * p2, p1, p2)]
         gap = float((e[0] - 0.3 * e[1] - 0.7 * e[2]).abs().max())
@@ -75,7 +67,7 @@ def test_linear_head_embedding_is_affine_in_pose():
 
 def test_pose_products_see_the_camera_frame_and_keep_the_variant_masks():
     """'products' feeds 10 numbers; the masked entries stay masked for heading_only and wag."""
-    poses = _poses(50)
+    poses = random_poses(50)
     moved = poses.clone()
     moved[:, :2] = -moved[:, :2]                      # same headings, other offsets
     turned = poses.clone()
@@ -102,7 +94,7 @@ def test_pose_products_see_the_camera_frame_and_keep_the_variant_masks():
 
 def test_pose_harmonics_are_the_heading_multiples_and_keep_the_variant_masks():
     """'harmonics' adds cos, sin of 3 psi and 4 psi and the offsets times cos, sin of 2 psi."""
-    poses = _poses(50)
+    poses = random_poses(50)
     dx, dy, c, s = poses.unbind(1)
     psi = torch.atan2(s, c)
     f = pose_features(poses, 'harmonics')
@@ -128,5 +120,5 @@ def test_head_field_default_keeps_old_identity_and_rejects_unknown():
     assert m.cfg.head == 'relu' and len(m.identity) == 33
     with pytest.raises(ConfigError, match=r"head 'gelu' unknown; valid: \['relu', 'linear'\]"):
         ModelConfig(head='gelu')
-    assert np.isfinite(float(m.ground_similarity(torch.zeros(1, 16, 6, 8), _poses(4),
+    assert np.isfinite(float(m.ground_similarity(torch.zeros(1, 16, 6, 8), random_poses(4),
                                                  torch.ones(4, 128)).sum()))

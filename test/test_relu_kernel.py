@@ -2,17 +2,11 @@
 
 import pytest
 import torch
+from model_fixtures import random_poses, reference_cosine
 
 from rewag_ros.base.errors import ShapeError
 from rewag_ros.model import ModelConfig, build_model
 from rewag_ros.model.relu_kernel import relu_cosine
-
-
-def _poses(p, seed=0):
-    g = torch.Generator().manual_seed(seed)
-    yaw = torch.rand(p, generator=g) * 6.283
-    return torch.cat([torch.rand(p, 2, generator=g) * 2 - 1,
-                      torch.stack([yaw.cos(), yaw.sin()], 1)], 1)
 
 
 @pytest.mark.parametrize('features', ['raw', 'products'])
@@ -22,13 +16,11 @@ def test_relu_head_similarity_is_exact(variant, features, tiles):
     """ground_similarity (compiled path) == cosine of the reference embeddings, any chunking."""
     m = build_model(ModelConfig(variant=variant, pose_features=features), seed=3)
     base = torch.randn(1, 16, 6, 8)
-    poses = _poses(3001)
+    poses = random_poses(3001)
     idx = torch.randint(0, tiles, (3001,), generator=torch.Generator().manual_seed(1))
     tiles = torch.randn(tiles, m.cfg.embedding_dim).half()
     fast = m.ground_similarity(base, poses, tiles, idx)
-    t = torch.nn.functional.normalize(tiles.float(), dim=1)[idx]
-    with torch.no_grad():
-        ref = (m.ground_head_reference(base, poses) * t).sum(1)
+    ref = reference_cosine(m, base, poses, tiles, idx)
     assert float((fast - ref).abs().max()) < 1e-5
     x, pre = m.pose_input(poses), m.ground_safa.precompute(base)
     for chunk in (1, 1000, 4096):                  # the last chunk shorter, or one chunk
@@ -40,7 +32,7 @@ def test_relu_kernel_refuses_bad_shapes():
     """Wrong shapes or out-of-range rows are named, not read out of bounds."""
     m = build_model(ModelConfig(), seed=0)
     pre = m.ground_safa.precompute(torch.randn(1, 16, 6, 8))
-    x = m.pose_input(_poses(10))
+    x = m.pose_input(random_poses(10))
     tiles = torch.randn(3, 128)
     assert relu_cosine(x[:0], pre, tiles, torch.zeros(0, dtype=torch.long)).shape == (0,)
     with pytest.raises(ShapeError, match='relu_cosine: expected'):
@@ -56,7 +48,7 @@ def test_units_no_pose_can_switch_on_are_dropped_exactly():
     from rewag_ros.model.relu_kernel import _live_units
     m = build_model(ModelConfig(), seed=4)
     base = torch.randn(1, 16, 6, 8)
-    poses = _poses(2000)
+    poses = random_poses(2000)
     yaw = 0.4 + 0.05 * torch.randn(2000, generator=torch.Generator().manual_seed(2))
     poses[:, 2], poses[:, 3] = yaw.cos(), yaw.sin()
     idx = torch.randint(0, 7, (2000,), generator=torch.Generator().manual_seed(3))
@@ -65,9 +57,7 @@ def test_units_no_pose_can_switch_on_are_dropped_exactly():
     u, w1p, at = (t.detach().numpy() for t in pre[:3])
     u, w1p, at, keep = _live_units(x, u, w1p, at)
     assert keep < m.ground_safa.hid and at.shape == (8, keep, 16) and w1p.shape == (4, 8 * keep)
-    with torch.no_grad():
-        ref = (m.ground_head_reference(base, poses)
-               * torch.nn.functional.normalize(tiles, dim=1)[idx]).sum(1)
+    ref = reference_cosine(m, base, poses, tiles, idx)
     assert float((m.ground_similarity(base, poses, tiles, idx) - ref).abs().max()) < 1e-5
     x[5, 0] = float('nan')                         # no finite box: nothing is dropped
     assert _live_units(x, *(t.detach().numpy() for t in pre[:3]))[3] == 24
