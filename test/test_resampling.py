@@ -61,6 +61,17 @@ def test_effective_sample_size():
     assert resampling.effective_sample_size(np.log(w) - 40) == pytest.approx(1 / (w ** 2).sum())
 
 
+def test_normalize_with_ess_is_both_in_one_pass():
+    g = np.random.default_rng(4)
+    for log_w in (g.normal(3.0, 8.0, 5000), np.r_[np.full(50, -np.inf), g.normal(0, 1, 50)],
+                  np.full(6, -np.inf)):
+        norm, ess = resampling.normalize_with_ess(log_w)
+        assert np.array_equal(norm, resampling.normalize_log_weights(log_w))
+        assert ess == pytest.approx(resampling.effective_sample_size(norm), rel=1e-12)
+    with pytest.raises(ShapeError, match='NaN'):
+        resampling.normalize_with_ess(np.array([0.0, np.nan]))
+
+
 def test_normalize_all_minus_inf_is_uniform():
     out = resampling.weights_from_log(np.full(4, -np.inf))
     np.testing.assert_allclose(out, 0.25)

@@ -28,6 +28,7 @@ import numpy as np
 
 from rewag_ros.base.errors import ConfigError, ShapeError
 from rewag_ros.base.frames import TWO_PI, rotation_2d, wrap_angle
+from rewag_ros.localization.cloud_kernel import move
 
 
 def odometry_increment(prev, cur) -> np.ndarray:
@@ -80,17 +81,13 @@ class MotionModel:
         # float32 draws (half the cost of float64); positions stay float64.
         eps = rng.standard_normal(n, dtype=np.float32)
         eps *= np.float32(self.heading_sigma_rad)
-        c, s = np.cos(eps), np.sin(eps)
-        moved = np.empty_like(xy)
-        moved[:, 0] = xy[:, 0] + c * d_map[0] - s * d_map[1]
-        moved[:, 1] = xy[:, 1] + s * d_map[0] + c * d_map[1]
+        c, s = np.cos(eps), np.sin(eps)       # numpy's float32 trig is SIMD, numba's is not
         sigma_d = self.dist_noise_frac * abs(float(distance_m))
+        noise = np.zeros((0, 2), np.float32)
         if sigma_d > 0:
             noise = rng.standard_normal((n, 2), dtype=np.float32)
             noise *= np.float32(sigma_d)
-            moved += noise
-        headings = wrap_angle(heading_yaw + eps.astype(np.float64))
-        return moved, headings
+        return move(np.ascontiguousarray(xy), c, s, d_map, noise, float(heading_yaw), eps)
 
 
 class OdometryAccumulator:

@@ -271,8 +271,8 @@ class ParticleFilter:
                 self.w_slow + self.alpha_slow * (w_avg - self.w_slow)
             self.w_fast = w_avg if self.w_fast == 0 else \
                 self.w_fast + self.alpha_fast * (w_avg - self.w_fast)
-        self.log_w = resampling.normalize_log_weights(post)
-        if self.ess() < self.resample_threshold * self.n or self.injection_probability > 0:
+        self.log_w, ess = resampling.normalize_with_ess(post)
+        if ess < self.resample_threshold * self.n or self.injection_probability > 0:
             self.resample()
             return True
         return False

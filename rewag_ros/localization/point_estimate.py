@@ -15,9 +15,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from rewag_ros.base.errors import ShapeError, check_registry
+from rewag_ros.base.errors import GeometryError, ShapeError, check_registry
+from rewag_ros.localization.cloud_kernel import cluster_weights
 
-DENSE_CELLS = 1 << 20   # up to this many cells in the particles' bounding box, bin densely
+DENSE_CELLS = 1 << 20   # below this many cells in the particles' bounding box, bin densely
 
 ESTIMATES = {
     'mean': 'weighted mean of all particles',
@@ -37,21 +38,25 @@ def point_weights(name: str, xy: np.ndarray, w: np.ndarray, cell_m: float) -> np
         raise ShapeError(f'point_weights: need xy (N, 2) and w (N,), got {xy.shape}, {w.shape}')
     if name == 'mean' or xy.shape[0] == 0:
         return w
+    # a tile DB's extent: every cell keyed over the bounding box, in compiled loops
+    kept = cluster_weights(xy[:, 0], xy[:, 1], w, cell_m, DENSE_CELLS)
+    if kept is None:
+        if not np.isfinite(xy).all():
+            raise GeometryError('point_weights: particle positions must be finite')
+        kept = _sparse_cluster(xy, w, cell_m)
+    total = kept.sum()
+    return kept / total if total > 0 else w
+
+
+def _sparse_cluster(xy: np.ndarray, w: np.ndarray, cell_m: float) -> np.ndarray:
+    """`cluster_weights` for particles spread far beyond a tile DB: only occupied cells."""
     # cell indices per column, as whole floats (exact below 2**53): no (N, 2) int temporaries
     i = np.floor(xy[:, 0] / cell_m)
     j = np.floor(xy[:, 1] / cell_m)
     i -= i.min()
     j -= j.min()
-    ny = int(j.max()) + 1
-    key = (i * ny + j).astype(np.int64)
-    if int(key.max()) < DENSE_CELLS:   # a tile DB's extent: one bincount, no sort
-        k = int(np.argmax(np.bincount(key, weights=w)))
-        bi, bj = k // ny, k % ny
-    else:                              # particles spread far beyond it: only occupied cells
-        _, inv = np.unique(key, return_inverse=True)
-        first = np.flatnonzero(inv == np.argmax(np.bincount(inv, weights=w)))[0]
-        bi, bj = i[first], j[first]
-    near = (np.abs(i - bi) <= 1) & (np.abs(j - bj) <= 1)
-    kept = np.where(near, w, 0.0)
-    total = kept.sum()
-    return kept / total if total > 0 else w
+    key = (i * (int(j.max()) + 1) + j).astype(np.int64)
+    _, inv = np.unique(key, return_inverse=True)
+    first = np.flatnonzero(inv == np.argmax(np.bincount(inv, weights=w)))[0]
+    near = (np.abs(i - i[first]) <= 1) & (np.abs(j - j[first]) <= 1)
+    return np.where(near, w, 0.0)

@@ -15,6 +15,7 @@ from collections.abc import Callable
 import numpy as np
 
 from rewag_ros.base.errors import ShapeError, check_registry
+from rewag_ros.localization.cloud_kernel import systematic_indices
 
 
 def _check_log_weights(log_w) -> np.ndarray:
@@ -38,6 +39,22 @@ def normalize_log_weights(log_w) -> np.ndarray:
         return np.full_like(log_w, -np.log(log_w.shape[0]))
     lse = top + np.log(np.sum(np.exp(log_w - top)))
     return log_w - lse
+
+
+def normalize_with_ess(log_w) -> tuple[np.ndarray, float]:
+    """
+    `normalize_log_weights` of ``(N,)`` and its `effective_sample_size`, from one ``exp`` pass.
+
+    The log-weights are exactly `normalize_log_weights`'; the ESS is that of the input, equal
+    to the normalised weights' up to round-off.
+    """
+    log_w = _check_log_weights(log_w)
+    top = np.max(log_w)
+    if not np.isfinite(top):
+        return np.full_like(log_w, -np.log(log_w.shape[0])), float(log_w.shape[0])
+    e = np.exp(log_w - top)
+    total = np.sum(e)
+    return log_w - (top + np.log(total)), float(total ** 2 / np.dot(e, e))
 
 
 def weights_from_log(log_w) -> np.ndarray:
@@ -79,12 +96,9 @@ def systematic(log_w, rng: np.random.Generator, m: int | None = None) -> np.ndar
     """Systematic resampling: pointers ``(u + k) / M``, ``u ~ U[0, 1)``; ``(M,)`` indices."""
     w = weights_from_log(log_w)
     m = w.shape[0] if m is None else int(m)
-    u = rng.random()
-    cdf = _cdf(w)
     # evenly spaced pointers: #{k : (u + k) / M < cdf_i} = ceil(M cdf_i - u), so the copies of
     # each particle follow from the CDF in O(N), without searching for every pointer
-    below = np.clip(np.ceil(cdf * m - u), 0, m).astype(np.int64)
-    return np.repeat(np.arange(w.shape[0], dtype=np.int64), np.diff(below, prepend=0))
+    return systematic_indices(w, m, rng.random())
 
 
 def stratified(log_w, rng: np.random.Generator, m: int | None = None) -> np.ndarray:
