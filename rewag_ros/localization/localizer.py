@@ -39,7 +39,11 @@ from rewag_ros.localization.calibration import (
     Calibration,
     resolve_sigma,
 )
-from rewag_ros.localization.localizer_config import INIT_MODES, LocalizerConfig
+from rewag_ros.localization.localizer_config import (
+    INIT_MODES,
+    LocalizerConfig,
+    road_prior_on,
+)
 from rewag_ros.localization.lock import LockConfig, LockMonitor, monitored_update
 from rewag_ros.localization.measurement import GaussianMeasurementModel
 from rewag_ros.localization.mode_check import ModeCheck
@@ -72,7 +76,7 @@ class Localizer:
         elif abs(db.tile_size_m - float(model.cfg.tile_size_m)) > 1e-9:
             raise ConfigError(f'tile DB has {db.tile_size_m} m tiles, the model expects '
                               f'{model.cfg.tile_size_m} m')
-        self.road_prior = self._road_prior(cfg, db)
+        self.road_prior = road_prior_on(cfg, db)
         self.calibration = calibration
         self.sigma, self.sigma_source = resolve_sigma(
             cfg.measurement_sigma, calibration, cfg.measurement_tempering,
@@ -105,26 +109,6 @@ class Localizer:
                                      cfg.mode_check_sigma, db.tile_size_m)
                            if field_map is not None and cfg.mode_check_modes else None)
         self.initialize()
-
-    @staticmethod
-    def _road_prior(cfg: LocalizerConfig, db) -> bool:
-        """Whether the road prior is on: ``road_prior`` and whether the DB has a road map."""
-        if cfg.road_prior == 'never':
-            return False
-        drivable = db.drivable
-        if drivable is None:
-            if cfg.road_prior == 'always':
-                raise ConfigError(f"road_prior: always needs a drivable-area map in the tile DB "
-                                  f"{db.path}; add one with `rewag db drivable (--osm "
-                                  f"FILE.osm.pbf | --world WORLD) --db DB` or set road_prior: "
-                                  f"auto | never")
-            return False
-        if cfg.init_heading_tolerance_deg > 0 and drivable.directions is None:
-            raise ConfigError(f'init_heading_tolerance_deg needs road directions in '
-                              f'{db.path}/drivable.npz (an older file); rebuild it with '
-                              f'`rewag db drivable (--osm FILE.osm.pbf | --world WORLD) --db DB` '
-                              f'or set init_heading_tolerance_deg: 0')
-        return True
 
     # ---- initialisation ---------------------------------------------------------------------
     def initialize(self) -> None:

@@ -141,3 +141,23 @@ class LocalizerConfig:
         if self.measurement_tiles not in MEASUREMENT_TILES:
             raise ConfigError(f'measurement_tiles must be one of {list(MEASUREMENT_TILES)}, '
                               f'got {self.measurement_tiles}')
+
+
+def road_prior_on(cfg: LocalizerConfig, db) -> bool:
+    """Whether a `Localizer` on ``db`` uses the road prior (``road_prior``, the DB's road map)."""
+    if cfg.road_prior == 'never':
+        return False
+    drivable = db.drivable
+    if drivable is None:
+        if cfg.road_prior == 'always':
+            raise ConfigError(f"road_prior: always needs a drivable-area map in the tile DB "
+                              f"{db.path}; add one with `rewag db drivable (--osm "
+                              f"FILE.osm.pbf | --world WORLD) --db DB` or set road_prior: "
+                              f"auto | never")
+        return False
+    if cfg.init_heading_tolerance_deg > 0 and drivable.directions is None:
+        raise ConfigError(f'init_heading_tolerance_deg needs road directions in '
+                          f'{db.path}/drivable.npz (an older file); rebuild it with '
+                          f'`rewag db drivable (--osm FILE.osm.pbf | --world WORLD) --db DB` '
+                          f'or set init_heading_tolerance_deg: 0')
+    return True
