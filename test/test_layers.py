@@ -92,6 +92,13 @@ def test_planted_upward_import_is_caught(tmp_path):
     assert violations(copy) == [want]
 
 
+def test_modules_are_small():
+    """One concept per module: every module of the package stays under 400 lines."""
+    big = [f'{p.relative_to(PACKAGE)}: {n} lines' for p in sorted(PACKAGE.rglob('*.py'))
+           if (n := len(p.read_text().splitlines())) >= 400]
+    assert not big, big
+
+
 def test_argparse_only_in_cli():
     """Command-line parsing lives in the CLI layer (and the nodes' own entry points)."""
     allowed = {'cli', 'nodes', 'tools'}
