@@ -1,5 +1,9 @@
 """The compiled cloud loops: the same results as numpy's passes (cluster, motion) and fallbacks."""
 
+import json
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 
@@ -87,3 +91,31 @@ def test_compiled_motion_step_equals_numpy(seed):
     assert np.array_equal(moved, ref)
     assert np.array_equal(headings, wrap_angle(heading + eps.astype(np.float64)))
     assert np.all((headings >= -np.pi) & (headings < np.pi))
+
+
+_FIRST_UPDATE = """
+import json
+import numpy as np
+from rewag_ros.localization import cloud_kernel
+from rewag_ros.localization.motion import MotionModel
+from rewag_ros.localization.particle_filter import ParticleFilter
+cloud_kernel.compile_kernel()
+signatures = [len(loop.signatures) for loop in cloud_kernel._compiled()]
+pf = ParticleFilter((0.0, 0.0, 500.0, 400.0), 2000, motion=MotionModel(0.02, 0.01),
+                    resample_threshold=1.0, resampler='systematic', alpha_slow=0.0,
+                    alpha_fast=0.0, roughening_m=0.0, converged_spread_m=60.0,
+                    init_sampler='random', seed=0)
+for distance in (0.0, 5.0):                        # the motion step without and with noise
+    pf.predict(np.array([distance, 0.0]), distance, 0.3)
+    assert pf.update(-np.sum((pf.xy - 250.0) ** 2, axis=1) / 2e4)
+    pf.estimate()
+print(json.dumps([signatures, [len(loop.signatures) for loop in cloud_kernel._compiled()]]))
+"""
+
+
+def test_compile_kernel_leaves_nothing_to_compile_in_an_update():
+    # a fresh interpreter: the other tests here compile the loops for their own calls
+    out = subprocess.run([sys.executable, '-c', _FIRST_UPDATE], capture_output=True, text=True,
+                         timeout=300, check=True).stdout
+    warmed, after = json.loads(out)
+    assert warmed == after == [1, 1, 1]       # one signature per loop, none added by the update

@@ -80,6 +80,15 @@ def _cluster(x, y, w, cell, dense_cells, kept):
     return True
 
 
+def compile_kernel() -> None:
+    """Compile (or load from the disk cache) the three loops now, so no update waits for it."""
+    # numba compiles for the argument types of a call: make one of each with the filter's types
+    one, eps = np.ones(1), np.zeros(1, np.float32)
+    systematic_indices(one, 1, 0.5)
+    cluster_weights(one, one, one, 1.0, 4)
+    move(np.zeros((1, 2)), eps, eps, np.zeros(2), np.zeros((0, 2), np.float32), 0.0, eps)
+
+
 def systematic_indices(w: np.ndarray, m: int, u: float) -> np.ndarray:
     """
     Ancestors ``(M,)`` int64 of the pointers ``(u + k) / M`` in the CDF of weights ``w (N,)``.

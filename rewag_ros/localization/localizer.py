@@ -39,6 +39,7 @@ from rewag_ros.localization.calibration import (
     Calibration,
     resolve_sigma,
 )
+from rewag_ros.localization.cloud_kernel import compile_kernel as compile_cloud_kernel
 from rewag_ros.localization.localizer_config import (
     INIT_MODES,
     LocalizerConfig,
@@ -105,6 +106,7 @@ class Localizer:
         if field_map is None:            # about a second once per install, not in an update
             (compile_affine_kernel if model.cfg.head == 'linear' else compile_relu_kernel)()
         db.locate(np.zeros((0, 2)))      # the same for the compiled lookup
+        compile_cloud_kernel()           # and for the filter's own loops
         self.mode_check = (ModeCheck(model, field_map, cfg.mode_check_modes,
                                      cfg.mode_check_sigma, db.tile_size_m)
                            if field_map is not None and cfg.mode_check_modes else None)
