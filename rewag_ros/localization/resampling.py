@@ -27,18 +27,25 @@ def _check_log_weights(log_w) -> np.ndarray:
     return log_w
 
 
+def _shifted_exp(log_w) -> tuple[np.ndarray, float, np.ndarray | None]:
+    """Check log-weights ``(N,)``: them, their max, ``exp(log_w - max)`` (None: all -inf)."""
+    log_w = _check_log_weights(log_w)
+    top = np.max(log_w)
+    return log_w, top, np.exp(log_w - top) if np.isfinite(top) else None
+
+
+def _uniform(log_w: np.ndarray) -> np.ndarray:
+    return np.full_like(log_w, -np.log(log_w.shape[0]))
+
+
 def normalize_log_weights(log_w) -> np.ndarray:
     """
     Shift log-weights ``(N,)`` so that ``sum(exp(log_w)) == 1`` (``-inf`` stays ``-inf``).
 
     If every weight is ``-inf`` (no particle is plausible) the result is uniform.
     """
-    log_w = _check_log_weights(log_w)
-    top = np.max(log_w)
-    if not np.isfinite(top):
-        return np.full_like(log_w, -np.log(log_w.shape[0]))
-    lse = top + np.log(np.sum(np.exp(log_w - top)))
-    return log_w - lse
+    log_w, top, e = _shifted_exp(log_w)
+    return _uniform(log_w) if e is None else log_w - (top + np.log(np.sum(e)))
 
 
 def normalize_with_ess(log_w) -> tuple[np.ndarray, float]:
@@ -48,11 +55,9 @@ def normalize_with_ess(log_w) -> tuple[np.ndarray, float]:
     The log-weights are exactly `normalize_log_weights`'; the ESS is that of the input, equal
     to the normalised weights' up to round-off.
     """
-    log_w = _check_log_weights(log_w)
-    top = np.max(log_w)
-    if not np.isfinite(top):
-        return np.full_like(log_w, -np.log(log_w.shape[0])), float(log_w.shape[0])
-    e = np.exp(log_w - top)
+    log_w, top, e = _shifted_exp(log_w)
+    if e is None:
+        return _uniform(log_w), float(log_w.shape[0])
     total = np.sum(e)
     return log_w - (top + np.log(total)), float(total ** 2 / np.dot(e, e))
 
@@ -64,21 +69,16 @@ def weights_from_log(log_w) -> np.ndarray:
 
 def log_mean_exp(log_l) -> float:
     """``log(mean(exp(log_l)))`` computed stably (``-inf`` if all entries are ``-inf``)."""
-    log_l = _check_log_weights(log_l)
-    top = np.max(log_l)
-    if not np.isfinite(top):
-        return float('-inf')
-    return float(top + np.log(np.mean(np.exp(log_l - top))))
+    _, top, e = _shifted_exp(log_l)
+    return float('-inf') if e is None else float(top + np.log(np.mean(e)))
 
 
 def effective_sample_size(log_w) -> float:
     """Kish's effective sample size ``1 / sum(w_i^2)`` of log-weights ``(N,)``; in ``[1, N]``."""
-    log_w = _check_log_weights(log_w)
-    top = np.max(log_w)
-    if not np.isfinite(top):
+    log_w, _, e = _shifted_exp(log_w)
+    if e is None:
         return float(log_w.shape[0])        # all -inf: uniform, as normalize_log_weights
-    e = np.exp(log_w - top)                 # one exp: (sum e)^2 / sum e^2 needs no division
-    return float(np.sum(e) ** 2 / np.dot(e, e))
+    return float(np.sum(e) ** 2 / np.dot(e, e))   # one exp; (sum e)^2 / sum e^2: no division
 
 
 def _cdf(w: np.ndarray) -> np.ndarray:
