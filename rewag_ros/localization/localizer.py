@@ -233,9 +233,9 @@ class Localizer:
         n = self.filter.n
         poses, ids = self._views()
         inside = ids >= 0
-        everywhere = bool(inside.all())            # the usual case: no copies of the poses
-        sub = slice(None) if everywhere else np.flatnonzero(inside)
-        uniq, inv = self._dedup(ids if everywhere else ids[sub])
+        # all on the map (the usual case): a full slice, so ids[sub] and poses[sub] are views
+        sub = slice(None) if inside.all() else np.flatnonzero(inside)
+        uniq, inv = self._dedup(ids[sub])
         # (U, D): only the distinct tiles are read (exact dedup); converting these U rows to
         # float32 once is cheaper than converting P gathered float16 rows inside the model,
         # and torch's conversion is vectorised where numpy's float16 one is not (16x here).
@@ -245,7 +245,7 @@ class Localizer:
         sim = np.full(ids.size, np.nan)
         if inv.size:
             s = self.model.ground_similarity(
-                base, torch.from_numpy(poses if everywhere else poses[sub]), tiles,
+                base, torch.from_numpy(poses[sub]), tiles,
                 torch.from_numpy(np.asarray(inv, np.int64)))
             sim[sub] = s.numpy()
         if ids.size > n:                 # mean over the views that have a tile
