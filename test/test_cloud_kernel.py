@@ -44,7 +44,7 @@ def _cloud(seed):
 @pytest.mark.parametrize('seed', range(120))
 def test_compiled_cluster_equals_numpy_binning(seed, monkeypatch):
     xy, w = _cloud(seed)
-    kept = cluster_weights(xy[:, 0], xy[:, 1], w, 20.0, DENSE_CELLS)
+    kept = cluster_weights(xy, w, 20.0, DENSE_CELLS)
     assert kept is not None
     ref = _bincount_cluster(xy, w, 20.0)
     assert np.array_equal(kept, ref)                 # same cell, same weights, bit for bit
@@ -58,7 +58,7 @@ def test_far_particle_falls_back_to_the_occupied_cells():
     g = np.random.default_rng(3)
     xy = np.vstack([g.normal(100.0, 5.0, (500, 2)), [[1e9, -1e9]]])
     w = np.full(501, 1.0 / 501)
-    assert cluster_weights(xy[:, 0], xy[:, 1], w, 20.0, DENSE_CELLS) is None
+    assert cluster_weights(xy, w, 20.0, DENSE_CELLS) is None
     wp = point_weights('cluster', xy, w, 20.0)
     assert wp[-1] == 0.0 and wp.sum() == pytest.approx(1.0)
     assert np.linalg.norm(wp @ xy - 100.0) < 10.0    # the pose is the dense cluster's

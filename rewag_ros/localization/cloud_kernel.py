@@ -46,13 +46,13 @@ def _systematic(w, m, u, out):
         out[k] = run
 
 
-def _cluster(x, y, w, cell, dense_cells, kept):
-    n = x.shape[0]
+def _cluster(xy, w, cell, dense_cells, kept):
+    n = xy.shape[0]
     for p in range(n):
-        if not (np.isfinite(x[p]) and np.isfinite(y[p])):
+        if not (np.isfinite(xy[p, 0]) and np.isfinite(xy[p, 1])):
             return False
-    fi = np.floor(x / cell)
-    fj = np.floor(y / cell)
+    fi = np.floor(xy[:, 0] / cell)
+    fj = np.floor(xy[:, 1] / cell)
     imin, jmin, jmax = fi.min(), fj.min(), fj.max()
     if jmax - jmin >= dense_cells:        # some particle's key is at least this
         return False
@@ -85,7 +85,7 @@ def compile_kernel() -> None:
     # numba compiles for the argument types of a call: make one of each with the filter's types
     one, eps = np.ones(1), np.zeros(1, np.float32)
     systematic_indices(one, 1, 0.5)
-    cluster_weights(one, one, one, 1.0, 4)
+    cluster_weights(np.zeros((1, 2)), one, 1.0, 4)
     move(np.zeros((1, 2)), eps, eps, np.zeros(2), np.zeros((0, 2), np.float32), 0.0, eps)
 
 
@@ -117,19 +117,18 @@ def move(xy: np.ndarray, c: np.ndarray, s: np.ndarray, d_map: np.ndarray, noise:
     return moved, headings
 
 
-def cluster_weights(x: np.ndarray, y: np.ndarray, w: np.ndarray, cell_m: float,
+def cluster_weights(xy: np.ndarray, w: np.ndarray, cell_m: float,
                     dense_cells: int) -> np.ndarray | None:
     """
     ``w (N,)`` kept on the heaviest ``cell_m`` cell's 3 x 3 neighbourhood, zero elsewhere.
 
-    ``x, y``: ``(N,)`` positions (m), N > 0. The cells are keyed over the particles' bounding
+    ``xy``: ``(N, 2)`` positions (m), N > 0. The cells are keyed over the particles' bounding
     box; None when that needs ``dense_cells`` keys or more (the caller bins sparsely) or a
     position is not finite (the caller's own checks report it).
     """
     kept = np.empty(w.shape[0])
-    ok = _compiled()[1](np.ascontiguousarray(x, np.float64), np.ascontiguousarray(y, np.float64),
-                        np.ascontiguousarray(w, np.float64), float(cell_m), int(dense_cells),
-                        kept)
+    ok = _compiled()[1](np.ascontiguousarray(xy, np.float64), np.ascontiguousarray(w, np.float64),
+                        float(cell_m), int(dense_cells), kept)
     return kept if ok else None
 
 

@@ -39,7 +39,7 @@ def point_weights(name: str, xy: np.ndarray, w: np.ndarray, cell_m: float) -> np
     if name == 'mean' or xy.shape[0] == 0:
         return w
     # a tile DB's extent: every cell keyed over the bounding box, in compiled loops
-    kept = cluster_weights(xy[:, 0], xy[:, 1], w, cell_m, DENSE_CELLS)
+    kept = cluster_weights(xy, w, cell_m, DENSE_CELLS)
     if kept is None:
         if not np.isfinite(xy).all():
             raise GeometryError('point_weights: particle positions must be finite')
