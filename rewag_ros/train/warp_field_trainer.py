@@ -2,13 +2,14 @@
 Distil the view-warp matcher into a warp field, from aerial imagery alone.
 
 Samples: random camera poses over each training aerial (and its 8 rotations / mirror images,
-and a few photometric versions); the target of a pose is the teacher's column features of the
-aerial warped to it (`view_warp.aerial_view` + the frozen Lite0 band-pooled stage 5,
-`WarpField.teacher_columns`). The field space is the top ``dims`` singular vectors of the
-teacher columns (uncentred by default: the teacher compares raw features;
-``centred_projection`` fits them minus their mean). Loss per batch of poses on one
-image: a symmetric InfoNCE between predicted and target descriptors (the other poses of the
-batch, on the same aerial, are the negatives) plus ``cosine_weight`` x (1 - cosine).
+and a few appearance versions of each: `aerial_versions`); the target of a pose is the
+teacher's column features of the aerial (that version, or the clean one) warped to it
+(`view_warp.aerial_view` + the frozen Lite0 band-pooled stage 5, `WarpField.teacher_columns`).
+The field space is the top ``dims`` singular vectors of the teacher columns (uncentred by
+default: the teacher compares raw features; ``centred_projection`` fits them minus their
+mean). Loss per batch of poses on one image: a symmetric InfoNCE between predicted and target
+descriptors (the other poses of the batch, on the same aerial, are the negatives) plus
+``cosine_weight`` x (1 - cosine).
 
 Validation: ``val_fraction`` of the poses are held out of training, but they lie on the
 training images, so their number measures how well the field has learnt those places.
@@ -17,7 +18,8 @@ never trained on, so its number says how the field describes a place it has not 
 the mean cosine to the teacher and R@1 among pools of ``val_pool`` poses of one image version.
 
 Outputs (`WarpFieldTrainer.run`): the weights (safetensors, config in the metadata, see
-`save_field`), ``<out>.yaml`` (resolved configs), ``<out>.curve.png`` and ``<out>.log.json``.
+`save_field`), ``<out>.yaml`` (resolved configs), ``<out>.curve.png``, ``<out>.log.json`` and
+``<out>.versions.png`` (the first aerial as the teacher sees it and in each version).
 """
 
 from __future__ import annotations
@@ -42,14 +44,21 @@ from rewag_ros.model.warp_field import (
     WarpFieldConfig,
     save_field,
 )
-
-PHOTOMETRIC = ((1.0, 1.0), (0.8, 1.2), (1.2, 0.85))      # (gain, gamma) versions of each image
+from rewag_ros.train.aerial_versions import (
+    AerialVersions,
+    aerial_version,
+    dihedral,
+    teacher_view,
+    versions_sheet,
+)
 
 
 @dataclass(frozen=True)
 class DistillConfig:
     """Samples and optimisation of the distillation."""
 
+    # before `field`: from that line on the class body's `field` is this attribute
+    versions: AerialVersions = field(default_factory=AerialVersions)
     field: WarpFieldConfig = field(default_factory=WarpFieldConfig)
     samples: int = param(28000, 'teacher poses in all', (64, 10_000_000))
     margin_m: float = param(20.0, 'camera positions stay this far inside each aerial (m)',
@@ -81,17 +90,6 @@ class DistillConfig:
         check_registry(dict.fromkeys(FIELD_VARIANTS), self.variant, 'field variant')
 
 
-def dihedral(gray: np.ndarray) -> list[np.ndarray]:
-    """Return the 8 rotations / mirror images of a square image."""
-    return [np.ascontiguousarray(np.rot90(g, k)) for g in (gray, gray[:, ::-1]) for k in range(4)]
-
-
-def photometric(gray: np.ndarray, version: int) -> np.ndarray:
-    """Gain / gamma version ``version`` of ``PHOTOMETRIC`` of a uint8 image."""
-    gain, gamma = PHOTOMETRIC[version]
-    return np.clip(255.0 * (gray / 255.0) ** gamma * gain, 0, 255).astype(np.uint8)
-
-
 def teacher_samples(model: WarpField, images: list[np.ndarray], cfg: DistillConfig,
                     progress: bool = True, samples: int | None = None,
                     stream: int = 0) -> tuple[np.ndarray, np.ndarray]:
@@ -107,7 +105,7 @@ def teacher_samples(model: WarpField, images: list[np.ndarray], cfg: DistillConf
     """
     mpp = cfg.field.aerial_mpp
     versions = [(i, d, p) for i in range(len(images)) for d in range(8)
-                for p in range(len(PHOTOMETRIC))]
+                for p in range(cfg.versions.count)]
     half = [(images[i].shape[0] * mpp) / 2 - cfg.margin_m for i, _, _ in versions]
     if min(half) <= 0:
         raise DataError(f'an aerial is smaller than twice the margin ({cfg.margin_m} m) at '
@@ -126,7 +124,7 @@ def teacher_samples(model: WarpField, images: list[np.ndarray], cfg: DistillConf
         if v not in cache:
             cache.clear()
             i, d, p = versions[v]
-            g = photometric(dihedral(images[i])[d], p)
+            g = teacher_view(dihedral(images[i])[d], (cfg.seed, i, d), p, cfg.versions)
             cache[v] = g if g.ndim == 3 else np.repeat(g[..., None], 3, axis=2)
         e, nn_ = rng.uniform(-half[v], half[v], 2)
         h = rng.uniform(0.0, 2 * math.pi)
@@ -237,6 +235,7 @@ class WarpFieldTrainer:
         dump_config(cfg, out.with_suffix('.yaml'))
         out.with_suffix('.log.json').write_text(json.dumps(log, indent=2))
         _curve(log, out.with_suffix('.curve.png'))
+        versions_sheet(images[0], cfg.versions, cfg.seed, out.with_suffix('.versions.png'))
         return log[-1]
 
     def _samples(self, images, cache, samples: int | None = None,
@@ -245,7 +244,11 @@ class WarpFieldTrainer:
         samples = cfg.samples if samples is None else samples
         h = hashlib.sha256(json.dumps([to_dict(cfg.field.view), cfg.field.aerial_mpp,
                                        cfg.field.columns, samples, cfg.margin_m,
-                                       cfg.seed] + ([stream] if stream else [])).encode())
+                                       cfg.seed] + ([stream] if stream else [])
+                                      # the default versions keep the key they always had,
+                                      # so existing teacher caches stay valid
+                                      + ([to_dict(cfg.versions)]
+                                         if cfg.versions != AerialVersions() else [])).encode())
         for img in images:
             h.update(np.ascontiguousarray(img).tobytes())
         key = np.frombuffer(h.digest(), np.uint8)
@@ -267,12 +270,12 @@ class WarpFieldTrainer:
         return [idx[s:s + b] for s in range(0, len(idx), b) if len(idx[s:s + b]) >= 2]
 
     def _taps(self, images):
-        taps = {}
+        taps, vc = {}, self.cfg.versions
         for i, img in enumerate(tqdm(images, desc='aerial features', disable=not self.progress)):
             for d, g in enumerate(dihedral(img)):
-                for p in range(len(PHOTOMETRIC)):
-                    taps[(i * 8 + d) * len(PHOTOMETRIC) + p] = \
-                        (self.model.frozen(photometric(g, p)), img.shape[0])
+                for p in range(vc.count):
+                    seen = aerial_version(g, (self.cfg.seed, i, d), p, vc)
+                    taps[(i * 8 + d) * vc.count + p] = (self.model.frozen(seen), img.shape[0])
         return taps
 
     def _predict(self, taps, recs: np.ndarray) -> torch.Tensor:
