@@ -75,7 +75,7 @@ def fixed_version(img: np.ndarray, version: int) -> np.ndarray:
 
 def random_version(img: np.ndarray, rng: np.random.Generator,
                    cfg: AerialVersions) -> np.ndarray:
-    """A satellite-randomized copy of a uint8 aerial, ``(S, S)`` gray or ``(S, S, 3)`` RGB."""
+    """Return a satellite-randomized copy of a uint8 aerial, ``(S, S)`` gray or ``(S, S, 3)``."""
     rgb = img if img.ndim == 3 else np.repeat(img[..., None], 3, axis=2)
     f = rng.uniform(*cfg.coarsen)
     if f > 1.01:
@@ -90,7 +90,7 @@ def random_version(img: np.ndarray, rng: np.random.Generator,
 def aerial_version(oriented: np.ndarray, key: tuple[int, int, int], version: int,
                    cfg: AerialVersions) -> np.ndarray:
     """
-    Appearance ``version`` of an already rotated aerial, as the field reads it.
+    Return appearance ``version`` of an already rotated aerial, as the field reads it.
 
     ``key``: (seed, image index, orientation): with the version it seeds the random draw, so
     the same image, orientation and version always give the same pixels.
@@ -102,7 +102,7 @@ def aerial_version(oriented: np.ndarray, key: tuple[int, int, int], version: int
 
 def teacher_view(oriented: np.ndarray, key: tuple[int, int, int], version: int,
                  cfg: AerialVersions) -> np.ndarray:
-    """What the teacher warps for that version: the same version, or the clean aerial."""
+    """Return what the teacher warps for that version: the same version, or the clean aerial."""
     return oriented if cfg.teacher == 'clean' else aerial_version(oriented, key, version, cfg)
 
 
