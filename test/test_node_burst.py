@@ -27,12 +27,12 @@ HZ, SECONDS = 30.0, 3.0
 # Multi-process DDS timing on a shared 2-core CPU: one rerun absorbs a scheduling hiccup.
 @pytest.mark.flaky(reruns=2)
 def test_burst_uses_newest_frame_with_bounded_latency(tmp_path, request, tiny_assets):
-    """90 frames at 30 Hz, 250k particles (> 2 frame periods per update): never queued."""
+    """90 frames at 30 Hz, 400k particles (> 2 frame periods per update): never queued."""
     weights, db = tiny_assets
     domain = private_domain()
     lis = Listener(domain)
     node = start_geolocalizer(domain, tmp_path, {
-        'weights_path': str(weights), 'db_path': str(db), 'localizer.particles': 250000,
+        'weights_path': str(weights), 'db_path': str(db), 'localizer.particles': 400000,
         'localizer.update_min_d': 0.0, 'localizer.init_mode': 'gaussian',
         'localizer.init_mean': [300.0, 300.0], 'localizer.init_std_m': 50.0,
         'max_published_particles': 100, 'diagnostics_period_s': 0.2})
