@@ -5,7 +5,7 @@ import pytest
 import torch
 
 from rewag_ros.base.config import from_dict
-from rewag_ros.base.errors import ConfigError
+from rewag_ros.base.errors import ConfigError, RegistryError
 from rewag_ros.train.aerial_versions import (
     AerialVersions,
     aerial_version,
@@ -152,3 +152,10 @@ def test_the_cli_trains_on_random_versions_and_shows_them(tmp_path):
     saved = out.with_suffix('.yaml').read_text()
     assert 'appearance: random' in saved and 'teacher: clean' in saved
     assert out.with_suffix('.versions.png').stat().st_size > 10_000
+
+
+def test_a_version_setting_built_in_code_is_checked_against_its_registry():
+    with pytest.raises(RegistryError, match="valid choices: fixed, random"):
+        AerialVersions(appearance='sunny')
+    with pytest.raises(RegistryError, match="valid choices: clean, version"):
+        AerialVersions(teacher='noisy')

@@ -24,10 +24,18 @@ import cv2
 import numpy as np
 
 from rewag_ros.base.config import check_ranges, param
-from rewag_ros.base.errors import ConfigError
+from rewag_ros.base.errors import ConfigError, check_registry
 from rewag_ros.train.augment import RandomizationConfig, photometric
 
 PHOTOMETRIC = ((1.0, 1.0), (0.8, 1.2), (1.2, 0.85))      # (gain, gamma) versions of each image
+APPEARANCES = {
+    'fixed': 'the gain / gamma pairs of PHOTOMETRIC',
+    'random': 'a seeded satellite randomization per image, orientation and version',
+}
+TEACHER_VIEWS = {
+    'version': 'the version the field reads',
+    'clean': 'the unaltered aerial',
+}
 
 
 @dataclass(frozen=True)
@@ -49,11 +57,8 @@ class AerialVersions:
 
     def __post_init__(self):
         check_ranges(self)
-        if self.appearance not in ('fixed', 'random'):
-            raise ConfigError(f"versions.appearance: {self.appearance!r}; valid: "
-                              f"'fixed', 'random'")
-        if self.teacher not in ('version', 'clean'):
-            raise ConfigError(f"versions.teacher: {self.teacher!r}; valid: 'version', 'clean'")
+        check_registry(APPEARANCES, self.appearance, 'versions.appearance')
+        check_registry(TEACHER_VIEWS, self.teacher, 'versions.teacher')
         if self.appearance == 'fixed' and self.count > len(PHOTOMETRIC):
             raise ConfigError(f'versions.count: {self.count} fixed versions asked, there are '
                               f"{len(PHOTOMETRIC)}; use appearance: random for more")
