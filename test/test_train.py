@@ -254,3 +254,37 @@ def _fill_in_child(cache, log):
 
 def _never_fill(out):
     raise AssertionError('the cached file should have been reused')
+
+
+def test_a_frozen_ground_backbone_stays_as_built_while_the_rest_trains(tmp_path):
+    """freeze_ground_backbone: the ground backbone (weights and batch statistics) is untouched."""
+    from rewag_ros.model.weights import build_model
+    make_vigor_fixture(tmp_path / 'data')
+    (tmp_path / 'cfg.yaml').write_text(TRAIN_YAML + 'freeze_ground_backbone: true\n')
+    cfg = load_train_config(tmp_path / 'cfg.yaml')
+    weights = train_main(cfg, tmp_path / 'data', tmp_path / 'run', progress=False)
+    trained, fresh = load_model(weights), build_model(cfg.model, seed=cfg.seed)
+    for part, same in (('ground_backbone', True), ('sat_backbone', False),
+                       ('ground_safa', False)):
+        a, b = getattr(trained, part).state_dict(), getattr(fresh, part).state_dict()
+        equal = all(torch.equal(a[k], b[k]) for k in a)
+        assert equal == same, part
+
+
+def test_the_satellite_branch_can_have_its_own_backbone():
+    """sat_backbone: another registry backbone, its own reduce conv; '' keeps the identity."""
+    from rewag_ros.base.errors import RegistryError
+    from rewag_ros.model.weights import build_model
+    cfg = ModelConfig(backbone='efficientnet_lite0', sat_backbone='tiny')
+    m = build_model(cfg, seed=0).eval()
+    assert m.ground_reduce.in_channels == 112 and m.sat_reduce.in_channels == 64
+    with torch.no_grad():
+        t = m.embed_satellite(torch.rand(2, 3, cfg.sat_px, cfg.sat_px))
+        g = m.ground_head(m.ground_base(torch.rand(1, 3, cfg.ground_h, cfg.ground_w)),
+                          torch.tensor([[0.1, -0.2, 1.0, 0.0]]))
+    assert t.shape == (2, cfg.heads * cfg.channels) and g.shape == (1, t.shape[1])
+    plain = build_model(ModelConfig(), seed=0)
+    same = build_model(ModelConfig(sat_backbone=''), seed=0)
+    assert plain.identity == same.identity
+    with pytest.raises(RegistryError, match='tiny'):
+        build_model(ModelConfig(sat_backbone='resnet'), seed=0)

@@ -37,6 +37,8 @@ class ModelConfig:
 
     backbone: str = param('tiny', 'backbone of both branches (registry in model.backbone)')
     pretrained: bool = param(False, 'start the backbone from its ImageNet / HED weights')
+    sat_backbone: str = param('', "backbone of the satellite branch alone, trained from "
+                              "scratch (registry in model.backbone; '': the same as backbone)")
     variant: str = param('rewag', "pose input: 'rewag' (dx, dy, heading), 'heading_only' or "
                          "'wag' (none)")
     tile_size_m: float = param(60.0, 'tile DB cell side (m); pose offsets are normalised by '

@@ -66,7 +66,7 @@ def pose_features(poses: torch.Tensor, kind: str) -> torch.Tensor:
 
 # Model fields added after weights were shipped, with their defaults: at the default a field is
 # left out of the identity, so files written before it existed keep theirs.
-_LATER_FIELDS = {'head': 'relu', 'pose_features': 'raw'}
+_LATER_FIELDS = {'head': 'relu', 'pose_features': 'raw', 'sat_backbone': ''}
 
 
 class RewagModel(nn.Module):
@@ -76,10 +76,12 @@ class RewagModel(nn.Module):
         super().__init__()
         self.cfg = cfg
         self.ground_backbone = build_backbone(cfg.backbone, cfg.pretrained, cfg.mean, cfg.std)
-        self.sat_backbone = build_backbone(cfg.backbone, cfg.pretrained, cfg.mean, cfg.std)
-        c_out = self.ground_backbone.out_channels
-        self.ground_reduce = nn.Conv2d(c_out, cfg.channels, 1)
-        self.sat_reduce = nn.Conv2d(c_out, cfg.channels, 1)
+        if cfg.sat_backbone:
+            self.sat_backbone = build_backbone(cfg.sat_backbone, False, cfg.mean, cfg.std)
+        else:
+            self.sat_backbone = build_backbone(cfg.backbone, cfg.pretrained, cfg.mean, cfg.std)
+        self.ground_reduce = nn.Conv2d(self.ground_backbone.out_channels, cfg.channels, 1)
+        self.sat_reduce = nn.Conv2d(self.sat_backbone.out_channels, cfg.channels, 1)
         gh, gw = cfg.ground_feat_hw
         sh, sw = cfg.sat_feat_hw
         linear = cfg.head == 'linear'

@@ -89,6 +89,8 @@ class TrainConfig:
     trainable_blocks: int = param(0, 'freeze_backbone: last backbone blocks still trained '
                                   '(efficientnet_lite0: its stage-5 blocks, 0-3); features are '
                                   'cached before them', (0, 3))
+    freeze_ground_backbone: bool = param(False, 'keep the ground branch\'s (pretrained) '
+                                         'backbone frozen while everything else trains')
     randomization: RandomizationConfig = field(default_factory=RandomizationConfig)
 
     def __post_init__(self):
@@ -283,7 +285,10 @@ def main(cfg: TrainConfig, data: str | Path | list, out: str | Path, resume: boo
     model = build_model(cfg.model, seed=cfg.seed).to(device)
     if cfg.init_weights and not resuming:
         init_from(model, cfg.model, cfg.init_weights)
-    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    if cfg.freeze_ground_backbone:
+        model.ground_backbone.requires_grad_(False)
+    opt = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad], lr=cfg.lr,
+                            weight_decay=cfg.weight_decay)
     history: list[dict] = []
     start = 0
     if resuming:
@@ -321,6 +326,8 @@ def main(cfg: TrainConfig, data: str | Path | list, out: str | Path, resume: boo
         perm = rng.permutation(len(train))[rank::world]
         brng = np.random.default_rng([cfg.seed, epoch, rank, 1])
         model.train()
+        if cfg.freeze_ground_backbone:
+            model.ground_backbone.eval()          # frozen: its batch statistics too
         t0 = time.perf_counter()
         logs = []
         bar = tqdm(range(steps), desc=f'epoch {epoch + 1}/{total} {stage}', disable=not show,
