@@ -103,7 +103,7 @@ def test_the_trainer_reads_warped_pairs(tmp_path):
 
 def test_bad_input_is_refused_and_leaves_nothing(tmp_path):
     cfg = WarpedPairsConfig(aerial_mpp=0.5, tile_size_m=40.0, sat_px=64, pano_width=256)
-    with pytest.raises(DataError, match='2 x 2 tiles of 40.0 m'):
+    with pytest.raises(DataError, match=r'2 x 2 tiles of 40.0 m .*small \(48 x 48 m\)'):
         write_warped_pairs([('small', _aerial(96))], cfg, tmp_path / 'wp')
     assert list(tmp_path.iterdir()) == []
     (tmp_path / 'taken').mkdir()

@@ -205,9 +205,11 @@ def write_warped_pairs(images: list[tuple[str, np.ndarray]], cfg: WarpedPairsCon
                     if got is not None:
                         cities[city], counts[city] = name, got
         if not cities:
+            sizes = ', '.join(f'{n} ({im.shape[1] * cfg.aerial_mpp:.0f} x '
+                              f'{im.shape[0] * cfg.aerial_mpp:.0f} m)' for n, im in images)
             raise DataError(f'no image holds 2 x 2 tiles of {cfg.tile_size_m} m at '
                             f'{cfg.aerial_mpp} m/px (needs {1.5 * cfg.tile_size_m:.0f} m '
-                            f'across); use larger imagery or a smaller tile_size_m')
+                            f'across): {sizes}; use larger imagery or a smaller tile_size_m')
         mpp = cfg.tile_size_m / cfg.sat_px
         extra = {'warped_pairs_config': to_dict(cfg), 'tile_size_m': cfg.tile_size_m,
                  'tile_stride_m': cfg.tile_size_m / 2,
