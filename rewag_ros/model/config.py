@@ -35,7 +35,8 @@ class ModelConfig:
     ``ground_w`` x ``ground_h`` pixels. Pose offsets are normalised by ``tile_size_m / 2``.
     """
 
-    backbone: str = param('tiny', 'backbone of both branches (registry in model.backbone)')
+    backbone: str = param('tiny', 'backbone of the ground branch, and of the satellite '
+                          'branch unless sat_backbone (registry in model.backbone)')
     pretrained: bool = param(False, 'start the backbone from its ImageNet / HED weights')
     sat_backbone: str = param('', "backbone of the satellite branch alone, trained from "
                               "scratch (registry in model.backbone; '': the same as backbone)")

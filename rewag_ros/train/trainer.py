@@ -98,6 +98,10 @@ class TrainConfig:
             raise ConfigError('batch_size must be >= 2 (the batch provides the negatives)')
         if self.epochs_triplet < 0 or self.epochs_trinomial < 0:
             raise ConfigError('epochs must be >= 0')
+        if self.freeze_backbone and self.model.sat_backbone:
+            raise ConfigError(f'freeze_backbone keeps both backbones frozen, but sat_backbone '
+                              f'{self.model.sat_backbone!r} starts from scratch; use '
+                              f'freeze_ground_backbone instead')
         if self.device not in ('auto', 'cpu', 'cuda'):
             raise ConfigError(f'device must be auto, cpu or cuda, got {self.device!r}')
 
