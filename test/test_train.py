@@ -288,5 +288,6 @@ def test_the_satellite_branch_can_have_its_own_backbone():
     assert plain.identity == same.identity
     with pytest.raises(RegistryError, match='tiny'):
         build_model(ModelConfig(sat_backbone='resnet'), seed=0)
+    both = load_train_config(None, {'freeze_backbone': True, 'model': {'sat_backbone': 'tiny'}})
     with pytest.raises(ConfigError, match='freeze_ground_backbone instead'):
-        load_train_config(None, {'freeze_backbone': True, 'model': {'sat_backbone': 'tiny'}})
+        train_main(both, 'no-data-read-before-the-check', 'no-out', progress=False)

@@ -98,10 +98,6 @@ class TrainConfig:
             raise ConfigError('batch_size must be >= 2 (the batch provides the negatives)')
         if self.epochs_triplet < 0 or self.epochs_trinomial < 0:
             raise ConfigError('epochs must be >= 0')
-        if self.freeze_backbone and self.model.sat_backbone:
-            raise ConfigError(f'freeze_backbone keeps both backbones frozen, but sat_backbone '
-                              f'{self.model.sat_backbone!r} starts from scratch; use '
-                              f'freeze_ground_backbone instead')
         if self.device not in ('auto', 'cpu', 'cuda'):
             raise ConfigError(f'device must be auto, cpu or cuda, got {self.device!r}')
 
@@ -266,6 +262,10 @@ def main(cfg: TrainConfig, data: str | Path | list, out: str | Path, resume: boo
     total; ``resume=True`` continues from ``out/checkpoint``.
     """
     if cfg.freeze_backbone:
+        if cfg.model.sat_backbone:
+            raise ConfigError(f'freeze_backbone keeps both backbones frozen, but sat_backbone '
+                              f'{cfg.model.sat_backbone!r} starts from scratch; use '
+                              f'freeze_ground_backbone instead')
         from rewag_ros.train import head_trainer
         return head_trainer.main(cfg, data, out, resume, progress, stop_after_epochs, cache_dir)
     rank, world, local = _dist_info()
