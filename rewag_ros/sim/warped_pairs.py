@@ -40,6 +40,7 @@ from rewag_ros.io.vigor import (
     write_split,
 )
 from rewag_ros.sim.pairs import tile_centres_for
+from rewag_ros.train.aerial_versions import dihedral
 
 ORIENTATIONS = (1, 2, 4, 8)
 
@@ -117,19 +118,15 @@ def ground_panorama(pyramid: list[np.ndarray], mpp: float, east_m: float, north_
     return out
 
 
-def _oriented(image: np.ndarray, k: int) -> np.ndarray:
-    return np.ascontiguousarray(np.rot90(image if k < 4 else image[:, ::-1], k % 4))
-
-
 def _write(path: Path, image: np.ndarray, params: list[int] | None = None) -> None:
     if not cv2.imwrite(str(path), image[..., ::-1], params or []):
         raise DataError(f'cannot write {path}')
 
 
-def _city(img: np.ndarray, cfg: WarpedPairsConfig, rng: np.random.Generator, out: Path,
+def _city(pyr: list[np.ndarray], cfg: WarpedPairsConfig, rng: np.random.Generator, out: Path,
           city: str) -> tuple[int, int] | None:
-    """Write one city (one oriented image, one grid); ``(panoramas, tiles)`` or None."""
-    mpp, s, half = cfg.aerial_mpp, cfg.tile_size_m, cfg.tile_size_m / 2
+    """Write one city (one oriented image's `aerial_pyramid`, one grid); counts or None."""
+    img, mpp, s, half = pyr[0], cfg.aerial_mpp, cfg.tile_size_m, cfg.tile_size_m / 2
     w_m, h_m = img.shape[1] * mpp, img.shape[0] * mpp
     nx, ny = int((w_m - s) // half) + 1, int((h_m - s) // half) + 1
     if nx < 2 or ny < 2:
@@ -155,7 +152,6 @@ def _city(img: np.ndarray, cfg: WarpedPairsConfig, rng: np.random.Generator, out
             tile = cv2.resize(img[r0:r0 + side, c0:c0 + side], (cfg.sat_px, cfg.sat_px),
                               interpolation=cv2.INTER_AREA)
             _write(dirs[1] / names[(i, j)], tile)
-    pyr = aerial_pyramid(img)
     heights = rng.uniform(*cfg.camera_height_m, n)
     jpg = [int(cv2.IMWRITE_JPEG_QUALITY), int(cfg.jpeg_quality)]
     labels = []
@@ -197,11 +193,11 @@ def write_warped_pairs(images: list[tuple[str, np.ndarray]], cfg: WarpedPairsCon
             if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
                 raise ShapeError(f'{name}: expected an (R, C, 3) uint8 image, got '
                                  f'{image.shape} {image.dtype}')
-            for k in range(cfg.orientations):
-                img = _oriented(image, k)
+            for k, img in enumerate(dihedral(image)[:cfg.orientations]):
+                pyr = aerial_pyramid(img)          # once per copy: every grid reads it
                 for g in range(cfg.grid_offsets):
                     city = f'W{i}d{k}o{g}'
-                    got = _city(img, cfg, rng, tmp, city)
+                    got = _city(pyr, cfg, rng, tmp, city)
                     if got is not None:
                         cities[city], counts[city] = name, got
         if not cities:

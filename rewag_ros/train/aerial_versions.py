@@ -68,7 +68,7 @@ class AerialVersions:
 
 
 def dihedral(gray: np.ndarray) -> list[np.ndarray]:
-    """Return the 8 rotations / mirror images of a square image."""
+    """Return the 8 rotations / mirror images of an image: k quarter turns, then mirrored."""
     return [np.ascontiguousarray(np.rot90(g, k)) for g in (gray, gray[:, ::-1]) for k in range(4)]
 
 
