@@ -113,6 +113,17 @@ def default_city(world: World) -> str:
     return f'Sim{world.cfg.seed}'
 
 
+def write_splits(split_dir: Path, labels: list[PairLabel], test: np.ndarray,
+                 sat_names: list[str]) -> None:
+    """Write a city's same-area train / test splits (``test: (N,)`` bool), all, tile list."""
+    write_split(split_dir / 'same_area_balanced_train.txt',
+                [lb for lb, is_t in zip(labels, test) if not is_t])
+    write_split(split_dir / 'same_area_balanced_test.txt',
+                [lb for lb, is_t in zip(labels, test) if is_t])
+    write_split(split_dir / 'pano_label_balanced.txt', labels)
+    (split_dir / 'satellite_list.txt').write_text(''.join(n + '\n' for n in sat_names))
+
+
 def write_pairs(world: World, cfg: PairsConfig, out: str | Path,
                 world_dir: str | Path | None = None) -> Path:
     """Write panoramas, tiles, split files and ``rewag_dataset.yaml`` under ``out``."""
@@ -156,12 +167,7 @@ def write_pairs(world: World, cfg: PairsConfig, out: str | Path,
         if not cv2.imwrite(str(sat_dir / sat_names[t]), img[..., ::-1]):
             raise SimError(f'cannot write {sat_dir / sat_names[t]}')
     test = rng.uniform(size=len(labels)) < cfg.test_fraction
-    write_split(split_dir / 'same_area_balanced_train.txt',
-                [lb for lb, is_t in zip(labels, test) if not is_t])
-    write_split(split_dir / 'same_area_balanced_test.txt',
-                [lb for lb, is_t in zip(labels, test) if is_t])
-    write_split(split_dir / 'pano_label_balanced.txt', labels)
-    (split_dir / 'satellite_list.txt').write_text(''.join(n + '\n' for n in sat_names))
+    write_splits(split_dir, labels, test, sat_names)
     extra = {'pairs_config': to_dict(cfg), 'world_config': to_dict(world.cfg),
              'world_dir': str(world_dir) if world_dir else None,
              'geo_origin': list(world.geo_origin), 'world_bounds': list(world.bounds),

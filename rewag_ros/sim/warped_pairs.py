@@ -37,9 +37,8 @@ from rewag_ros.io.vigor import (
     offset_m_to_delta_px,
     pano_name,
     satellite_name,
-    write_split,
 )
-from rewag_ros.sim.pairs import tile_centres_for
+from rewag_ros.sim.pairs import tile_centres_for, write_splits
 from rewag_ros.train.aerial_versions import dihedral
 
 ORIENTATIONS = (1, 2, 4, 8)
@@ -164,11 +163,7 @@ def _city(pyr: list[np.ndarray], cfg: WarpedPairsConfig, rng: np.random.Generato
         delta = offset_m_to_delta_px(pts[k][None] - centres[k], s / cfg.sat_px)
         labels.append(PairLabel(name, tuple(names[tuple(t)] for t in ij[k]), delta))
     test = rng.uniform(size=n) < cfg.test_fraction
-    write_split(dirs[2] / 'same_area_balanced_train.txt',
-                [b for b, t in zip(labels, test) if not t])
-    write_split(dirs[2] / 'same_area_balanced_test.txt', [b for b, t in zip(labels, test) if t])
-    write_split(dirs[2] / 'pano_label_balanced.txt', labels)
-    (dirs[2] / 'satellite_list.txt').write_text(''.join(v + '\n' for v in names.values()))
+    write_splits(dirs[2], labels, test, list(names.values()))
     return n, len(names)
 
 
