@@ -25,14 +25,13 @@ from __future__ import annotations
 
 import math
 import re
-import shutil
-import tempfile
 from pathlib import Path
 
 import cv2
 import numpy as np
 
 from rewag_ros.base.errors import DataError
+from rewag_ros.io.staged_dir import staged_dir
 from rewag_ros.io.vigor import (
     DatasetInfo,
     PairLabel,
@@ -163,10 +162,8 @@ def import_pairs(fmt: str, src: str | Path, out: str | Path,
     if out.exists() and (not out.is_dir() or any(out.iterdir())):
         raise DataError(f'{out} already exists and is not empty; remove it or choose another '
                         f'--out')
-    out.parent.mkdir(parents=True, exist_ok=True)
     city = CITY[fmt]
-    tmp = Path(tempfile.mkdtemp(prefix=f'.{out.name}.', dir=out.parent))
-    try:
+    with staged_dir(out) as tmp:
         (tmp / city / 'panorama').mkdir(parents=True)
         (tmp / city / 'satellite').mkdir()
         labels, sats, side = [], [], None
@@ -189,12 +186,6 @@ def import_pairs(fmt: str, src: str | Path, out: str | Path,
         if fmt == 'dayton':
             extra['perspective'] = {city: 0.0}
         DatasetInfo({city: mpp}, {city: int(side)}, f'real:{fmt}').write(tmp, extra)
-        if out.exists():
-            out.rmdir()
-        tmp.rename(out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return out
 
 

@@ -20,8 +20,6 @@ the tile at that pose up to resolution (tested).
 
 from __future__ import annotations
 
-import shutil
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -31,6 +29,7 @@ from tqdm import tqdm
 
 from rewag_ros.base.config import check_ranges, param, to_dict
 from rewag_ros.base.errors import ConfigError, DataError, ShapeError
+from rewag_ros.io.staged_dir import staged_dir
 from rewag_ros.io.vigor import (
     DatasetInfo,
     PairLabel,
@@ -179,9 +178,7 @@ def write_warped_pairs(images: list[tuple[str, np.ndarray]], cfg: WarpedPairsCon
     out = Path(out)
     if out.exists():
         raise DataError(f'{out} exists; pick a new output folder')
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f'.{out.name}.', dir=out.parent))
-    try:
+    with staged_dir(out) as tmp:
         rng = np.random.default_rng(cfg.seed)
         cities, counts = {}, {}
         for i, (name, image) in enumerate(images):
@@ -212,8 +209,4 @@ def write_warped_pairs(images: list[tuple[str, np.ndarray]], cfg: WarpedPairsCon
                             counts.items()}}
         DatasetInfo({c: mpp for c in cities}, {c: cfg.sat_px for c in cities},
                     'warped').write(tmp, extra)
-        tmp.rename(out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return out
