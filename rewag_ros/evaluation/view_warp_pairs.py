@@ -26,16 +26,16 @@ import json
 import math
 from pathlib import Path
 
-import cv2
 import numpy as np
 from tqdm import tqdm
 
 from rewag_ros.base.config import to_dict
 from rewag_ros.base.errors import ConfigError
+from rewag_ros.io.image_file import read_rgb, write_rgb
 from rewag_ros.io.vigor import DatasetInfo
 from rewag_ros.model.preprocess import panorama_crop
 from rewag_ros.model.view_warp import ViewWarpConfig, ViewWarpMatcher, aerial_view
-from rewag_ros.train.dataset import VigorPairs, read_rgb
+from rewag_ros.train.dataset import VigorPairs
 from rewag_ros.train.evaluation import (
     POSE_TEST_SHIFT_M,
     query_list,
@@ -88,8 +88,7 @@ def _scorer(gallery, crop: np.ndarray, g: np.ndarray):
 def _contact_sheet(rows: list[tuple[np.ndarray, np.ndarray]], path: Path) -> Path:
     """Write query crops (left) next to their warped true aerials (right), one pair a row."""
     sheet = np.concatenate([np.concatenate([g, a], 1) for g, a in rows], 0)
-    cv2.imwrite(str(path), cv2.cvtColor(sheet, cv2.COLOR_RGB2BGR))
-    return path
+    return write_rgb(path, sheet, 'contact sheet')
 
 
 def evaluate(data_root, out, cfg: ViewWarpConfig | None = None, split: str = SPLIT,

@@ -31,6 +31,7 @@ import cv2
 import numpy as np
 
 from rewag_ros.base.errors import DataError
+from rewag_ros.io.image_file import read_rgb, write_rgb
 from rewag_ros.io.staged_dir import staged_dir
 from rewag_ros.io.vigor import (
     DatasetInfo,
@@ -48,19 +49,6 @@ CITY = {'cvusa': 'CVUSA', 'dayton': 'Dayton'}
 DAYTON_HFOV_DEG = 90.0
 _DAYTON_RE = re.compile(r'^(?P<id>.+)\.x(?P<x>-?\d+)\.y(?P<y>-?\d+)\.a(?P<a>-?\d+)'
                         r'(?P<a2g>\.a2g)?\.(?:jpg|jpeg|png)$', re.IGNORECASE)
-
-
-def read_image(path: Path) -> np.ndarray:
-    """Read ``path`` as ``(H, W, 3)`` uint8 RGB; `DataError` naming the file if unreadable."""
-    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if img is None:
-        raise DataError(f'cannot read image {path} (missing, not an image, or corrupt)')
-    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
-
-
-def _write_rgb(path: Path, rgb: np.ndarray, what: str) -> None:
-    if not cv2.imwrite(str(path), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR)):
-        raise DataError(f'cannot write {what} {path}')
 
 
 def pad_band_to_panorama(band: np.ndarray, path: Path) -> np.ndarray:
@@ -115,7 +103,7 @@ def _cvusa_pairs(src: Path):
     for stem, gpath in ground.items():
         if stem not in aerial:
             raise DataError(f'{gpath} has no partner aerial image {src / "aerial" / stem}.jpg')
-        yield stem, pad_band_to_panorama(read_image(gpath), gpath), read_image(aerial[stem])
+        yield stem, pad_band_to_panorama(read_rgb(gpath), gpath), read_rgb(aerial[stem])
 
 
 def _dayton_pairs(src: Path):
@@ -130,7 +118,7 @@ def _dayton_pairs(src: Path):
         if not m:
             raise DataError(f'{path}: not a Dayton strip name '
                             f'"<pano id>.x<col>.y<row>.a<angle>[.a2g].<ext>"')
-        strip = read_image(path)
+        strip = read_rgb(path)
         h, w = strip.shape[:2]
         if w != 4 * h:
             raise DataError(f'{path}: a Dayton strip must be 4 square panels side by side '
@@ -176,8 +164,8 @@ def import_pairs(fmt: str, src: str | Path, out: str | Path,
                                 f'the others {side} px (one resolution per import)')
             side = aerial.shape[0]
             pname, sname = pano_name(stem, float(i), 0.0), satellite_name(float(i), 0.0)
-            _write_rgb(tmp / city / 'panorama' / pname, pano, 'panorama')
-            _write_rgb(tmp / city / 'satellite' / sname, aerial, 'satellite tile')
+            write_rgb(tmp / city / 'panorama' / pname, pano, 'panorama')
+            write_rgb(tmp / city / 'satellite' / sname, aerial, 'satellite tile')
             labels.append(PairLabel(pname, (sname,) * 4, np.zeros((4, 2))))
             sats.append(sname)
         write_split(tmp / 'splits' / city / SPLIT, labels)

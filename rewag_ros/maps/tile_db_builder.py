@@ -45,6 +45,7 @@ import numpy as np
 
 from rewag_ros.base.config import dump_config, param, replace, to_dict
 from rewag_ros.base.errors import ConfigError, DatabaseError
+from rewag_ros.io.image_file import write_rgb
 from rewag_ros.maps.db_staging import BUILD_CONFIG_NAME, check_target, commit, staging
 from rewag_ros.maps.tile_db import (
     EMB_NAME,
@@ -210,7 +211,7 @@ def _write(source, targets: list, geoms: list[dict], identities: list[str], grid
     elapsed = time.perf_counter() - t0
     for (model, _, weights), out, emb, identity in zip(targets, outs, embs, identities):
         emb.flush()
-        cv2.imwrite(str(out / OVERVIEW_NAME), overview[:, :, ::-1])
+        write_rgb(out / OVERVIEW_NAME, overview, 'overview', error=DatabaseError)
         build = {**to_dict(cfg), 'seconds': elapsed, 'render_seconds': render_s,
                  'embed_seconds': embed_s, 'models_in_build': len(targets),
                  'tiles_per_second': t_count / max(elapsed, 1e-9)}

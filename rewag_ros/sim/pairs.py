@@ -12,12 +12,12 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import cv2
 import numpy as np
 from tqdm import tqdm
 
 from rewag_ros.base.config import replace, to_dict
 from rewag_ros.base.errors import SimError
+from rewag_ros.io.image_file import write_rgb
 from rewag_ros.io.vigor import (
     DatasetInfo,
     PairLabel,
@@ -156,16 +156,13 @@ def write_pairs(world: World, cfg: PairsConfig, out: str | Path,
         delta = offset_m_to_delta_px(pts[k][None] - centres[k], mpp)
         names.append(name)
         labels.append(PairLabel(name, tuple(sat_names[t] for t in inv[k]), delta))
-    jpg = [int(cv2.IMWRITE_JPEG_QUALITY), int(cfg.jpeg_quality)]
     for k in tqdm(_serpentine(pts), desc=f'panoramas {city}', unit='pano'):
         img = world.render_panorama(pts[k, 0], pts[k, 1], cam, key=k)
-        if not cv2.imwrite(str(pano_dir / names[k]), img[..., ::-1], jpg):
-            raise SimError(f'cannot write {pano_dir / names[k]}')
+        write_rgb(pano_dir / names[k], img, 'panorama', cfg.jpeg_quality, SimError)
     for t in tqdm(_serpentine(tile_c), desc=f'tiles {city}', unit='tile'):
         x, y = tile_c[t]
         img = world.render_satellite(x - h, y - h, x + h, y + h, cfg.sat_px, cfg.satellite)
-        if not cv2.imwrite(str(sat_dir / sat_names[t]), img[..., ::-1]):
-            raise SimError(f'cannot write {sat_dir / sat_names[t]}')
+        write_rgb(sat_dir / sat_names[t], img, 'satellite tile', error=SimError)
     test = rng.uniform(size=len(labels)) < cfg.test_fraction
     write_splits(split_dir, labels, test, sat_names)
     extra = {'pairs_config': to_dict(cfg), 'world_config': to_dict(world.cfg),

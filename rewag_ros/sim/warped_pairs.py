@@ -29,6 +29,7 @@ from tqdm import tqdm
 
 from rewag_ros.base.config import check_ranges, param, to_dict
 from rewag_ros.base.errors import ConfigError, DataError, ShapeError
+from rewag_ros.io.image_file import write_rgb
 from rewag_ros.io.staged_dir import staged_dir
 from rewag_ros.io.vigor import (
     DatasetInfo,
@@ -116,11 +117,6 @@ def ground_panorama(pyramid: list[np.ndarray], mpp: float, east_m: float, north_
     return out
 
 
-def _write(path: Path, image: np.ndarray, params: list[int] | None = None) -> None:
-    if not cv2.imwrite(str(path), image[..., ::-1], params or []):
-        raise DataError(f'cannot write {path}')
-
-
 def _city(pyr: list[np.ndarray], cfg: WarpedPairsConfig, rng: np.random.Generator, out: Path,
           city: str) -> tuple[int, int] | None:
     """Write one city (one oriented image's `aerial_pyramid`, one grid); counts or None."""
@@ -149,16 +145,15 @@ def _city(pyr: list[np.ndarray], cfg: WarpedPairsConfig, rng: np.random.Generato
             side = round(s / mpp)
             tile = cv2.resize(img[r0:r0 + side, c0:c0 + side], (cfg.sat_px, cfg.sat_px),
                               interpolation=cv2.INTER_AREA)
-            _write(dirs[1] / names[(i, j)], tile)
+            write_rgb(dirs[1] / names[(i, j)], tile, 'satellite tile')
     heights = rng.uniform(*cfg.camera_height_m, n)
-    jpg = [int(cv2.IMWRITE_JPEG_QUALITY), int(cfg.jpeg_quality)]
     labels = []
     for k in tqdm(range(n), desc=city, unit='pano', leave=False):
         x, y = pts[k]
         pano = ground_panorama(pyr, mpp, x, y - h_m, heights[k], cfg.pano_width,
                                cfg.fill_value)
         name = pano_name(f'{city}p{k:05d}', y * 1e-5, x * 1e-5)
-        _write(dirs[0] / name, pano, jpg)
+        write_rgb(dirs[0] / name, pano, 'panorama', cfg.jpeg_quality)
         delta = offset_m_to_delta_px(pts[k][None] - centres[k], s / cfg.sat_px)
         labels.append(PairLabel(name, tuple(names[tuple(t)] for t in ij[k]), delta))
     test = rng.uniform(size=n) < cfg.test_fraction

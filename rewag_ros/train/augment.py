@@ -17,6 +17,7 @@ import cv2
 import numpy as np
 
 from rewag_ros.base.config import param
+from rewag_ros.io.image_file import write_rgb
 
 
 @dataclass(frozen=True)
@@ -115,5 +116,4 @@ def contact_sheet(sim: list[tuple[np.ndarray, np.ndarray]],
                 cv2.FONT_HERSHEY_SIMPLEX, 0.4, (255, 255, 0), 1)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    cv2.imwrite(str(path), cv2.cvtColor(sheet, cv2.COLOR_RGB2BGR))
-    return path
+    return write_rgb(path, sheet, 'contact sheet')

@@ -24,6 +24,7 @@ from tqdm import tqdm
 
 from rewag_ros.base.errors import DataError
 from rewag_ros.base.frames import bearing_deg_to_yaw
+from rewag_ros.io.image_file import read_rgb
 from rewag_ros.io.real_pairs import perspective_bearings
 from rewag_ros.io.vigor import DatasetInfo, delta_px_to_offset_m, read_split
 from rewag_ros.model.config import ModelConfig
@@ -32,14 +33,6 @@ from rewag_ros.train.array_cache import cached_array, content_key, file_stamps
 
 WRONG_SHIFT_M = (15.0, 45.0)
 WRONG_TURN_DEG = (60.0, 300.0)
-
-
-def read_rgb(path: Path) -> np.ndarray:
-    """Read an image file as (H, W, 3) uint8 RGB (`DataError` if unreadable)."""
-    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if img is None:
-        raise DataError(f'cannot read image {path}')
-    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
 
 
 def read_panorama(path: Path) -> np.ndarray:
