@@ -28,6 +28,7 @@ FULL_ONLY = frozenset({
     'test_train.py', 'test_train_ddp.py',
     'test_ideal_posterior.py::test_eval_ideal_posterior_with_the_shipped_model',
     'test_train_heads.py::test_frozen_backbone_training_resume_and_cache',
+    'test_pair_tour.py::test_eval_tour_localizes_on_the_photos_and_not_on_the_control',
 })
 FULL_ONLY_PREFIXES = ('test_sim_',)
 

@@ -21,6 +21,7 @@ COMMANDS: dict[str, str] = {
     'sim': 'rewag_ros.cli.sim',
     'train': 'rewag_ros.cli.train',
     'eval-pairs': 'rewag_ros.cli.eval_pairs',
+    'eval-tour': 'rewag_ros.cli.eval_tour',
     'pairs': 'rewag_ros.cli.pairs',
     'warp-field': 'rewag_ros.cli.warp_field',
     'db': 'rewag_ros.cli.db',

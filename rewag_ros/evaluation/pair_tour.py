@@ -1,0 +1,290 @@
+"""
+Drives through the filter on real photographs, over a mosaic of the aerials of real pairs.
+
+The aerials of real cross-view pairs are laid side by side as one map; the robot stops at each
+place to look around with the pair's photo.
+
+No real drive with ground truth is at hand, but real pairs are: a photograph taken at the
+centre of its aerial image. `pair_mosaic` lays the aerials of one data set (`rewag pairs
+import`: one aerial per pair, the camera at its centre) on a square grid, north up and edge to
+edge, in a seeded order, and writes it as a GeoTIFF; `rewag db build` and (for a warp field)
+`rewag db field` turn that into a database exactly as for a user's own imagery. A drive
+(`tour_paths`) starts at a random place and moves to a neighbouring aerial ``stops - 1`` times
+(each leg one aerial side long, driven straight after turning in place, with odometry and
+compass noise), and at every stop it turns in place and gives the `Localizer` one update per
+photo: 90° crops of the panorama at ``headings`` bearings (a perspective-only set: its one
+photo). The particles start uniform over the whole mosaic.
+
+Each drive runs twice with the same path, noise and filter seed: once with each place's own
+photos, once with the photos of another place (a fixed derangement) as the control. The
+control keeps everything but the visual evidence, so what it localizes comes from the
+geometry alone (for example the mosaic's edges, beyond which no particle survives).
+
+The mosaic is not a real area: neighbouring aerials are unrelated places with seams between
+them, and the photos exist only at the places' centres, one aerial side apart.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+from tqdm import tqdm
+
+from rewag_ros.base.config import check_ranges, dump_config, param, to_dict
+from rewag_ros.base.errors import DataError
+from rewag_ros.base.frames import bearing_deg_to_yaw
+from rewag_ros.io.image_file import read_rgb
+from rewag_ros.io.real_pairs import perspective_bearings
+from rewag_ros.io.vigor import DatasetInfo, read_split
+from rewag_ros.model.preprocess import panorama_crop
+from rewag_ros.train.dataset import read_panorama
+
+SPLIT = 'same_area_balanced_test.txt'
+# the panoramas are resampled to this width before cropping (as `rewag eval-pairs` does)
+PANO_WIDTH = 1024
+# a local orthographic projection whose x / y are metres east / north of the mosaic's centre
+MOSAIC_CRS = '+proj=ortho +lat_0=0 +lon_0=0 +x_0=0 +y_0=0 +ellps=WGS84 +units=m +no_defs'
+
+
+@dataclass(frozen=True)
+class PairTourConfig:
+    """The drives of ``rewag eval-tour``."""
+
+    tours: int = param(10, 'drives, each from a random place of the mosaic', (1, 10000))
+    stops: int = param(8, 'places per drive, each a neighbour of the one before', (1, 1000))
+    headings: int = param(4, 'photos per stop: 90° crops 360/headings degrees apart, from '
+                          'north (a perspective-only data set: its one photo)', (1, 36))
+    odometry_noise: float = param(0.02, 'relative error (std) of each leg of the odometry',
+                                  (0.0, 0.5))
+    compass_noise_deg: float = param(3.6, 'std of the compass bearing (degrees)', (0.0, 45.0))
+    localized_m: float = param(60.0, 'a drive is localized from the first stop after which '
+                               'the error stays below this (metres; the default: one tile, '
+                               "the paper's criterion)", (0.1, 10000.0))
+    seed: int = param(0, 'seed of the mosaic order, the drives, the noise and the filters',
+                      (0, 2 ** 31 - 1))
+
+    def __post_init__(self):
+        check_ranges(self)
+
+
+@dataclass
+class PairMosaic:
+    """The aerials of a pair set on one north-up grid, and what the camera saw at each."""
+
+    image: np.ndarray             # (side, side, 3) uint8, north up
+    mpp: float                    # metres per pixel
+    aerial_px: int                # side of one aerial (px)
+    grid: np.ndarray              # (n, n) place index of each cell, -1 where none
+    centres: np.ndarray           # (N, 2) east / north of each place from the mosaic's centre
+    panoramas: list[np.ndarray]   # N panoramas (PANO_WIDTH / 2, PANO_WIDTH, 3) uint8
+    bearings: list[tuple[float, ...] | None]   # the photo bearing of a perspective-only place
+    names: list[str]              # panorama file names
+
+    @property
+    def side_m(self) -> float:
+        """Side of the square mosaic (m)."""
+        return self.image.shape[0] * self.mpp
+
+
+def pair_mosaic(data_root: str | Path, seed: int = 0, split: str = SPLIT) -> PairMosaic:
+    """
+    Lay the aerials of the pairs of ``data_root`` (one city) on a square grid (seeded order).
+
+    `DataError` naming the reason unless every pair has its own aerial of one size and scale
+    with the camera at its centre (what `rewag pairs import` writes).
+    """
+    root = Path(data_root)
+    info = DatasetInfo.read(root)
+    cities = sorted(p.parent.name for p in (root / 'splits').glob(f'*/{split}'))
+    if len(cities) != 1:
+        raise DataError(f'{root}: eval-tour needs one city with a {split}, found {cities or 0}')
+    city = cities[0]
+    labels = read_split(root / 'splits' / city / split)
+    tiles = [lab.sats[0] for lab in labels]
+    if len(set(tiles)) != len(tiles) or len(labels) < 2:
+        raise DataError(f'{root}/{city}: eval-tour needs at least 2 pairs, each with its own '
+                        'aerial (as `rewag pairs import` writes)')
+    for lab in labels:
+        if np.abs(lab.deltas_px[0]).max() > 0.5:
+            raise DataError(f'{root}/{city}: {lab.pano} is not at the centre of its aerial '
+                            f'(offset {lab.deltas_px[0].tolist()} px); eval-tour needs the '
+                            'camera at the centre, as `rewag pairs import` writes')
+    aerials = [read_rgb(root / city / 'satellite' / t, 'aerial') for t in tiles]
+    side = aerials[0].shape[0]
+    if any(a.shape != (side, side, 3) for a in aerials):
+        raise DataError(f'{root}/{city}: eval-tour needs square aerials of one size, got '
+                        f'{sorted({a.shape[:2] for a in aerials})}')
+    given = perspective_bearings(root).get(city)
+    n = math.ceil(math.sqrt(len(labels)))
+    order = np.random.default_rng(seed).permutation(len(labels))
+    image = np.zeros((n * side, n * side, 3), np.uint8)
+    grid = np.full((n, n), -1, np.int64)
+    mpp = float(info.mpp[city])
+    centres = np.zeros((len(labels), 2))
+    for cell, k in enumerate(order):
+        r, c = divmod(cell, n)
+        image[r * side:(r + 1) * side, c * side:(c + 1) * side] = aerials[k]
+        grid[r, c] = k
+        centres[k] = ((c + 0.5) * side * mpp - n * side * mpp / 2,
+                      n * side * mpp / 2 - (r + 0.5) * side * mpp)
+    panos = [cv2.resize(read_panorama(root / city / 'panorama' / lab.pano),
+                        (PANO_WIDTH, PANO_WIDTH // 2), interpolation=cv2.INTER_AREA)
+             for lab in labels]
+    return PairMosaic(image, mpp, side, grid, centres, panos,
+                      [None if given is None else (float(given),)] * len(labels),
+                      [lab.pano for lab in labels])
+
+
+def write_mosaic_geotiff(mosaic: PairMosaic, path: str | Path) -> Path:
+    """Write ``mosaic`` as an RGB GeoTIFF whose map frame is centred on it; returns the path."""
+    import rasterio
+    from rasterio.transform import from_origin
+    path = Path(path)
+    h = mosaic.side_m / 2
+    profile = {'driver': 'GTiff', 'width': mosaic.image.shape[1],
+               'height': mosaic.image.shape[0], 'count': 3, 'dtype': 'uint8',
+               'crs': MOSAIC_CRS, 'transform': from_origin(-h, h, mosaic.mpp, mosaic.mpp),
+               'photometric': 'RGB'}
+    with rasterio.open(path, 'w', **profile) as dst:
+        dst.write(np.moveaxis(mosaic.image, 2, 0))
+    return path
+
+
+def tour_paths(grid: np.ndarray, tours: int, stops: int,
+               rng: np.random.Generator) -> list[list[int]]:
+    """``tours`` random walks of ``stops`` places over the grid's 4-neighbours (fresh first)."""
+    n_r, n_c = grid.shape
+    paths = []
+    for _ in range(tours):
+        cells = np.argwhere(grid >= 0)
+        cell = tuple(int(v) for v in cells[rng.integers(len(cells))])
+        walk = [cell]
+        while len(walk) < stops:
+            nbrs = [(cell[0] + a, cell[1] + b) for a, b in ((1, 0), (-1, 0), (0, 1), (0, -1))]
+            nbrs = [m for m in nbrs if 0 <= m[0] < n_r and 0 <= m[1] < n_c and grid[m] >= 0]
+            fresh = [m for m in nbrs if m not in walk] or nbrs
+            cell = fresh[int(rng.integers(len(fresh)))]
+            walk.append(cell)
+        paths.append([int(grid[c]) for c in walk])
+    return paths
+
+
+def derangement(n: int, rng: np.random.Generator) -> np.ndarray:
+    """Return a permutation of ``range(n)`` moving every index (n >= 2): the control's photos."""
+    while True:
+        perm = rng.permutation(n)
+        if not np.any(perm == np.arange(n)):
+            return perm
+
+
+def drive(loc, mosaic: PairMosaic, path: list[int], photos: np.ndarray, cfg: PairTourConfig,
+          rng: np.random.Generator, crop_cfg) -> list[float]:
+    """
+    Run one drive through ``loc`` (started as the caller wishes); errors (m) after each stop.
+
+    ``photos (N,)``: the place whose panorama is seen at each place (the identity for the
+    real drive).
+    """
+    w, h = crop_cfg.ground_w, crop_cfg.ground_h
+    f = (w / 2) / math.tan(math.radians(crop_cfg.ground_hfov_deg) / 2)
+    K = np.array([[f, 0.0, w / 2], [0.0, f, h / 2], [0.0, 0.0, 1.0]])
+    noise = math.radians(cfg.compass_noise_deg)
+    odo, t, errors = mosaic.centres[path[0]].copy(), 0.0, []
+    for i, place in enumerate(path):
+        truth = mosaic.centres[place]
+        if i:      # turn to the next place, then drive straight: odometry at both ends
+            leg = truth - mosaic.centres[path[i - 1]]
+            yaw = math.atan2(leg[1], leg[0])
+            moved = odo + leg * (1.0 + rng.normal(0.0, cfg.odometry_noise))
+            for pos in (odo, moved):
+                t += 1.0
+                loc.add_odometry(t, float(pos[0]), float(pos[1]), yaw)
+                loc.set_heading(t, yaw + rng.normal(0.0, noise))
+            odo = moved
+        given = mosaic.bearings[photos[place]]
+        bearings = given or tuple(360.0 * k / cfg.headings for k in range(cfg.headings))
+        for b in bearings:             # turn in place, one photo per bearing
+            t += 1.0
+            yaw = bearing_deg_to_yaw(b)
+            loc.add_odometry(t, float(odo[0]), float(odo[1]), yaw)
+            loc.set_heading(t, yaw + rng.normal(0.0, noise))
+            est = loc.update(panorama_crop(mosaic.panoramas[photos[place]], b, crop_cfg), K, t)
+        errors.append(float(np.linalg.norm(np.asarray(est.mean) - truth)))
+    return errors
+
+
+def localized_at(errors: list[float], within_m: float) -> int | None:
+    """First stop (0-based) from which every error is below ``within_m``; None if never."""
+    for i in range(len(errors)):
+        if all(e < within_m for e in errors[i:]):
+            return i
+    return None
+
+
+def summarize(runs: list[list[float]], cfg: PairTourConfig) -> dict:
+    """Count and take medians of the drives' errors ``runs`` (per-stop errors per drive)."""
+    at = [localized_at(e, cfg.localized_m) for e in runs]
+    done = [a for a in at if a is not None]
+    final = np.array([e[-1] for e in runs])
+    return {'localized': len(done), 'drives': len(runs),
+            'localized_at_stop': at,
+            'median_localized_stop': float(np.median(done)) if done else None,
+            'final_within': int(np.sum(final < cfg.localized_m)),
+            'median_final_error_m': float(np.median(final)), 'errors_m': runs}
+
+
+def plot_tour(result: dict, path: Path) -> Path:
+    """Error after each stop of every drive, the real photos beside the control's."""
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4), sharey=True)
+    for ax, key, title in ((axes[0], 'real', "each place's own photos"),
+                           (axes[1], 'control', "another place's photos (control)")):
+        r = result[key]
+        for e in r['errors_m']:
+            ax.semilogy(np.arange(1, len(e) + 1), np.maximum(e, 0.1), '-o', ms=3, alpha=0.7)
+        ax.axhline(result['config']['localized_m'], color='k', ls='--', lw=1)
+        ax.set_title(f'{title}: {r["localized"]} of {r["drives"]} localized')
+        ax.set_xlabel('stop')
+    axes[0].set_ylabel('error of the estimate (m)')
+    fig.suptitle(f'{Path(result["weights"]).name} over a mosaic of {result["places"]} '
+                 f'aerials of {result["aerial_m"]:.0f} m', fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def evaluate_tour(localizer_for, mosaic: PairMosaic, out: str | Path, cfg: PairTourConfig,
+                  crop_cfg, weights: str, progress: bool = True) -> dict:
+    """
+    Run the drives and their controls; write ``metrics.json``, ``tour.png`` and the config.
+
+    ``localizer_for(seed)`` builds a fresh `Localizer` (uniform start) with filter seed
+    ``seed``; the real drive and its control get the same one.
+    """
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    rng = np.random.default_rng([cfg.seed, 1])
+    paths = tour_paths(mosaic.grid, cfg.tours, cfg.stops, rng)
+    control = derangement(len(mosaic.names), rng)
+    runs: dict[str, list] = {'real': [], 'control': []}
+    for k, path in enumerate(tqdm(paths, desc='drives', unit='drive', disable=not progress)):
+        for key, photos in (('real', np.arange(len(mosaic.names))), ('control', control)):
+            noise_rng = np.random.default_rng([cfg.seed, 2, k])   # the same for both runs
+            runs[key].append(drive(localizer_for(cfg.seed * 100003 + k), mosaic, path,
+                                   photos, cfg, noise_rng, crop_cfg))
+    result = {'weights': str(weights), 'places': len(mosaic.names),
+              'aerial_m': mosaic.aerial_px * mosaic.mpp, 'mosaic_m': mosaic.side_m,
+              'paths': paths, 'config': to_dict(cfg),
+              'real': summarize(runs['real'], cfg), 'control': summarize(runs['control'], cfg)}
+    (out / 'metrics.json').write_text(json.dumps(result, indent=1))
+    dump_config(cfg, out / 'eval_tour_config.yaml')
+    plot_tour(result, out / 'tour.png')
+    return result

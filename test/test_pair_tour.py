@@ -1,0 +1,108 @@
+"""``rewag eval-tour``: drives over a mosaic of pairs localize on the photos, not the geometry."""
+
+import json
+from itertools import pairwise
+
+import cv2
+import numpy as np
+import pytest
+
+from rewag_ros.base.errors import DataError
+from rewag_ros.cli.main import main as rewag
+from rewag_ros.evaluation.pair_tour import (
+    PairTourConfig,
+    derangement,
+    localized_at,
+    pair_mosaic,
+    tour_paths,
+)
+from rewag_ros.io.real_pairs import import_pairs
+from rewag_ros.sim.warped_pairs import aerial_pyramid, ground_panorama
+
+MPP, SIDE = 0.5, 400             # 200 m aerials, the size of CVUSA's
+
+
+def _texture(rng: np.random.Generator) -> np.ndarray:
+    """Draw a colour aerial with edges at several scales: patches, "roofs", "trees"."""
+    small = rng.uniform(0, 255, (6, 6, 3)).astype(np.float32)
+    img = cv2.resize(small, (SIDE, SIDE), interpolation=cv2.INTER_CUBIC).clip(0, 255)
+    img = img.astype(np.uint8)
+    for _ in range(60):
+        x, y = (int(v) for v in rng.integers(0, SIDE, 2))
+        w, h = (int(v) for v in rng.integers(8, 80, 2))        # 4-40 m
+        colour = tuple(int(v) for v in rng.integers(0, 256, 3))
+        if rng.uniform() < 0.5:
+            cv2.rectangle(img, (x, y), (x + w, y + h), colour, -1)
+        else:
+            cv2.circle(img, (x, y), w // 2, colour, -1)
+    return img
+
+
+def _pairs(tmp_path, n=9, seed=0):
+    """CVUSA-format pairs whose photo is the aerial seen from its centre, imported."""
+    rng = np.random.default_rng(seed)
+    src = tmp_path / 'src'
+    (src / 'ground').mkdir(parents=True)
+    (src / 'aerial').mkdir()
+    for i in range(n):
+        aerial = _texture(rng)
+        pano = ground_panorama(aerial_pyramid(aerial), MPP, SIDE * MPP / 2, -SIDE * MPP / 2,
+                               2.5, 1232)                              # (616, 1232, 3)
+        band = pano[196:420]                                           # CVUSA's 224 rows
+        cv2.imwrite(str(src / 'ground' / f'{i:07d}.jpg'), band[..., ::-1])
+        cv2.imwrite(str(src / 'aerial' / f'{i:07d}.jpg'), aerial[..., ::-1])
+    return import_pairs('cvusa', src, tmp_path / 'pairs', MPP)
+
+
+def test_mosaic_places_and_paths(tmp_path):
+    data = _pairs(tmp_path, n=5)
+    m = pair_mosaic(data, seed=3)
+    assert m.image.shape == (3 * SIDE, 3 * SIDE, 3) and m.side_m == pytest.approx(600.0)
+    assert sorted(m.grid[m.grid >= 0].tolist()) == list(range(5))
+    for k in range(5):       # each place's aerial lies around its centre in the mosaic
+        r, c = np.argwhere(m.grid == k)[0]
+        assert m.centres[k] == pytest.approx(((c + 0.5) * 200 - 300, 300 - (r + 0.5) * 200))
+    paths = tour_paths(m.grid, 4, 6, np.random.default_rng(0))
+    for path in paths:
+        cells = [tuple(np.argwhere(m.grid == k)[0]) for k in path]
+        assert all(abs(a[0] - b[0]) + abs(a[1] - b[1]) == 1 for a, b in pairwise(cells))
+    perm = derangement(5, np.random.default_rng(0))
+    assert sorted(perm.tolist()) == list(range(5)) and not np.any(perm == np.arange(5))
+    assert localized_at([500, 40, 20, 70, 10], 60) == 4
+    assert localized_at([500, 40, 20], 60) == 1 and localized_at([10, 90], 60) is None
+
+
+def test_eval_tour_localizes_on_the_photos_and_not_on_the_control(tmp_path, capsys):
+    # 25 places of 200 m (1 km square): room for many wrong offsets of an 8-stop drive
+    data = _pairs(tmp_path, n=25)
+    out = tmp_path / 'tour'
+    assert rewag(['eval-tour', '--data', str(data), '--out', str(out), '--tours', '4',
+                  '--stops', '8', '--seed', '0']) == 0
+    r = json.loads((out / 'metrics.json').read_text())
+    assert r['places'] == 25 and r['real']['drives'] == r['control']['drives'] == 4
+    # the field finds the robot from its photos (3 of 4 measured); another place's photos
+    # on the same paths leave it lost (0 of 4)
+    assert r['real']['localized'] >= 2, r['real']['errors_m']
+    assert r['control']['localized'] <= 1, r['control']['errors_m']
+    final = {k: np.mean([e[-1] for e in r[k]['errors_m']]) for k in ('real', 'control')}
+    assert final['real'] < final['control'], final
+    assert (out / 'tour.png').stat().st_size > 10_000
+    assert 'stops: 8' in (out / 'eval_tour_config.yaml').read_text()
+    assert (out / 'map' / 'db' / 'field_map.safetensors').is_file()
+    capsys.readouterr()
+    assert rewag(['eval-tour', '--data', str(data), '--out', str(out)]) == 1
+    assert 'exists; pick a new output folder' in capsys.readouterr().err
+
+
+def test_pairs_that_are_not_at_the_aerial_centre_are_refused(tmp_path):
+    data = _pairs(tmp_path, n=3)
+    split = data / 'splits' / 'CVUSA' / 'same_area_balanced_test.txt'
+    lines = split.read_text().splitlines()
+    parts = lines[1].split()
+    parts[2] = '12.0000'                 # the camera 3 m off its aerial's centre
+    lines[1] = ' '.join(parts)
+    split.write_text('\n'.join(lines) + '\n')
+    with pytest.raises(DataError, match='not at the centre of its aerial'):
+        pair_mosaic(data)
+    with pytest.raises(Exception, match='stops'):
+        PairTourConfig(stops=0)
