@@ -37,6 +37,18 @@ def test_info_prints_share_dir(capsys):
     assert 'geolocalizer.yaml (present)' in capsys.readouterr().out
 
 
+def test_a_closed_pipe_ends_the_command_without_a_traceback():
+    """``rewag info | head -1``: the reader leaves early; no BrokenPipeError traceback."""
+    code = ('import sys, time; time.sleep(2); '
+            'from rewag_ros.cli.main import main; sys.exit(main(["info"]))')
+    proc = subprocess.Popen([sys.executable, '-c', code],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    proc.stdout.close()                  # before the command prints its first line
+    err = proc.stderr.read().decode()
+    assert proc.wait(timeout=120) == 141, err
+    assert 'Traceback' not in err and 'BrokenPipe' not in err, err
+
+
 def test_unknown_command_fails(capsys):
     """An unknown subcommand exits non-zero with argparse's message."""
     with pytest.raises(SystemExit) as exc:

@@ -70,6 +70,11 @@ def main(argv: list[str] | None = None) -> int:
     except RewagError as exc:
         print(f'rewag {ns.command}: error: {exc}', file=sys.stderr)
         return 1
+    except BrokenPipeError:
+        # the reader went away (`rewag db info DB | head`): no traceback, and none again when
+        # the interpreter flushes stdout at exit
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 141                      # 128 + SIGPIPE, as a shell tool killed by it
 
 
 if __name__ == '__main__':
