@@ -43,7 +43,7 @@ def run(ns: argparse.Namespace) -> int:
         write_mosaic_geotiff,
     )
     from rewag_ros.localization.calibration import find_calibration
-    from rewag_ros.localization.localizer import Localizer, LocalizerConfig
+    from rewag_ros.localization.localizer import Localizer
     from rewag_ros.maps import tile_db_builder
     from rewag_ros.maps.field_map import FieldMap, open_field
     from rewag_ros.maps.tile_db import TileDatabase
@@ -76,8 +76,8 @@ def run(ns: argparse.Namespace) -> int:
         db = TileDatabase.open(db_dir, model=model)
     calibration = find_calibration(weights, model.identity)
 
-    def localizer_for(seed: int):
-        return Localizer(LocalizerConfig(seed=seed), model, db, calibration, field_map=fmap)
+    def localizer_for(loc_cfg):
+        return Localizer(loc_cfg, model, db, calibration, field_map=fmap)
 
     r = evaluate_tour(localizer_for, mosaic, ns.out, cfg, ViewWarpConfig().crop_config(),
                       str(weights))

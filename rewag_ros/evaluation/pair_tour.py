@@ -28,19 +28,20 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import cv2
 import numpy as np
 from tqdm import tqdm
 
-from rewag_ros.base.config import check_ranges, dump_config, param, to_dict
+from rewag_ros.base.config import check_ranges, dump_config, param, replace, to_dict
 from rewag_ros.base.errors import DataError
 from rewag_ros.base.frames import bearing_deg_to_yaw
 from rewag_ros.io.image_file import read_rgb
 from rewag_ros.io.real_pairs import perspective_bearings
 from rewag_ros.io.vigor import DatasetInfo, read_split
+from rewag_ros.localization.localizer_config import LocalizerConfig
 from rewag_ros.model.preprocess import panorama_crop
 from rewag_ros.train.dataset import read_panorama
 
@@ -67,6 +68,10 @@ class PairTourConfig:
                                "the paper's criterion)", (0.1, 10000.0))
     seed: int = param(0, 'seed of the mosaic order, the drives, the noise and the filters',
                       (0, 2 ** 31 - 1))
+    localizer: LocalizerConfig = field(
+        default_factory=LocalizerConfig,
+        metadata={'description': 'the filter (its seed and start are set per drive: a '
+                                 'seed from seed, uniform over the mosaic)'})
 
     def __post_init__(self):
         check_ranges(self)
@@ -266,8 +271,8 @@ def evaluate_tour(localizer_for, mosaic: PairMosaic, out: str | Path, cfg: PairT
     """
     Run the drives and their controls; write ``metrics.json``, ``tour.png`` and the config.
 
-    ``localizer_for(seed)`` builds a fresh `Localizer` (uniform start) with filter seed
-    ``seed``; the real drive and its control get the same one.
+    ``localizer_for(cfg)`` builds a fresh `Localizer` from a `LocalizerConfig`: ``cfg.localizer``
+    with each drive's own seed and a uniform start; the real drive and its control get the same.
     """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -278,8 +283,9 @@ def evaluate_tour(localizer_for, mosaic: PairMosaic, out: str | Path, cfg: PairT
     for k, path in enumerate(tqdm(paths, desc='drives', unit='drive', disable=not progress)):
         for key, photos in (('real', np.arange(len(mosaic.names))), ('control', control)):
             noise_rng = np.random.default_rng([cfg.seed, 2, k])   # the same for both runs
-            runs[key].append(drive(localizer_for(cfg.seed * 100003 + k), mosaic, path,
-                                   photos, cfg, noise_rng, crop_cfg))
+            loc_cfg = replace(cfg.localizer, seed=cfg.seed * 100003 + k, init_mode='uniform')
+            runs[key].append(drive(localizer_for(loc_cfg), mosaic, path, photos, cfg,
+                                   noise_rng, crop_cfg))
     result = {'weights': str(weights), 'places': len(mosaic.names),
               'aerial_m': mosaic.aerial_px * mosaic.mpp, 'mosaic_m': mosaic.side_m,
               'paths': paths, 'config': to_dict(cfg),
