@@ -68,6 +68,9 @@ def test_mosaic_places_and_paths(tmp_path):
         assert all(abs(a[0] - b[0]) + abs(a[1] - b[1]) == 1 for a, b in pairwise(cells))
     perm = derangement(5, np.random.default_rng(0))
     assert sorted(perm.tolist()) == list(range(5)) and not np.any(perm == np.arange(5))
+    few = pair_mosaic(data, seed=3, places=3)
+    assert few.image.shape == (2 * SIDE, 2 * SIDE, 3) and len(few.names) == 3
+    assert set(few.names) < set(m.names) and (few.grid >= 0).sum() == 3
     assert localized_at([500, 40, 20, 70, 10], 60) == 4
     assert localized_at([500, 40, 20], 60) == 1 and localized_at([10, 90], 60) is None
 

@@ -22,7 +22,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='a warp field (default: the shipped one; its field map is built '
                              'over a database of the shipped network) or a network')
     for flag, name in (('--tours', 'tours'), ('--stops', 'stops'), ('--headings', 'headings'),
-                       ('--seed', 'seed')):
+                       ('--places', 'places'), ('--seed', 'seed')):
         option(parser, flag, C, name)
     parser.add_argument('--threads', type=int, default=1,
                         help='torch threads (default 1, as the node)')
@@ -58,7 +58,7 @@ def run(ns: argparse.Namespace) -> int:
     field = is_field_file(weights)
     if ns.out.exists():
         raise DataError(f'{ns.out} exists; pick a new output folder')
-    mosaic = pair_mosaic(ns.data, cfg.seed)
+    mosaic = pair_mosaic(ns.data, cfg.seed, places=cfg.places)
     (ns.out / 'map').mkdir(parents=True)
     tif = write_mosaic_geotiff(mosaic, ns.out / 'map' / 'mosaic.tif')
     db_dir = ns.out / 'map' / 'db'

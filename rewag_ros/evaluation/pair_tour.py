@@ -63,6 +63,8 @@ class PairTourConfig:
     odometry_noise: float = param(0.02, 'relative error (std) of each leg of the odometry',
                                   (0.0, 0.5))
     compass_noise_deg: float = param(3.6, 'std of the compass bearing (degrees)', (0.0, 45.0))
+    places: int = param(0, 'pairs laid out: a seeded choice of this many (0: all of them)',
+                        (0, 100000))
     localized_m: float = param(60.0, 'a drive is localized from the first stop after which '
                                'the error stays below this (metres; the default: one tile, '
                                "the paper's criterion)", (0.1, 10000.0))
@@ -96,9 +98,12 @@ class PairMosaic:
         return self.image.shape[0] * self.mpp
 
 
-def pair_mosaic(data_root: str | Path, seed: int = 0, split: str = SPLIT) -> PairMosaic:
+def pair_mosaic(data_root: str | Path, seed: int = 0, split: str = SPLIT,
+                places: int = 0) -> PairMosaic:
     """
     Lay the aerials of the pairs of ``data_root`` (one city) on a square grid (seeded order).
+
+    ``places`` > 0 keeps a seeded choice of that many pairs (for a large set).
 
     `DataError` naming the reason unless every pair has its own aerial of one size and scale
     with the camera at its centre (what `rewag pairs import` writes).
@@ -110,6 +115,9 @@ def pair_mosaic(data_root: str | Path, seed: int = 0, split: str = SPLIT) -> Pai
         raise DataError(f'{root}: eval-tour needs one city with a {split}, found {cities or 0}')
     city = cities[0]
     labels = read_split(root / 'splits' / city / split)
+    if 0 < places < len(labels):
+        keep = np.sort(np.random.default_rng([seed, 3]).choice(len(labels), places, False))
+        labels = [labels[i] for i in keep]
     tiles = [lab.sats[0] for lab in labels]
     if len(set(tiles)) != len(tiles) or len(labels) < 2:
         raise DataError(f'{root}/{city}: eval-tour needs at least 2 pairs, each with its own '
