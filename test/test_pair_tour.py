@@ -109,3 +109,18 @@ def test_pairs_that_are_not_at_the_aerial_centre_are_refused(tmp_path):
         pair_mosaic(data)
     with pytest.raises(Exception, match='stops'):
         PairTourConfig(stops=0)
+
+
+def test_a_failed_run_leaves_no_output(tmp_path, capsys):
+    import torch
+    from safetensors.torch import save_file
+    data = _pairs(tmp_path, n=3)
+    bogus = tmp_path / 'not_a_model.safetensors'          # readable, but no model in it
+    save_file({'x': torch.zeros(2)}, str(bogus))
+    out = tmp_path / 'tour'
+    assert rewag(['eval-tour', '--data', str(data), '--out', str(out),
+                  '--weights', str(bogus)]) == 1
+    assert 'error' in capsys.readouterr().err and not out.exists()
+    assert rewag(['eval-tour', '--data', str(data), '--out', str(out),
+                  '--weights', str(tmp_path / 'missing.safetensors')]) == 1
+    assert 'does not exist' in capsys.readouterr().err and not out.exists()
