@@ -11,6 +11,7 @@ from rewag_ros.base.errors import DataError
 from rewag_ros.cli.main import main as rewag
 from rewag_ros.evaluation.pair_tour import (
     PairTourConfig,
+    stop_bearings,
     derangement,
     localized_at,
     pair_mosaic,
@@ -71,6 +72,12 @@ def test_mosaic_places_and_paths(tmp_path):
     few = pair_mosaic(data, seed=3, places=3)
     assert few.image.shape == (2 * SIDE, 2 * SIDE, 3) and len(few.names) == 3
     assert set(few.names) < set(m.names) and (few.grid >= 0).sum() == 3
+    # 'ahead': one photo along the leg just driven (the first stop: the next leg)
+    west_east = [int(m.grid[0, 0]), int(m.grid[0, 1]), int(m.grid[1, 1])]   # east, then south
+    ahead = PairTourConfig(look='ahead')
+    got = [stop_bearings(m, west_east, i, ahead) for i in range(3)]
+    assert got == [(90.0,), (90.0,), (180.0,)]
+    assert stop_bearings(m, west_east, 1, PairTourConfig(headings=4)) == (0.0, 90.0, 180.0, 270.0)
     assert localized_at([500, 40, 20, 70, 10], 60) == 4
     assert localized_at([500, 40, 20], 60) == 1 and localized_at([10, 90], 60) is None
 

@@ -21,8 +21,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--weights', default=None, type=Path,
                         help='a warp field (default: the shipped one; its field map is built '
                              'over a database of the shipped network) or a network')
-    for flag, name in (('--tours', 'tours'), ('--stops', 'stops'), ('--headings', 'headings'),
-                       ('--places', 'places'), ('--seed', 'seed')):
+    for flag, name in (('--tours', 'tours'), ('--stops', 'stops'), ('--look', 'look'),
+                       ('--headings', 'headings'), ('--places', 'places'), ('--seed', 'seed')):
         option(parser, flag, C, name)
     parser.add_argument('--threads', type=int, default=1,
                         help='torch threads (default 1, as the node)')

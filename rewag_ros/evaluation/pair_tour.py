@@ -12,8 +12,9 @@ edge, in a seeded order, and writes it as a GeoTIFF; `rewag db build` and (for a
 (`tour_paths`) starts at a random place and moves to a neighbouring aerial ``stops - 1`` times
 (each leg one aerial side long, driven straight after turning in place, with odometry and
 compass noise), and at every stop it turns in place and gives the `Localizer` one update per
-photo: 90° crops of the panorama at ``headings`` bearings (a perspective-only set: its one
-photo). The particles start uniform over the whole mosaic.
+photo: 90° crops of the panorama at ``headings`` bearings, or (``look: ahead``) one crop along
+the leg, as a forward camera sees it (a perspective-only set: its one photo). The particles
+start uniform over the whole mosaic.
 
 Each drive runs twice with the same path, noise and filter seed: once with each place's own
 photos, once with the photos of another place (a fixed derangement) as the control. The
@@ -30,6 +31,7 @@ import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Literal
 
 import cv2
 import numpy as np
@@ -58,8 +60,12 @@ class PairTourConfig:
 
     tours: int = param(10, 'drives, each from a random place of the mosaic', (1, 10000))
     stops: int = param(8, 'places per drive, each a neighbour of the one before', (1, 1000))
-    headings: int = param(4, 'photos per stop: 90° crops 360/headings degrees apart, from '
-                          'north (a perspective-only data set: its one photo)', (1, 36))
+    look: Literal['around', 'ahead'] = param(
+        'around', "the photos at each stop: 'around' turns in place for `headings` of them, "
+        "'ahead' takes one along the leg just driven (the first stop: along the next), as "
+        'a forward camera would (a perspective-only data set: its one photo)')
+    headings: int = param(4, "with look 'around': photos per stop, 90° crops 360/headings "
+                          'degrees apart from north', (1, 36))
     odometry_noise: float = param(0.02, 'relative error (std) of each leg of the odometry',
                                   (0.0, 0.5))
     compass_noise_deg: float = param(3.6, 'std of the compass bearing (degrees)', (0.0, 45.0))
@@ -219,8 +225,7 @@ def drive(loc, mosaic: PairMosaic, path: list[int], photos: np.ndarray, cfg: Pai
                 loc.add_odometry(t, float(pos[0]), float(pos[1]), yaw)
                 loc.set_heading(t, yaw + rng.normal(0.0, noise))
             odo = moved
-        given = mosaic.bearings[photos[place]]
-        bearings = given or tuple(360.0 * k / cfg.headings for k in range(cfg.headings))
+        bearings = mosaic.bearings[photos[place]] or stop_bearings(mosaic, path, i, cfg)
         for b in bearings:             # turn in place, one photo per bearing
             t += 1.0
             yaw = bearing_deg_to_yaw(b)
@@ -229,6 +234,18 @@ def drive(loc, mosaic: PairMosaic, path: list[int], photos: np.ndarray, cfg: Pai
             est = loc.update(panorama_crop(mosaic.panoramas[photos[place]], b, crop_cfg), K, t)
         errors.append(float(np.linalg.norm(np.asarray(est.mean) - truth)))
     return errors
+
+
+def stop_bearings(mosaic: PairMosaic, path: list[int], i: int,
+                  cfg: PairTourConfig) -> tuple[float, ...]:
+    """Compass bearings (deg) of the photos at stop ``i`` of ``path`` (`PairTourConfig.look`)."""
+    if cfg.look == 'around':
+        return tuple(360.0 * k / cfg.headings for k in range(cfg.headings))
+    if len(path) == 1:
+        return (0.0,)
+    a, b = (i - 1, i) if i else (0, 1)             # the leg just driven, or the next one
+    east, north = mosaic.centres[path[b]] - mosaic.centres[path[a]]
+    return (math.degrees(math.atan2(east, north)) % 360.0,)
 
 
 def localized_at(errors: list[float], within_m: float) -> int | None:
