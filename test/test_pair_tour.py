@@ -11,10 +11,10 @@ from rewag_ros.base.errors import DataError
 from rewag_ros.cli.main import main as rewag
 from rewag_ros.evaluation.pair_tour import (
     PairTourConfig,
-    stop_bearings,
     derangement,
     localized_at,
     pair_mosaic,
+    stop_bearings,
     tour_paths,
 )
 from rewag_ros.io.real_pairs import import_pairs
