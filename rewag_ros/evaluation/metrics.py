@@ -47,6 +47,17 @@ def convergence_step(spread_m, threshold_m: float) -> int | None:
     return int(hits[0]) + 1 if hits.size else None
 
 
+def localized_step(errors_m, threshold_m: float) -> int | None:
+    """First 1-based update from which every error is below ``threshold_m``, or ``None``."""
+    err = np.asarray(errors_m, dtype=float)
+    if err.ndim != 1:
+        raise ShapeError(f'errors must be (K,), got {err.shape}')
+    if not err.size or not err[-1] < threshold_m:
+        return None
+    off = np.flatnonzero(~(err < threshold_m))
+    return int(off[-1]) + 2 if off.size else 1
+
+
 @dataclass(frozen=True)
 class RunMetrics:
     """Summary of one localization run (see module docstring for the definitions)."""
@@ -85,8 +96,7 @@ def run_metrics(estimates, truth, spread_m, threshold_m: float) -> RunMetrics:
         raise ShapeError('a run needs at least one update to be scored')
     conv = convergence_step(spread, threshold_m)
     after = None if conv is None else float(np.mean(err[conv - 1:]))
-    off = np.flatnonzero(~(err < threshold_m))
-    loc_step = (int(off[-1]) + 2 if off.size else 1) if err[-1] < threshold_m else None
+    loc_step = localized_step(err, threshold_m)
     wrong = (spread < threshold_m) & ~(err < threshold_m)
     return RunMetrics(steps=int(err.shape[0]), final_error_m=float(err[-1]),
                       mean_error_m=float(np.mean(err)), final_std_m=float(spread[-1]),

@@ -40,14 +40,14 @@ from tqdm import tqdm
 from rewag_ros.base.config import check_ranges, dump_config, param, replace, to_dict
 from rewag_ros.base.errors import DataError
 from rewag_ros.base.frames import bearing_deg_to_yaw
+from rewag_ros.evaluation.metrics import localized_step
 from rewag_ros.io.image_file import read_rgb
-from rewag_ros.io.real_pairs import perspective_bearings
+from rewag_ros.io.real_pairs import SPLIT, perspective_bearings
 from rewag_ros.io.vigor import DatasetInfo, read_split
 from rewag_ros.localization.localizer_config import LocalizerConfig
-from rewag_ros.model.preprocess import panorama_crop
+from rewag_ros.model.preprocess import canonical_intrinsics, panorama_crop
 from rewag_ros.train.dataset import read_panorama
 
-SPLIT = 'same_area_balanced_test.txt'
 # the panoramas are resampled to this width before cropping (as `rewag eval-pairs` does)
 PANO_WIDTH = 1024
 # a local orthographic projection whose x / y are metres east / north of the mosaic's centre
@@ -209,9 +209,7 @@ def drive(loc, mosaic: PairMosaic, path: list[int], photos: np.ndarray, cfg: Pai
     ``photos (N,)``: the place whose panorama is seen at each place (the identity for the
     real drive).
     """
-    w, h = crop_cfg.ground_w, crop_cfg.ground_h
-    f = (w / 2) / math.tan(math.radians(crop_cfg.ground_hfov_deg) / 2)
-    K = np.array([[f, 0.0, w / 2], [0.0, f, h / 2], [0.0, 0.0, 1.0]])
+    K = canonical_intrinsics(crop_cfg)
     noise = math.radians(cfg.compass_noise_deg)
     odo, t, errors = mosaic.centres[path[0]].copy(), 0.0, []
     for i, place in enumerate(path):
@@ -250,10 +248,8 @@ def stop_bearings(mosaic: PairMosaic, path: list[int], i: int,
 
 def localized_at(errors: list[float], within_m: float) -> int | None:
     """First stop (0-based) from which every error is below ``within_m``; None if never."""
-    for i in range(len(errors)):
-        if all(e < within_m for e in errors[i:]):
-            return i
-    return None
+    step = localized_step(errors, within_m)             # `rewag eval`'s definition, 1-based
+    return None if step is None else step - 1
 
 
 def summarize(runs: list[list[float]], cfg: PairTourConfig) -> dict:
