@@ -1,9 +1,6 @@
 """
 Drives through the filter on real photographs, over a mosaic of the aerials of real pairs.
 
-The aerials of real cross-view pairs are laid side by side as one map; the robot stops at each
-place to look around with the pair's photo.
-
 No real drive with ground truth is at hand, but real pairs are: a photograph taken at the
 centre of its aerial image. `pair_mosaic` lays the aerials of one data set (`rewag pairs
 import`: one aerial per pair, the camera at its centre) on a square grid, north up and edge to
@@ -95,8 +92,8 @@ class PairMosaic:
     grid: np.ndarray              # (n, n) place index of each cell, -1 where none
     centres: np.ndarray           # (N, 2) east / north of each place from the mosaic's centre
     panoramas: list[np.ndarray]   # N panoramas (PANO_WIDTH / 2, PANO_WIDTH, 3) uint8
-    bearings: list[tuple[float, ...] | None]   # the photo bearing of a perspective-only place
     names: list[str]              # panorama file names
+    given_bearing: float | None = None   # a perspective-only set's one photo bearing (deg)
 
     @property
     def side_m(self) -> float:
@@ -154,9 +151,8 @@ def pair_mosaic(data_root: str | Path, seed: int = 0, split: str = SPLIT,
     panos = [cv2.resize(read_panorama(root / city / 'panorama' / lab.pano),
                         (PANO_WIDTH, PANO_WIDTH // 2), interpolation=cv2.INTER_AREA)
              for lab in labels]
-    return PairMosaic(image, mpp, side, grid, centres, panos,
-                      [None if given is None else (float(given),)] * len(labels),
-                      [lab.pano for lab in labels])
+    return PairMosaic(image, mpp, side, grid, centres, panos, [lab.pano for lab in labels],
+                      None if given is None else float(given))
 
 
 def write_mosaic_geotiff(mosaic: PairMosaic, path: str | Path) -> Path:
@@ -178,9 +174,9 @@ def tour_paths(grid: np.ndarray, tours: int, stops: int,
                rng: np.random.Generator) -> list[list[int]]:
     """``tours`` random walks of ``stops`` places over the grid's 4-neighbours (fresh first)."""
     n_r, n_c = grid.shape
+    cells = np.argwhere(grid >= 0)
     paths = []
     for _ in range(tours):
-        cells = np.argwhere(grid >= 0)
         cell = tuple(int(v) for v in cells[rng.integers(len(cells))])
         walk = [cell]
         while len(walk) < stops:
@@ -223,8 +219,7 @@ def drive(loc, mosaic: PairMosaic, path: list[int], photos: np.ndarray, cfg: Pai
                 loc.add_odometry(t, float(pos[0]), float(pos[1]), yaw)
                 loc.set_heading(t, yaw + rng.normal(0.0, noise))
             odo = moved
-        bearings = mosaic.bearings[photos[place]] or stop_bearings(mosaic, path, i, cfg)
-        for b in bearings:             # turn in place, one photo per bearing
+        for b in stop_bearings(mosaic, path, i, cfg):      # turn in place, a photo each
             t += 1.0
             yaw = bearing_deg_to_yaw(b)
             loc.add_odometry(t, float(odo[0]), float(odo[1]), yaw)
@@ -237,6 +232,8 @@ def drive(loc, mosaic: PairMosaic, path: list[int], photos: np.ndarray, cfg: Pai
 def stop_bearings(mosaic: PairMosaic, path: list[int], i: int,
                   cfg: PairTourConfig) -> tuple[float, ...]:
     """Compass bearings (deg) of the photos at stop ``i`` of ``path`` (`PairTourConfig.look`)."""
+    if mosaic.given_bearing is not None:          # a perspective-only set: its one photo
+        return (mosaic.given_bearing,)
     if cfg.look == 'around':
         return tuple(360.0 * k / cfg.headings for k in range(cfg.headings))
     if len(path) == 1:
