@@ -59,6 +59,10 @@ def test_initialpose_reinitialize_and_nomotion_update(tmp_path, request, tiny_as
         lis.spin_until(lambda: init.get_subscription_count() > 0, 10)
         n0 = len(lis.got['/geolocalizer/particles'])
         init.publish(cv.initialpose_msg(420.0, 150.0, 0.0, np.eye(2) * 25.0, 0.1))
+        # the cloud published at activation can still arrive after n0 was read (best effort,
+        # a loaded machine): wait for the re-seeded cloud, not for any newer one
+        lis.spin_until(lambda: len(lis.got['/geolocalizer/particles']) > n0 and np.allclose(
+            _cloud(lis).mean(axis=0), [420.0, 150.0], atol=2.0), 10)
         assert lis.spin_until(lambda: len(lis.got['/geolocalizer/particles']) > n0, 10)
         cloud = _cloud(lis)
         assert len(cloud) == 400
