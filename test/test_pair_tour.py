@@ -15,6 +15,7 @@ from rewag_ros.evaluation.pair_tour import (
     localized_at,
     pair_mosaic,
     stop_bearings,
+    summarize,
     tour_paths,
 )
 from rewag_ros.io.real_pairs import import_pairs
@@ -82,6 +83,18 @@ def test_mosaic_places_and_paths(tmp_path):
     assert localized_at([500, 40, 20], 60) == 1 and localized_at([10, 90], 60) is None
 
 
+def test_the_summary_counts_what_the_filter_claimed_right_and_wrong():
+    cfg = PairTourConfig(localized_m=60)
+    errors = [[500, 40, 20], [300, 250, 200], [90, 30, 10]]
+    states = [['global_search', 'tracking', 'tracking'],        # right from its first claim
+              ['global_search', 'tracking', 'tracking'],        # a confident wrong pose
+              ['tracking', 'global_search', 'global_search']]   # a wrong claim, then dropped
+    s = summarize(errors, cfg, states)
+    assert (s['localized'], s['wrong_lock_drives'], s['wrong_lock_stops']) == (2, 2, 3)
+    assert (s['right_lock_stops'], s['tracking_at_end'], s['right_at_end']) == (2, 2, 1)
+    assert s['states'] == states and 'states' not in summarize(errors, cfg)
+
+
 def test_eval_tour_localizes_on_the_photos_and_not_on_the_control(tmp_path, capsys):
     # 25 places of 200 m (1 km square): room for many wrong offsets of an 8-stop drive
     data = _pairs(tmp_path, n=25)
@@ -96,6 +109,9 @@ def test_eval_tour_localizes_on_the_photos_and_not_on_the_control(tmp_path, caps
     assert r['control']['localized'] <= 1, r['control']['errors_m']
     final = {k: np.mean([e[-1] for e in r[k]['errors_m']]) for k in ('real', 'control')}
     assert final['real'] < final['control'], final
+    # the lock state after every stop is kept; measured: no wrong lock in either run
+    assert [len(st) for st in r['real']['states']] == [8] * 4
+    assert r['control']['wrong_lock_drives'] <= 1, r['control']['states']
     assert (out / 'tour.png').stat().st_size > 10_000
     assert 'stops: 8' in (out / 'eval_tour_config.yaml').read_text()
     assert (out / 'map' / 'db' / 'field_map.safetensors').is_file()

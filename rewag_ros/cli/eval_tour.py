@@ -59,7 +59,9 @@ def run(ns: argparse.Namespace) -> int:
         print(f'{key}: {s["localized"]} of {s["drives"]} drives localized (within '
               f'{cfg.localized_m:g} m from then on)'
               + ('' if at is None else f', median from stop {at + 1:g}')
-              + f'; final error median {s["median_final_error_m"]:.0f} m')
+              + f'; final error median {s["median_final_error_m"]:.0f} m; tracking at the '
+              f'end {s["tracking_at_end"]} (right {s["right_at_end"]}), drives with a wrong '
+              f'lock {s["wrong_lock_drives"]}')
     print(f'{r["places"]} places of {r["aerial_m"]:.0f} m, mosaic {r["mosaic_m"]:.0f} m '
           f'-> {ns.out / "metrics.json"}, {ns.out / "tour.png"}')
     return 0

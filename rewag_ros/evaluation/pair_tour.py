@@ -198,16 +198,17 @@ def derangement(n: int, rng: np.random.Generator) -> np.ndarray:
 
 
 def drive(loc, mosaic: PairMosaic, path: list[int], photos: np.ndarray, cfg: PairTourConfig,
-          rng: np.random.Generator, crop_cfg) -> list[float]:
+          rng: np.random.Generator, crop_cfg) -> tuple[list[float], list[str]]:
     """
-    Run one drive through ``loc`` (started as the caller wishes); errors (m) after each stop.
+    Run one drive through ``loc`` (started as the caller wishes).
 
+    Returns the error (m) and the lock state (`Estimate.state`) after each stop.
     ``photos (N,)``: the place whose panorama is seen at each place (the identity for the
     real drive).
     """
     K = canonical_intrinsics(crop_cfg)
     noise = math.radians(cfg.compass_noise_deg)
-    odo, t, errors = mosaic.centres[path[0]].copy(), 0.0, []
+    odo, t, errors, states = mosaic.centres[path[0]].copy(), 0.0, [], []
     for i, place in enumerate(path):
         truth = mosaic.centres[place]
         if i:      # turn to the next place, then drive straight: odometry at both ends
@@ -226,7 +227,8 @@ def drive(loc, mosaic: PairMosaic, path: list[int], photos: np.ndarray, cfg: Pai
             loc.set_heading(t, yaw + rng.normal(0.0, noise))
             est = loc.update(panorama_crop(mosaic.panoramas[photos[place]], b, crop_cfg), K, t)
         errors.append(float(np.linalg.norm(np.asarray(est.mean) - truth)))
-    return errors
+        states.append(est.state)
+    return errors, states
 
 
 def stop_bearings(mosaic: PairMosaic, path: list[int], i: int,
@@ -249,20 +251,39 @@ def localized_at(errors: list[float], within_m: float) -> int | None:
     return None if step is None else step - 1
 
 
-def summarize(runs: list[list[float]], cfg: PairTourConfig) -> dict:
-    """Count and take medians of the drives' errors ``runs`` (per-stop errors per drive)."""
+def summarize(runs: list[list[float]], cfg: PairTourConfig,
+              states: list[list[str]] | None = None) -> dict:
+    """
+    Count and take medians of the drives' errors ``runs`` (per-stop errors per drive).
+
+    With ``states`` (the lock state after each stop, as ``runs``), also what the filter
+    claimed: a stop ``tracking`` within ``localized_m`` of the truth is a right lock, one
+    farther away a wrong lock (a confident wrong pose on ``~/pose``).
+    """
     at = [localized_at(e, cfg.localized_m) for e in runs]
     done = [a for a in at if a is not None]
     final = np.array([e[-1] for e in runs])
-    return {'localized': len(done), 'drives': len(runs),
-            'localized_at_stop': at,
-            'median_localized_stop': float(np.median(done)) if done else None,
-            'final_within': int(np.sum(final < cfg.localized_m)),
-            'median_final_error_m': float(np.median(final)), 'errors_m': runs}
+    out = {'localized': len(done), 'drives': len(runs),
+           'localized_at_stop': at,
+           'median_localized_stop': float(np.median(done)) if done else None,
+           'final_within': int(np.sum(final < cfg.localized_m)),
+           'median_final_error_m': float(np.median(final)), 'errors_m': runs}
+    if states is not None:
+        track = [np.array([s == 'tracking' for s in st]) for st in states]
+        near = [np.asarray(e) < cfg.localized_m for e in runs]
+        wrong = [int(np.sum(t & ~n)) for t, n in zip(track, near)]
+        out.update({
+            'states': states,
+            'wrong_lock_drives': int(sum(w > 0 for w in wrong)),
+            'wrong_lock_stops': int(sum(wrong)),
+            'right_lock_stops': int(sum(np.sum(t & n) for t, n in zip(track, near))),
+            'tracking_at_end': int(sum(bool(t[-1]) for t in track)),
+            'right_at_end': int(sum(bool(t[-1] and n[-1]) for t, n in zip(track, near)))})
+    return out
 
 
 def plot_tour(result: dict, path: Path) -> Path:
-    """Error after each stop of every drive, the real photos beside the control's."""
+    """Error after each stop of every drive, real beside control (squares: ``tracking``)."""
     import matplotlib
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
@@ -270,10 +291,15 @@ def plot_tour(result: dict, path: Path) -> Path:
     for ax, key, title in ((axes[0], 'real', "each place's own photos"),
                            (axes[1], 'control', "another place's photos (control)")):
         r = result[key]
-        for e in r['errors_m']:
-            ax.semilogy(np.arange(1, len(e) + 1), np.maximum(e, 0.1), '-o', ms=3, alpha=0.7)
+        for i, e in enumerate(r['errors_m']):
+            x, y = np.arange(1, len(e) + 1), np.maximum(e, 0.1)
+            ax.semilogy(x, y, '-o', ms=3, alpha=0.7)
+            track = [st == 'tracking' for st in r.get('states', [[]] * (i + 1))[i]]
+            if any(track):           # what the filter claimed: a lock ('tracking')
+                ax.plot(x[track], y[track], 's', ms=7, mfc='none', mec='k', lw=0)
         ax.axhline(result['config']['localized_m'], color='k', ls='--', lw=1)
-        ax.set_title(f'{title}: {r["localized"]} of {r["drives"]} localized')
+        ax.set_title(f'{title}: {r["localized"]} of {r["drives"]} localized, '
+                     f'{r.get("wrong_lock_drives", 0)} wrong locks', fontsize=9)
         ax.set_xlabel('stop')
     axes[0].set_ylabel('error of the estimate (m)')
     fig.suptitle(f'{Path(result["weights"]).name} over a mosaic of {result["places"]} '
@@ -298,16 +324,20 @@ def evaluate_tour(localizer_for, mosaic: PairMosaic, out: str | Path, cfg: PairT
     paths = tour_paths(mosaic.grid, cfg.tours, cfg.stops, rng)
     control = derangement(len(mosaic.names), rng)
     runs: dict[str, list] = {'real': [], 'control': []}
+    states: dict[str, list] = {'real': [], 'control': []}
     for k, path in enumerate(tqdm(paths, desc='drives', unit='drive', disable=not progress)):
         for key, photos in (('real', np.arange(len(mosaic.names))), ('control', control)):
             noise_rng = np.random.default_rng([cfg.seed, 2, k])   # the same for both runs
             loc_cfg = replace(cfg.localizer, seed=cfg.seed * 100003 + k, init_mode='uniform')
-            runs[key].append(drive(localizer_for(loc_cfg), mosaic, path, photos, cfg,
-                                   noise_rng, crop_cfg))
+            errors, st = drive(localizer_for(loc_cfg), mosaic, path, photos, cfg, noise_rng,
+                               crop_cfg)
+            runs[key].append(errors)
+            states[key].append(st)
     result = {'weights': str(weights), 'places': len(mosaic.names),
               'aerial_m': mosaic.aerial_px * mosaic.mpp, 'mosaic_m': mosaic.side_m,
               'paths': paths, 'config': to_dict(cfg),
-              'real': summarize(runs['real'], cfg), 'control': summarize(runs['control'], cfg)}
+              'real': summarize(runs['real'], cfg, states['real']),
+              'control': summarize(runs['control'], cfg, states['control'])}
     (out / 'metrics.json').write_text(json.dumps(result, indent=1))
     dump_config(cfg, out / 'eval_tour_config.yaml')
     plot_tour(result, out / 'tour.png')
