@@ -7,18 +7,23 @@ import cv2
 import numpy as np
 import pytest
 
-from rewag_ros.base.errors import DataError
+from rewag_ros.base.config import replace
+from rewag_ros.base.errors import ConfigError, DataError
 from rewag_ros.cli.main import main as rewag
 from rewag_ros.evaluation.pair_tour import (
     PairTourConfig,
     derangement,
+    drive,
     localized_at,
     pair_mosaic,
     stop_bearings,
     summarize,
     tour_paths,
+    write_mosaic_geotiff,
 )
 from rewag_ros.io.real_pairs import import_pairs
+from rewag_ros.model.preprocess import canonical_intrinsics, panorama_crop
+from rewag_ros.model.view_warp import ViewWarpConfig
 from rewag_ros.sim.warped_pairs import aerial_pyramid, ground_panorama
 
 MPP, SIDE = 0.5, 400             # 200 m aerials, the size of CVUSA's
@@ -81,6 +86,50 @@ def test_mosaic_places_and_paths(tmp_path):
     assert stop_bearings(m, west_east, 1, PairTourConfig(headings=4)) == (0.0, 90.0, 180.0, 270.0)
     assert localized_at([500, 40, 20, 70, 10], 60) == 4
     assert localized_at([500, 40, 20], 60) == 1 and localized_at([10, 90], 60) is None
+
+
+class _Recorder:
+    """Stands in for the `Localizer` to record what a drive gives it (no filter here)."""
+
+    def __init__(self):
+        self.photos = []
+
+    def add_odometry(self, t, x, y, yaw):
+        return True
+
+    def set_heading(self, t, yaw):
+        pass
+
+    def update(self, image, K, t):
+        self.photos.append((image, K))
+        return type('Estimate', (), {'mean': np.zeros(2), 'state': 'global_search'})()
+
+
+def test_the_camera_and_the_imagery_can_be_a_users(tmp_path):
+    import rasterio
+    m = pair_mosaic(_pairs(tmp_path, n=4), seed=0)
+    # coarser imagery: the same 400 m square at about 1.5 m per pixel, in the mosaic's frame
+    with rasterio.open(write_mosaic_geotiff(m, tmp_path / 'coarse.tif', mpp=1.5)) as src:
+        assert (src.width, src.height) == (267, 267)
+        assert src.res[0] == pytest.approx(400 / 267)
+        assert tuple(src.bounds) == pytest.approx((-200.0, -200.0, 200.0, 200.0))
+    with rasterio.open(write_mosaic_geotiff(m, tmp_path / 'own.tif')) as src:
+        assert src.res == pytest.approx((0.5, 0.5)) and src.width == 2 * SIDE
+    # a 60° camera: each photo is the panorama cut at 60°, with that camera's intrinsics
+    crop = ViewWarpConfig().crop_config()
+    cfg = PairTourConfig(camera_hfov_deg=60.0, headings=2)
+    rec = _Recorder()
+    path = [int(m.grid[0, 0]), int(m.grid[0, 1])]
+    drive(rec, m, path, np.arange(4), cfg, np.random.default_rng(0), crop)
+    image, K = rec.photos[0]           # the first stop's photo to the north
+    assert len(rec.photos) == 4 and image.shape == (crop.ground_h, crop.ground_w, 3)
+    assert K[0, 0] == pytest.approx(crop.ground_w / 2 / np.tan(np.radians(30.0)))
+    narrow = replace(crop, ground_hfov_deg=60.0)
+    assert np.array_equal(image, panorama_crop(m.panoramas[path[0]], 0.0, narrow))
+    assert not np.array_equal(image, panorama_crop(m.panoramas[path[0]], 0.0, crop))
+    assert not np.allclose(K, canonical_intrinsics(crop))
+    with pytest.raises(ConfigError, match='camera_hfov_deg'):
+        PairTourConfig(camera_hfov_deg=40.0)
 
 
 def test_the_summary_counts_what_the_filter_claimed_right_and_wrong():

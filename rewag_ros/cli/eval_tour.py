@@ -22,7 +22,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='a warp field (default: the shipped one; its field map is built '
                              'over a database of the shipped network) or a network')
     for flag, name in (('--tours', 'tours'), ('--stops', 'stops'), ('--look', 'look'),
-                       ('--headings', 'headings'), ('--places', 'places'), ('--seed', 'seed')):
+                       ('--headings', 'headings'), ('--camera-hfov-deg', 'camera_hfov_deg'),
+                       ('--imagery-mpp', 'imagery_mpp'), ('--places', 'places'),
+                       ('--seed', 'seed')):
         option(parser, flag, C, name)
     parser.add_argument('--threads', type=int, default=1,
                         help='torch threads (default 1, as the node)')
@@ -80,7 +82,7 @@ def _tour(out: Path, cfg, mosaic, weights: Path, field: bool) -> dict:
     from rewag_ros.model.warp_field import load_field
     from rewag_ros.model.weights import load_model
     (out / 'map').mkdir(parents=True)
-    tif = write_mosaic_geotiff(mosaic, out / 'map' / 'mosaic.tif')
+    tif = write_mosaic_geotiff(mosaic, out / 'map' / 'mosaic.tif', cfg.imagery_mpp)
     db_dir = out / 'map' / 'db'
     # a field's map lies over a database of the shipped network, as `rewag db field` expects
     net = default_paths()['model'] if field else weights

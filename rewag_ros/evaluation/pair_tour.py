@@ -9,9 +9,11 @@ edge, in a seeded order, and writes it as a GeoTIFF; `rewag db build` and (for a
 (`tour_paths`) starts at a random place and moves to a neighbouring aerial ``stops - 1`` times
 (each leg one aerial side long, driven straight after turning in place, with odometry and
 compass noise), and at every stop it turns in place and gives the `Localizer` one update per
-photo: 90° crops of the panorama at ``headings`` bearings, or (``look: ahead``) one crop along
-the leg, as a forward camera sees it (a perspective-only set: its one photo). The particles
-start uniform over the whole mosaic.
+photo: crops of the panorama at ``headings`` bearings, or (``look: ahead``) one crop along
+the leg, as a forward camera sees it (a perspective-only set: its one photo). The crops have
+the camera's field of view (``camera_hfov_deg``, 90° by default) and its intrinsics, and the
+map imagery can be made coarser (``imagery_mpp``), so a user's camera and satellite imagery
+can be tried on the same places. The particles start uniform over the whole mosaic.
 
 Each drive runs twice with the same path, noise and filter seed: once with each place's own
 photos, once with the photos of another place (a fixed derangement) as the control. The
@@ -61,11 +63,20 @@ class PairTourConfig:
         'around', "the photos at each stop: 'around' turns in place for `headings` of them, "
         "'ahead' takes one along the leg just driven (the first stop: along the next), as "
         'a forward camera would (a perspective-only data set: its one photo)')
-    headings: int = param(4, "with look 'around': photos per stop, 90° crops 360/headings "
-                          'degrees apart from north', (1, 36))
+    headings: int = param(4, "with look 'around': photos per stop, 360/headings degrees apart "
+                          'from north', (1, 36))
     odometry_noise: float = param(0.02, 'relative error (std) of each leg of the odometry',
                                   (0.0, 0.5))
     compass_noise_deg: float = param(3.6, 'std of the compass bearing (degrees)', (0.0, 45.0))
+    camera_hfov_deg: float = param(
+        90.0, "horizontal field of view of the robot's camera: each photo is cut from the "
+        'panorama with it and given to the filter with its intrinsics, which resample it to '
+        "the model's view (a perspective-only data set: cut from its one photo, black "
+        'beyond it)',
+        (60.0, 150.0))
+    imagery_mpp: float | None = param(
+        None, 'pixel size of the map imagery (m): the mosaic is resampled to it before the '
+        "database and the field map are built; unset: the pairs' own", (0.05, 1.9))
     places: int = param(0, 'pairs laid out: a seeded choice of this many (0: all of them)',
                         (0, 100000))
     localized_m: float = param(60.0, 'a drive is localized from the first stop after which '
@@ -155,18 +166,28 @@ def pair_mosaic(data_root: str | Path, seed: int = 0, split: str = SPLIT,
                       None if given is None else float(given))
 
 
-def write_mosaic_geotiff(mosaic: PairMosaic, path: str | Path) -> Path:
-    """Write ``mosaic`` as an RGB GeoTIFF whose map frame is centred on it; returns the path."""
+def write_mosaic_geotiff(mosaic: PairMosaic, path: str | Path,
+                         mpp: float | None = None) -> Path:
+    """
+    Write ``mosaic`` as an RGB GeoTIFF whose map frame is centred on it; returns the path.
+
+    ``mpp``: resample it to about that pixel size first (the extent is kept exactly), as
+    coarser satellite imagery of the same places.
+    """
     import rasterio
     from rasterio.transform import from_origin
     path = Path(path)
-    h = mosaic.side_m / 2
-    profile = {'driver': 'GTiff', 'width': mosaic.image.shape[1],
-               'height': mosaic.image.shape[0], 'count': 3, 'dtype': 'uint8',
-               'crs': MOSAIC_CRS, 'transform': from_origin(-h, h, mosaic.mpp, mosaic.mpp),
-               'photometric': 'RGB'}
+    image, h = mosaic.image, mosaic.side_m / 2
+    if mpp is not None and abs(mpp - mosaic.mpp) > 1e-9:
+        side = max(1, round(image.shape[0] * mosaic.mpp / mpp))
+        image = cv2.resize(image, (side, side), interpolation=cv2.INTER_AREA
+                           if mpp > mosaic.mpp else cv2.INTER_LINEAR)
+    px = mosaic.side_m / image.shape[0]
+    profile = {'driver': 'GTiff', 'width': image.shape[1], 'height': image.shape[0],
+               'count': 3, 'dtype': 'uint8', 'crs': MOSAIC_CRS,
+               'transform': from_origin(-h, h, px, px), 'photometric': 'RGB'}
     with rasterio.open(path, 'w', **profile) as dst:
-        dst.write(np.moveaxis(mosaic.image, 2, 0))
+        dst.write(np.moveaxis(image, 2, 0))
     return path
 
 
@@ -206,7 +227,8 @@ def drive(loc, mosaic: PairMosaic, path: list[int], photos: np.ndarray, cfg: Pai
     ``photos (N,)``: the place whose panorama is seen at each place (the identity for the
     real drive).
     """
-    K = canonical_intrinsics(crop_cfg)
+    camera = replace(crop_cfg, ground_hfov_deg=cfg.camera_hfov_deg)
+    K = canonical_intrinsics(camera)
     noise = math.radians(cfg.compass_noise_deg)
     odo, t, errors, states = mosaic.centres[path[0]].copy(), 0.0, [], []
     for i, place in enumerate(path):
@@ -225,7 +247,7 @@ def drive(loc, mosaic: PairMosaic, path: list[int], photos: np.ndarray, cfg: Pai
             yaw = bearing_deg_to_yaw(b)
             loc.add_odometry(t, float(odo[0]), float(odo[1]), yaw)
             loc.set_heading(t, yaw + rng.normal(0.0, noise))
-            est = loc.update(panorama_crop(mosaic.panoramas[photos[place]], b, crop_cfg), K, t)
+            est = loc.update(panorama_crop(mosaic.panoramas[photos[place]], b, camera), K, t)
         errors.append(float(np.linalg.norm(np.asarray(est.mean) - truth)))
         states.append(est.state)
     return errors, states
