@@ -209,3 +209,43 @@ def test_the_crop_the_frame_path_described_is_not_described_again(scene):
     np.testing.assert_allclose(got, want, atol=1e-5)
     reuse.teacher_descriptors(np.stack([other, other]))   # not the last frame: both described
     assert _CountingField.described == 4
+
+
+def test_a_narrower_camera_is_compared_only_where_it_saw(scene):
+    from rewag_ros.model.preprocess import canonical_intrinsics, crop_coverage
+    ground, _, _, view = scene
+    cols = ground.field.cfg.columns
+    assert crop_coverage((640, 480), None, ground.cfg, cols).all()
+    # a 60° camera fills the middle 58 % of the 90° view: 10 of 16 strip centres
+    w = 320
+    K60 = np.array([[w / 2 / np.tan(np.radians(30)), 0, w / 2], [0, w / 2, 120], [0, 0, 1]])
+    seen = crop_coverage((w, 240), K60, ground.cfg, cols)
+    assert seen.tolist() == [False] * 3 + [True] * 10 + [False] * 3
+    K120 = K60.copy()
+    K120[0, 0] = w / 2 / np.tan(np.radians(60))
+    assert crop_coverage((w, 240), K120, ground.cfg, cols).all()
+    # the view of a 60° frame: its unseen columns are left out of both descriptors
+    frame = np.ascontiguousarray(view[24:168, 54:202])            # the middle of the view
+    K = canonical_intrinsics(ground.cfg)
+    Kf = np.array([[K[0, 0], 0, frame.shape[1] / 2], [0, K[1, 1], frame.shape[0] / 2],
+                   [0, 0, 1]])
+    narrow = ground.prepare_ground(frame, Kf)
+    saved = ground.field.projection.clone()       # the fixture's field is untrained (zeros)
+    try:
+        ground.field.projection.normal_(generator=torch.Generator().manual_seed(0))
+        base = ground.ground_base(narrow[None])[0]                  # (columns, dims)
+        every = ground.field.project(ground.field.teacher_columns(narrow[None]))[0]
+    finally:
+        ground.field.projection.copy_(saved)
+    unseen = ~crop_coverage(frame.shape[1::-1], Kf, ground.cfg, cols)
+    assert 4 <= unseen.sum() <= 8
+    assert torch.all(every.abs().sum(1) > 0)
+    assert torch.equal(base[torch.from_numpy(~unseen)], every[torch.from_numpy(~unseen)])
+    assert torch.all(base[torch.from_numpy(unseen)] == 0)
+    d = ground.teacher_descriptors(np.stack([narrow, view])).reshape(2, -1, cols)
+    assert np.all(d[:, :, unseen] == 0) and np.all(np.abs(d[:, :, ~unseen]).sum(1) > 0)
+    # a view the camera filled: every column counts
+    full = ground.prepare_ground(view, K)
+    assert ground._unseen(full) is None
+    d = ground.teacher_descriptors(np.stack([full, view])).reshape(2, -1, cols)
+    assert np.all(np.abs(d).sum(1) > 0)

@@ -28,7 +28,7 @@ import torch
 from rewag_ros.base.config import to_dict
 from rewag_ros.base.errors import ConfigError
 from rewag_ros.model.config import ModelConfig
-from rewag_ros.model.preprocess import ground_crop_uint8
+from rewag_ros.model.preprocess import crop_coverage, ground_crop_uint8
 from rewag_ros.model.warp_field import WarpField
 
 # Per-update sigma of a warp field without a calibration: on five simulator worlds (doc/model.md)
@@ -66,14 +66,16 @@ class FieldGround:
         # the last single view's digest and teacher columns: a ModeCheck describes again the
         # camera crop that ground_base has just described (one CNN pass, ~15 ms, per check)
         self._last: tuple[bytes, torch.Tensor] | None = None
+        # the last prepared frame's digest and the view columns its camera saw (a camera
+        # narrower than the view leaves the outer columns filled with its border pixels)
+        self._seen: tuple[bytes, np.ndarray] | None = None
 
     def _teacher_columns(self, views: np.ndarray) -> torch.Tensor:
         """`WarpField.teacher_columns` of ``views (B, h, w, 3)``, reusing the last single view."""
         views = np.asarray(views)
         if views.ndim != 4:
             return self.field.teacher_columns(views)        # raises its shape error
-        keys = [hashlib.blake2b(np.ascontiguousarray(v).tobytes(), digest_size=16).digest()
-                for v in views]
+        keys = [_digest(v) for v in views]
         hit = [self._last is not None and k == self._last[0] for k in keys]
         todo = [i for i, h in enumerate(hit) if not h]
         fresh = iter(self.field.teacher_columns(views[todo]) if todo else ())
@@ -83,13 +85,32 @@ class FieldGround:
         return cols
 
     def prepare_ground(self, image: np.ndarray, K: np.ndarray | None = None) -> np.ndarray:
-        """Pinhole frame ``(H, W, 3)`` uint8 RGB + intrinsics ``K (3, 3)`` -> the view, uint8."""
-        return ground_crop_uint8(image, K, self.cfg)
+        """
+        Pinhole frame ``(H, W, 3)`` uint8 RGB + intrinsics ``K (3, 3)`` -> the view, uint8.
+
+        A camera narrower than the view sees only its middle columns (`crop_coverage`): the
+        others are left out of this view's `ground_base` and `teacher_descriptors`.
+        """
+        view = ground_crop_uint8(image, K, self.cfg)
+        seen = crop_coverage(np.shape(image)[1::-1], K, self.cfg, self.field.cfg.columns)
+        self._seen = None if seen.all() else (_digest(view), seen)
+        return view
+
+    def _unseen(self, view: np.ndarray) -> np.ndarray | None:
+        """The columns ``(columns,)`` of ``view`` its camera did not see (None: all seen)."""
+        if self._seen is None or _digest(view) != self._seen[0]:
+            return None
+        return ~self._seen[1]
 
     @torch.no_grad()
     def ground_base(self, views) -> torch.Tensor:
         """Describe views ``(B, h, w, 3)`` uint8 as ground columns ``(B, columns, dims)``."""
-        return self.field.project(self._teacher_columns(views))
+        cols = self.field.project(self._teacher_columns(views))
+        for i, v in enumerate(np.asarray(views)):
+            unseen = self._unseen(v)
+            if unseen is not None:
+                cols[i, torch.from_numpy(unseen)] = 0.0
+        return cols
 
     @torch.no_grad()
     def teacher_descriptors(self, views) -> np.ndarray:
@@ -100,8 +121,15 @@ class FieldGround:
         field's own backbone: the camera crop and aerials warped into its view
         (`aerial_view`) compare by their dot product.
         """
-        cols = self._teacher_columns(views)                               # (B, 112, w)
+        cols = self._teacher_columns(views).clone()                       # (B, 112, w)
+        unseen = self._unseen(np.asarray(views)[0])
+        if unseen is not None:     # the camera crop first: its views compare where it saw
+            cols[:, :, torch.from_numpy(unseen)] = 0.0
         return torch.nn.functional.normalize(cols.flatten(1), dim=1).numpy()
+
+
+def _digest(view: np.ndarray) -> bytes:
+    return hashlib.blake2b(np.ascontiguousarray(view).tobytes(), digest_size=16).digest()
 
 
 def is_field_file(path) -> bool:

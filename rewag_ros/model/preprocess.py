@@ -77,6 +77,25 @@ def ground_crop_uint8(image: np.ndarray, K: np.ndarray | None, cfg: ModelConfig)
                                borderMode=cv2.BORDER_REPLICATE)
 
 
+def crop_coverage(image_wh: tuple[int, int], K: np.ndarray | None, cfg: ModelConfig,
+                  columns: int) -> np.ndarray:
+    """
+    Which of ``columns`` equal vertical strips of the canonical crop the camera saw ``(C,)``.
+
+    `ground_crop_uint8` fills the crop's pixels beyond a narrower camera's field of view with
+    its border pixels, which carry no view; a strip counts as seen when its centre ray falls
+    inside the camera's image (``image_wh``: its width and height; ``K=None``: the canonical
+    crop itself, all seen).
+    """
+    if K is None:
+        return np.ones(columns, dtype=bool)
+    K = np.asarray(K, dtype=np.float64)
+    Kn = canonical_intrinsics(cfg)
+    u = (np.arange(columns) + 0.5) * cfg.ground_w / columns            # strip centres (px)
+    x = K[0, 0] * (u - Kn[0, 2]) / Kn[0, 0] + K[0, 2]                  # on the horizon row
+    return (x >= 0.0) & (x <= float(image_wh[0]))
+
+
 def prepare_ground(image: np.ndarray, K: np.ndarray | None, cfg: ModelConfig) -> torch.Tensor:
     """Pinhole image ``(H, W, 3)`` uint8 RGB + intrinsics ``K (3, 3)`` -> ``(3, h, w)`` input."""
     return normalise(ground_crop_uint8(image, K, cfg), cfg)
