@@ -97,7 +97,7 @@ class FieldGround:
         return view
 
     def _unseen(self, view: np.ndarray) -> np.ndarray | None:
-        """The columns ``(columns,)`` of ``view`` its camera did not see (None: all seen)."""
+        """Return the columns ``(columns,)`` of ``view`` its camera did not see (None: all)."""
         if self._seen is None or _digest(view) != self._seen[0]:
             return None
         return ~self._seen[1]
