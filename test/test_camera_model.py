@@ -120,3 +120,28 @@ def test_corrupt_payloads_raise_decode_errors():
     for data in bad:
         with pytest.raises(ImageDecodeError):
             decode_image(data)
+
+
+def test_a_camera_narrower_than_the_crop_reaches_the_model_as_a_pinhole_view():
+    """The model crops it itself (and so knows what it saw); a wider camera is rendered."""
+    from rewag_ros.io.camera_model import PIXEL_CENTRE_SHIFT, opencv_intrinsics
+    from rewag_ros.model.config import ModelConfig
+    from rewag_ros.model.preprocess import canonical_intrinsics, ground_crop_uint8
+    mc = ModelConfig(ground_w=128, ground_h=96, ground_hfov_deg=90.0)
+    Kc, size = opencv_intrinsics(canonical_intrinsics(mc)), (128, 96)
+    ideal = _pattern()
+    wide = CameraModel(_K(100.0).ravel(), LENSES[0][1], 'plumb_bob', (W, H))
+    view, K = wide.for_crop(ideal, Kc, size)
+    assert K is None and np.array_equal(view, wide.render(ideal, Kc, size))
+    lens = CameraModel(_K(70.0).ravel(), LENSES[0][1], 'plumb_bob', (W, H))
+    recorded = lens.distort(ideal, _K(70.0))
+    view, K = lens.for_crop(recorded, Kc, size)
+    assert view.shape == (H, W, 3) and np.allclose(K, lens.K + PIXEL_CENTRE_SHIFT)
+    assert np.abs(view.astype(int) - ideal)[30:-30, 40:-40].mean() < 1.0   # undistorted
+    # cropped by the model, it is the crop of the ideal camera, where the camera saw
+    crop = ground_crop_uint8(view, K, mc).astype(int)
+    ideal_crop = ground_crop_uint8(ideal, K, mc).astype(int)
+    assert np.abs(crop - ideal_crop)[10:-10, 30:-30].mean() < 3.0      # measured 1.8
+    plain = CameraModel(_K(70.0).ravel(), [], '', (W, H))
+    view, K = plain.for_crop(ideal, Kc, size)
+    assert view is ideal and np.allclose(K, plain.K + PIXEL_CENTRE_SHIFT)

@@ -128,6 +128,22 @@ def test_compressed_distorted_magnetometer_mounted_camera(tmp_path, tiny_assets,
         for _ in range(3):
             info.publish(_camera_info(45.0))
             lis.spin_for(0.2)
+        # frames of the narrow camera reach the model as its own pinhole view, which the
+        # model crops itself (`CameraModel.for_crop`): still used, one pose each
+        poses = len(lis.got['/geolocalizer/pose'])
+        for i in range(31, 37):
+            t = 1.0 + 0.2 * i
+            imu.publish(_imu(t, yaw))
+            mag.publish(_field(t, yaw))
+            odom.publish(cv.odometry_msg(t, i * math.cos(yaw), i * math.sin(yaw), 0.0))
+            lis.spin_for(0.03)
+            if i % 3 == 0:
+                msg = CompressedImage(format='jpeg', data=jpeg)
+                msg.header.stamp, msg.header.frame_id = cv.sec_to_stamp(t), 'front_camera'
+                img.publish(msg)
+            lis.spin_for(0.05)
+        assert lis.spin_until(lambda: len(lis.got['/geolocalizer/pose']) >= poses + 2, 20), \
+            (node.output(), diag_values(lis))
         assert lis.spin_until(lambda: diag_values(lis).get('in_flight_total') == '0'
                               and int(diag_values(lis).get('used.camera_info', 0)) >= 20, 10)
         lis.spin_for(0.5)

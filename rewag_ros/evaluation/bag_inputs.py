@@ -8,8 +8,9 @@ or robot-style names found automatically, or named explicitly) and gives the rep
   distortion (CameraInfo ``D``, OpenCV's convention: pixel centres at integer coordinates) is
   resampled into the network's canonical pinhole crop by `rewag_ros.io.camera_model.CameraModel`,
   with the crop's principal point expressed in that convention (`opencv_intrinsics`), so ``K``
-  is then the crop's; an undistorted camera's frames are passed on untouched with their own
-  ``K``.
+  is then the crop's (a camera narrower than the crop: only undistorted, at its own ``K``,
+  `CameraModel.for_crop`); an undistorted camera's frames are passed on untouched with their
+  own ``K``.
   Frames that do not decode (corrupt JPEG/PNG) are skipped and listed in ``rejected_frames`` as
   ``(t, reason)``.
 * ``heading_t (M,)``, ``heading_yaw (M,)``: true ENU yaw from the compass (``Float64``
@@ -143,7 +144,7 @@ class BagInputs:
 
     # ---- frames ---------------------------------------------------------------------------
     def _to_crop(self, image: np.ndarray, cam) -> tuple[np.ndarray, np.ndarray]:
-        """Distorted frame -> (canonical crop ``(h, w, 3)``, its K) (module docstring)."""
+        """Distorted frame -> (canonical crop ``(h, w, 3)``, its K), or its `pinhole` view."""
         from rewag_ros.io.camera_model import CameraModel, opencv_intrinsics
         from rewag_ros.model.preprocess import canonical_intrinsics
 
@@ -152,7 +153,8 @@ class BagInputs:
             self._camera = (key, CameraModel(cam.K, cam.D, cam.distortion_model, cam.size))
         K_out = canonical_intrinsics(self.model_cfg)
         size_out = (self.model_cfg.ground_w, self.model_cfg.ground_h)
-        return self._camera[1].render(image, opencv_intrinsics(K_out), size_out), K_out
+        view, K = self._camera[1].for_crop(image, opencv_intrinsics(K_out), size_out)
+        return view, K_out if K is None else K
 
     def frames(self):
         """Yield ``(t, image (H, W, 3) uint8, K (3, 3))`` per decodable frame (module doc)."""

@@ -297,6 +297,31 @@ class CameraModel:
         return cv2.remap(rgb, mx, my, interpolation=cv2.INTER_LINEAR,
                          borderMode=cv2.BORDER_REPLICATE)
 
+    def pinhole(self, rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """
+        Frame ``(H, W, 3)`` uint8 -> ``(image, K)``: the same camera as an ideal pinhole.
+
+        Undistorted at its own intrinsics and size (as is without distortion); ``K (3, 3)`` in
+        the network's pixel convention (`PIXEL_CENTRE_SHIFT`).
+        """
+        K = self.K + PIXEL_CENTRE_SHIFT
+        if not np.any(self.D):
+            return np.asarray(rgb), K
+        return self.render(rgb, self.K, self.size), K
+
+    def for_crop(self, rgb: np.ndarray, K_out: np.ndarray, size_out: tuple[int, int]
+                 ) -> tuple[np.ndarray, np.ndarray | None]:
+        """
+        Frame -> ``(image, K)`` for the model's crop ``K_out`` (OpenCV's convention), ``size_out``.
+
+        ``(render(...), None)``: the frame resampled into the crop; a camera narrower than the
+        crop gives its `pinhole` view instead, with its ``K``, which the model crops itself and
+        so knows which part of its view the camera saw (a warp field leaves the rest out).
+        """
+        if self.hfov_deg < math.degrees(2 * math.atan(size_out[0] / 2 / K_out[0][0])):
+            return self.pinhole(rgb)
+        return self.render(rgb, K_out, size_out), None
+
     def distort(self, pinhole: np.ndarray, K_in: np.ndarray) -> np.ndarray:
         """
         Invert `render` (for tests and the simulator): pinhole view -> this camera's frame.

@@ -321,8 +321,9 @@ class Geolocalizer(InputSubscriptions, LifecycleNode):
 
     def _update(self, frame: Frame, nomotion: bool) -> None:
         t0 = time.monotonic()
-        rgb = frame.rgb if frame.camera is None else frame.camera.render(frame.rgb, *self._crop)
-        est = self.localizer.update(rgb, None, frame.stamp_s)
+        cam = frame.camera
+        rgb, K = (frame.rgb, None) if cam is None else cam.for_crop(frame.rgb, *self._crop)
+        est = self.localizer.update(rgb, K, frame.stamp_s)
         est = dataclasses.replace(est, yaw=float(wrap_angle(est.yaw - self._cam_yaw)))
         t1 = time.monotonic()
         stamp = cv.sec_to_stamp(frame.stamp_s)
