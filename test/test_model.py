@@ -199,3 +199,27 @@ def test_panorama_crop_heading():
     kn = canonical_intrinsics(cfg)
     expect = kn[0, 2] - kn[0, 0] * math.tan(math.radians(30))
     assert abs(np.argmax(left[cfg.ground_h // 2, :, 0]) + 0.5 - expect) <= 1.0
+
+
+def _line_row(column: np.ndarray) -> float:
+    """Intensity-weighted row centre (pixel-centre convention) of a bright line."""
+    w = column.astype(float)
+    return float(np.sum((np.arange(len(w)) + 0.5) * w) / w.sum())
+
+
+def test_panorama_crop_of_a_pitched_camera():
+    """Pitched down by p, the crop's centre row sees p below the horizon, its axis row p."""
+    cfg = ModelConfig()
+    h = 512
+    pano = np.zeros((h, 2 * h, 3), np.uint8)
+    row = round((0.5 + 10.0 / 180.0) * h - 0.5)        # 10 deg below the horizon
+    pano[row - 2:row + 3] = 255                         # wider than a crop row's step
+    level = panorama_crop(pano, 0.0, cfg)
+    pitched = panorama_crop(pano, 0.0, cfg, pitch_deg=10.0)
+    kn = canonical_intrinsics(cfg)
+    mid = cfg.ground_w // 2
+    # level: the line lies f tan(10 deg) below the centre row; pitched 10 deg down: on it
+    want = kn[1, 2] + kn[1, 1] * math.tan(math.radians(10.0))
+    assert abs(_line_row(level[:, mid, 0]) - want) <= 1.0
+    assert abs(_line_row(pitched[:, mid, 0]) - kn[1, 2]) <= 1.0
+    assert np.array_equal(panorama_crop(pano, 0.0, cfg, pitch_deg=0.0), level)

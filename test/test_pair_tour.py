@@ -128,6 +128,13 @@ def test_the_camera_and_the_imagery_can_be_a_users(tmp_path):
     assert np.array_equal(image, panorama_crop(m.panoramas[path[0]], 0.0, narrow))
     assert not np.array_equal(image, panorama_crop(m.panoramas[path[0]], 0.0, crop))
     assert not np.allclose(K, canonical_intrinsics(crop))
+    # a camera pitched down 10°: the same crop with its axis below the horizon
+    rec = _Recorder()
+    drive(rec, m, path, np.arange(4), replace(cfg, camera_pitch_deg=10.0),
+          np.random.default_rng(0), crop)
+    pitched = rec.photos[0][0]
+    assert np.array_equal(pitched, panorama_crop(m.panoramas[path[0]], 0.0, narrow, 10.0))
+    assert not np.array_equal(pitched, image)
     with pytest.raises(ConfigError, match='camera_hfov_deg'):
         PairTourConfig(camera_hfov_deg=40.0)
 

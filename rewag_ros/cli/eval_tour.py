@@ -23,6 +23,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              'over a database of the shipped network) or a network')
     for flag, name in (('--tours', 'tours'), ('--stops', 'stops'), ('--look', 'look'),
                        ('--headings', 'headings'), ('--camera-hfov-deg', 'camera_hfov_deg'),
+                       ('--camera-pitch-deg', 'camera_pitch_deg'),
                        ('--imagery-mpp', 'imagery_mpp'), ('--places', 'places'),
                        ('--seed', 'seed')):
         option(parser, flag, C, name)

@@ -11,9 +11,9 @@ edge, in a seeded order, and writes it as a GeoTIFF; `rewag db build` and (for a
 compass noise), and at every stop it turns in place and gives the `Localizer` one update per
 photo: crops of the panorama at ``headings`` bearings, or (``look: ahead``) one crop along
 the leg, as a forward camera sees it (a perspective-only set: its one photo). The crops have
-the camera's field of view (``camera_hfov_deg``, 90° by default) and its intrinsics, and the
-map imagery can be made coarser (``imagery_mpp``), so a user's camera and satellite imagery
-can be tried on the same places. The particles start uniform over the whole mosaic.
+the camera's field of view (``camera_hfov_deg``, 90° by default) and its intrinsics and can
+be pitched (``camera_pitch_deg``), and the map imagery can be made coarser (``imagery_mpp``),
+so a user's camera and satellite imagery can be tried on the same places. The particles start uniform over the whole mosaic.
 
 Each drive runs twice with the same path, noise and filter seed: once with each place's own
 photos, once with the photos of another place (a fixed derangement) as the control. The
@@ -74,6 +74,10 @@ class PairTourConfig:
         "the model's view (a perspective-only data set: cut from its one photo, black "
         'beyond it)',
         (60.0, 150.0))
+    camera_pitch_deg: float = param(
+        0.0, "pitch of the robot's camera, positive down: the photos are cut from the panorama "
+        'with the optical axis that far below the horizon and given to the filter as they are '
+        '(it takes the camera as level)', (-30.0, 30.0))
     imagery_mpp: float | None = param(
         None, 'pixel size of the map imagery (m): the mosaic is resampled to it before the '
         "database and the field map are built; unset: the pairs' own", (0.05, 1.9))
@@ -247,7 +251,9 @@ def drive(loc, mosaic: PairMosaic, path: list[int], photos: np.ndarray, cfg: Pai
             yaw = bearing_deg_to_yaw(b)
             loc.add_odometry(t, float(odo[0]), float(odo[1]), yaw)
             loc.set_heading(t, yaw + rng.normal(0.0, noise))
-            est = loc.update(panorama_crop(mosaic.panoramas[photos[place]], b, camera), K, t)
+            photo = panorama_crop(mosaic.panoramas[photos[place]], b, camera,
+                                  cfg.camera_pitch_deg)
+            est = loc.update(photo, K, t)
         errors.append(float(np.linalg.norm(np.asarray(est.mean) - truth)))
         states.append(est.state)
     return errors, states

@@ -102,12 +102,16 @@ def prepare_ground(image: np.ndarray, K: np.ndarray | None, cfg: ModelConfig) ->
 
 
 @functools.lru_cache(maxsize=16)
-def _north_maps(pano_hw: tuple[int, int], cfg: ModelConfig) -> tuple[np.ndarray, np.ndarray]:
-    """Panorama (column, row) of every canonical-crop pixel when looking north."""
+def _north_maps(pano_hw: tuple[int, int], cfg: ModelConfig,
+                pitch_deg: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """Panorama (column, row) of every canonical-crop pixel when looking north (pitched down)."""
     ph, pw = pano_hw
     Ki = np.linalg.inv(canonical_intrinsics(cfg))
     v, u = np.mgrid[0:cfg.ground_h, 0:cfg.ground_w].astype(np.float64) + 0.5
     rays = np.stack([u, v, np.ones_like(u)], -1) @ Ki.T            # x right, y down, z fwd
+    if pitch_deg:                 # the camera's rays in the level frame: a turn about x
+        c, s = math.cos(math.radians(pitch_deg)), math.sin(math.radians(pitch_deg))
+        rays = rays @ np.array([[1.0, 0.0, 0.0], [0.0, c, s], [0.0, -s, c]]).T
     bearing = np.degrees(np.arctan2(rays[..., 0], rays[..., 2]))   # clockwise from the axis
     elev = np.arctan2(-rays[..., 1], np.hypot(rays[..., 0], rays[..., 2]))
     col = pano_column_of_bearing(bearing, pw)
@@ -115,24 +119,30 @@ def _north_maps(pano_hw: tuple[int, int], cfg: ModelConfig) -> tuple[np.ndarray,
     return col, row.astype(np.float32)
 
 
-def panorama_maps(pano_hw: tuple[int, int], bearing_deg: float,
-                  cfg: ModelConfig) -> tuple[np.ndarray, np.ndarray]:
+def panorama_maps(pano_hw: tuple[int, int], bearing_deg: float, cfg: ModelConfig,
+                  pitch_deg: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """
     cv2.remap maps (map_x, map_y) of the canonical crop at ``bearing_deg`` in a panorama.
 
     Columns follow `rewag_ros.io.vigor.pano_column_of_bearing` (north at the centre column);
     a heading change is a circular column shift, so the maps for north are computed once.
     """
-    col, row = _north_maps(tuple(pano_hw), cfg)
+    col, row = _north_maps(tuple(pano_hw), cfg, float(pitch_deg))
     pw = pano_hw[1]
     map_x = np.mod(col + 0.5 + bearing_deg / 360.0 * pw, pw) - 0.5
     return map_x.astype(np.float32), row
 
 
-def panorama_crop(pano: np.ndarray, bearing_deg: float, cfg: ModelConfig) -> np.ndarray:
-    """Canonical crop ``(ground_h, ground_w, 3)`` uint8 looking along compass ``bearing_deg``."""
+def panorama_crop(pano: np.ndarray, bearing_deg: float, cfg: ModelConfig,
+                  pitch_deg: float = 0.0) -> np.ndarray:
+    """
+    Canonical crop ``(ground_h, ground_w, 3)`` uint8 looking along compass ``bearing_deg``.
+
+    ``pitch_deg``: the optical axis that far below the horizon (a camera pitched down; the
+    crop is then no longer the canonical, level one).
+    """
     pano = _check_rgb(pano, 'panorama_crop')
-    mx, my = panorama_maps(pano.shape[:2], bearing_deg, cfg)
+    mx, my = panorama_maps(pano.shape[:2], bearing_deg, cfg, pitch_deg)
     # Wrap around the 0/360 seam by padding one column on each side.
     padded = np.concatenate([pano[:, -1:], pano, pano[:, :1]], axis=1)
     return cv2.remap(padded, mx + 1.0, my, interpolation=cv2.INTER_LINEAR,
