@@ -13,7 +13,8 @@ photo: crops of the panorama at ``headings`` bearings, or (``look: ahead``) one 
 the leg, as a forward camera sees it (a perspective-only set: its one photo). The crops have
 the camera's field of view (``camera_hfov_deg``, 90° by default) and its intrinsics and can
 be pitched (``camera_pitch_deg``), and the map imagery can be made coarser (``imagery_mpp``),
-so a user's camera and satellite imagery can be tried on the same places. The particles start uniform over the whole mosaic.
+so a user's camera and satellite imagery can be tried on the same places. The particles start
+uniform over the whole mosaic.
 
 Each drive runs twice with the same path, noise and filter seed: once with each place's own
 photos, once with the photos of another place (a fixed derangement) as the control. The
