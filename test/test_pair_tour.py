@@ -55,7 +55,7 @@ def _pairs(tmp_path, n=9, seed=0):
         aerial = _texture(rng)
         pano = ground_panorama(aerial_pyramid(aerial), MPP, SIDE * MPP / 2, -SIDE * MPP / 2,
                                2.5, 1232)                              # (616, 1232, 3)
-        band = pano[196:420]                                           # CVUSA's 224 rows
+        band = pano[176:400]          # CVUSA's 224 rows, its horizon 20 rows below their centre
         cv2.imwrite(str(src / 'ground' / f'{i:07d}.jpg'), band[..., ::-1])
         cv2.imwrite(str(src / 'aerial' / f'{i:07d}.jpg'), aerial[..., ::-1])
     return import_pairs('cvusa', src, tmp_path / 'pairs', MPP)

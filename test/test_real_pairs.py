@@ -65,6 +65,30 @@ def test_cvusa_import_layout_and_padding(tmp_path):
     assert not [p for p in tmp_path.iterdir() if p.name.startswith('.out.')]
 
 
+def test_a_cvusa_band_is_padded_so_that_its_horizon_is_the_panoramas_centre_row(tmp_path):
+    """The horizon of a CVUSA band lies 20 of 1,232 px below its centre; --horizon-deg 0: not."""
+    from rewag_ros.io.real_pairs import CVUSA_HORIZON_DEG, pad_band_to_panorama
+    band = np.zeros((224, 1232, 3), np.uint8)
+    band[112 + 20] = 255                                  # the horizon row of a CVUSA band
+    pano = pad_band_to_panorama(band, tmp_path / 'b.jpg', CVUSA_HORIZON_DEG)
+    assert pano.shape == (616, 1232, 3) and np.flatnonzero(pano[:, 0, 0]).tolist() == [308]
+    centred = pad_band_to_panorama(band, tmp_path / 'b.jpg', 0.0)
+    assert np.flatnonzero(centred[:, 0, 0]).tolist() == [328]
+    with pytest.raises(DataError, match='outside its 1232x616 panorama'):
+        pad_band_to_panorama(band, tmp_path / 'b.jpg', 80.0)
+    src = _cvusa(tmp_path / 'src', n=2, band=(224, 1232))
+    for name in ('0000000.jpg', '0000001.jpg'):
+        cv2.imwrite(str(src / 'ground' / name), band)
+    for deg, row in ((None, 308), (0.0, 328)):          # the default: CVUSA's horizon
+        out = tmp_path / f'out{deg}'
+        args = [] if deg is None else ['--horizon-deg', str(deg)]
+        assert rewag(['pairs', 'import', '--format', 'cvusa', str(src), '--out', str(out),
+                      *args]) == 0
+        pano = cv2.imread(str(next((out / 'CVUSA' / 'panorama').iterdir())))
+        assert pano.shape == (616, 1232, 3)
+        assert int(np.argmax(pano[:, 600, 0])) == row
+
+
 @pytest.mark.parametrize('breakage, match', [
     ('missing', r'0000001\.jpg has no partner aerial image'),
     ('tall', r'0000000\.jpg: a CVUSA ground image must be a horizontal band'),

@@ -12,7 +12,7 @@ HELP = ('import real cross-view pairs (CVUSA, Dayton) into the VIGOR layout, or 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Register ``import`` and ``warp``."""
     from rewag_ros.cli.options import add_config, option
-    from rewag_ros.io.real_pairs import DEFAULT_MPP, READERS
+    from rewag_ros.io.real_pairs import CVUSA_HORIZON_DEG, DEFAULT_MPP, READERS
     from rewag_ros.sim.warped_pairs import WarpedPairsConfig as C
     sub = parser.add_subparsers(dest='pairs_command', metavar='WHAT', required=True)
     p = sub.add_parser('import', help='convert a CVUSA/Dayton folder to a VIGOR-layout root')
@@ -21,6 +21,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument('--out', required=True, help='VIGOR-layout root to write (must not exist)')
     p.add_argument('--aerial-mpp', type=float, default=None,
                    help=f'metres per aerial pixel (default: {DEFAULT_MPP})')
+    p.add_argument('--horizon-deg', type=float, default=None,
+                   help='cvusa: how far below the centre row of a ground band its horizon '
+                        f'lies, in degrees (default: {CVUSA_HORIZON_DEG:.2f}, CVUSA\'s; 0: '
+                        'centred)')
     w = sub.add_parser('warp', help='VIGOR pairs whose panoramas are the aerial imagery '
                        'warped to a camera on the ground (inverse perspective mapping)')
     w.add_argument('--imagery', nargs='+', required=True, type=Path,
@@ -39,7 +43,7 @@ def run(ns: argparse.Namespace) -> int:
         return _warp(ns)
     from rewag_ros.io.real_pairs import import_pairs
     from rewag_ros.io.vigor import DatasetInfo, read_split
-    out = import_pairs(ns.format, ns.src, ns.out, ns.aerial_mpp)
+    out = import_pairs(ns.format, ns.src, ns.out, ns.aerial_mpp, ns.horizon_deg)
     info = DatasetInfo.read(out)
     for city in info.mpp:
         n = len(read_split(out / 'splits' / city / 'same_area_balanced_test.txt'))

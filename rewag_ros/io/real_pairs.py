@@ -8,8 +8,12 @@ split line needs four), so the gallery is the set of aerial images. File names c
 index as a stand-in latitude (``satellite_<index>.00000000_0.00000000.png``): not coordinates.
 
 * ``cvusa``: ``SRC/ground/<id>.(jpg|png)`` are bands of a 2:1 equirectangular panorama (north at
-  the centre column, bearing growing to the right, horizon on the centre row) padded here with
-  their edge rows to 2:1; ``SRC/aerial/<id>.(jpg|png)`` are square, north-up, camera at the centre.
+  the centre column, bearing growing to the right) padded here with their edge rows to 2:1, so
+  that the horizon lies on the panorama's centre row. CVUSA's bands were not cut around the
+  horizon: it lies `CVUSA_HORIZON_DEG` below a band's centre row (20 of 1,232 px: the roads'
+  vanishing points; HC-Net completes the panoramas with the same shift), so a band gets that
+  many fewer rows above it than below (``horizon_deg``; 0: centred).
+  ``SRC/aerial/<id>.(jpg|png)`` are square, north-up, camera at the centre.
 * ``dayton``: ``SRC/<pano id>.x<col>.y<row>.a<angle>[.a2g].<ext>``, each one 4:1 strip of four
   square panels: ``[street, aerial, seg, seg]``, or ``[aerial, street, seg, seg]`` for the
   ``.a2g`` files. The aerial is rotated so that the camera's viewing direction points up; it is
@@ -47,17 +51,27 @@ IMAGE_EXT = ('.jpg', '.jpeg', '.png')
 DEFAULT_MPP = {'cvusa': 0.25, 'dayton': 0.47}
 CITY = {'cvusa': 'CVUSA', 'dayton': 'Dayton'}
 DAYTON_HFOV_DEG = 90.0
+CVUSA_HORIZON_DEG = 20 * 360 / 1232   # 5.84: CVUSA's horizon below its bands' centre row
 _DAYTON_RE = re.compile(r'^(?P<id>.+)\.x(?P<x>-?\d+)\.y(?P<y>-?\d+)\.a(?P<a>-?\d+)'
                         r'(?P<a2g>\.a2g)?\.(?:jpg|jpeg|png)$', re.IGNORECASE)
 
 
-def pad_band_to_panorama(band: np.ndarray, path: Path) -> np.ndarray:
-    """Pad a band ``(h, W, 3)`` of a 2:1 panorama centred on the horizon to ``(W/2, W, 3)``."""
+def pad_band_to_panorama(band: np.ndarray, path: Path,
+                         horizon_deg: float = 0.0) -> np.ndarray:
+    """
+    Pad a band ``(h, W, 3)`` of a 2:1 panorama to ``(W/2, W, 3)``, the horizon on its centre row.
+
+    ``horizon_deg``: how far below the band's centre row its horizon lies (degrees; the
+    panorama has ``W / 360`` rows per degree).
+    """
     h, w = band.shape[:2]
     if w % 2 or h > w // 2:
         raise DataError(f'{path}: a CVUSA ground image must be a horizontal band of a 2:1 '
                         f'panorama (height <= width/2, even width); got {w}x{h}')
-    top = (w // 2 - h) // 2
+    top = (w // 2 - h) // 2 - round(horizon_deg * w / 360.0)
+    if not 0 <= top <= w // 2 - h:
+        raise DataError(f'{path}: a horizon {horizon_deg} deg below the centre of a {h}-row '
+                        f'band leaves it outside its {w}x{w // 2} panorama')
     return cv2.copyMakeBorder(band, top, w // 2 - h - top, 0, 0, cv2.BORDER_REPLICATE)
 
 
@@ -93,7 +107,7 @@ def _images(folder: Path) -> dict[str, Path]:
     return {p.stem: p for p in sorted(folder.iterdir()) if p.suffix.lower() in IMAGE_EXT}
 
 
-def _cvusa_pairs(src: Path):
+def _cvusa_pairs(src: Path, horizon_deg: float):
     """Yield ``(id, panorama, aerial)`` of a CVUSA folder (``ground/`` + ``aerial/``)."""
     ground, aerial = _images(src / 'ground'), _images(src / 'aerial')
     if not ground:
@@ -103,10 +117,11 @@ def _cvusa_pairs(src: Path):
     for stem, gpath in ground.items():
         if stem not in aerial:
             raise DataError(f'{gpath} has no partner aerial image {src / "aerial" / stem}.jpg')
-        yield stem, pad_band_to_panorama(read_rgb(gpath), gpath), read_rgb(aerial[stem])
+        pano = pad_band_to_panorama(read_rgb(gpath), gpath, horizon_deg)
+        yield stem, pano, read_rgb(aerial[stem])
 
 
-def _dayton_pairs(src: Path):
+def _dayton_pairs(src: Path, horizon_deg: float):
     """Yield ``(id, panorama, aerial)`` of a folder of Dayton 4-panel strips."""
     if not src.is_dir():
         raise DataError(f'{src} does not exist (expected a folder of Dayton strips)')
@@ -134,11 +149,12 @@ READERS = {'cvusa': _cvusa_pairs, 'dayton': _dayton_pairs}
 
 
 def import_pairs(fmt: str, src: str | Path, out: str | Path,
-                 aerial_mpp: float | None = None) -> Path:
+                 aerial_mpp: float | None = None, horizon_deg: float | None = None) -> Path:
     """
     Convert real pairs of format ``fmt`` in ``src`` to a VIGOR-layout root ``out``.
 
-    ``aerial_mpp`` (metres per aerial pixel) defaults to `DEFAULT_MPP`. Returns ``out``.
+    ``aerial_mpp`` (metres per aerial pixel) defaults to `DEFAULT_MPP`; ``horizon_deg`` (a
+    CVUSA band's horizon below its centre row) to `CVUSA_HORIZON_DEG`. Returns ``out``.
     Refuses an existing non-empty ``out``; writes atomically (see the module docstring).
     """
     if fmt not in READERS:
@@ -155,7 +171,8 @@ def import_pairs(fmt: str, src: str | Path, out: str | Path,
         (tmp / city / 'panorama').mkdir(parents=True)
         (tmp / city / 'satellite').mkdir()
         labels, sats, side = [], [], None
-        for i, (stem, pano, aerial) in enumerate(READERS[fmt](src)):
+        horizon = CVUSA_HORIZON_DEG if horizon_deg is None else float(horizon_deg)
+        for i, (stem, pano, aerial) in enumerate(READERS[fmt](src, horizon)):
             if aerial.shape[0] != aerial.shape[1]:
                 raise DataError(f'aerial image of {stem} in {src} is not square '
                                 f'({aerial.shape[1]}x{aerial.shape[0]})')
@@ -171,6 +188,8 @@ def import_pairs(fmt: str, src: str | Path, out: str | Path,
         write_split(tmp / 'splits' / city / SPLIT, labels)
         (tmp / 'splits' / city / 'satellite_list.txt').write_text(''.join(s + '\n' for s in sats))
         extra = {'format': fmt, 'coordinates': 'none (file names carry the pair index)'}
+        if fmt == 'cvusa':
+            extra['horizon_below_band_centre_deg'] = horizon
         if fmt == 'dayton':
             extra['perspective'] = {city: 0.0}
         DatasetInfo({city: mpp}, {city: int(side)}, f'real:{fmt}').write(tmp, extra)
