@@ -256,7 +256,10 @@ def test_eval_pairs_through_the_table(tmp_path, lite0, capsys):
     with torch.no_grad():
         field.projection.copy_(torch.eye(112))
     w = save_field(field, tmp_path / 'f.safetensors')
-    import_pairs('cvusa', _cvusa(tmp_path / 'src', aerial=128), tmp_path / 'cv', 0.25)
+    # random bands padded as when these rankings were pinned (centred): padded for CVUSA's
+    # horizon, two random scores come so close that the basis's rounding flips one query
+    import_pairs('cvusa', _cvusa(tmp_path / 'src', aerial=128), tmp_path / 'cv', 0.25,
+                 horizon_deg=0.0)
     ev = tmp_path / 'ev'
     assert rewag(['eval-pairs', '--matcher', 'warp-field-table', '--weights', str(w),
                   '--table-rows', '2', '--data', str(tmp_path / 'cv'), '--headings', '0,180',
