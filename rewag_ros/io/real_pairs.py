@@ -11,8 +11,8 @@ index as a stand-in latitude (``satellite_<index>.00000000_0.00000000.png``): no
   the centre column, bearing growing to the right) padded here with their edge rows to 2:1, so
   that the horizon lies on the panorama's centre row. CVUSA's bands were not cut around the
   horizon: it lies `CVUSA_HORIZON_DEG` below a band's centre row (20 of 1,232 px: the roads'
-  vanishing points; HC-Net completes the panoramas with the same shift), so a band gets that
-  many fewer rows above it than below (``horizon_deg``; 0: centred).
+  vanishing points; HC-Net completes the panoramas with a 20-pixel shift the same way), so a
+  band gets that many fewer rows above it than below (``horizon_deg``; 0: centred).
   ``SRC/aerial/<id>.(jpg|png)`` are square, north-up, camera at the centre.
 * ``dayton``: ``SRC/<pano id>.x<col>.y<row>.a<angle>[.a2g].<ext>``, each one 4:1 strip of four
   square panels: ``[street, aerial, seg, seg]``, or ``[aerial, street, seg, seg]`` for the
