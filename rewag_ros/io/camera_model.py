@@ -39,6 +39,7 @@ DISTORTION_COEFFS: dict[str, tuple[int, ...]] = {
     'none': (0,),
 }
 MIN_HFOV_DEG = 60.0
+NARROWER_DEG = 0.5         # `for_crop`: a camera narrower than the crop by more than this
 MAX_SIDE_PX = 8192
 MAX_PIXELS = 40_000_000
 MAX_COEFF = 1e3            # |D_i| beyond this is not a real lens
@@ -318,7 +319,8 @@ class CameraModel:
         crop gives its `pinhole` view instead, with its ``K``, which the model crops itself and
         so knows which part of its view the camera saw (a warp field leaves the rest out).
         """
-        if self.hfov_deg < math.degrees(2 * math.atan(size_out[0] / 2 / K_out[0][0])):
+        crop_hfov = math.degrees(2 * math.atan(size_out[0] / 2 / K_out[0][0]))
+        if self.hfov_deg < crop_hfov - NARROWER_DEG:    # not a 90° camera's rounding
             return self.pinhole(rgb)
         return self.render(rgb, K_out, size_out), None
 
