@@ -246,6 +246,6 @@ def test_a_narrower_camera_is_compared_only_where_it_saw(scene):
     assert np.all(d[:, :, unseen] == 0) and np.all(np.abs(d[:, :, ~unseen]).sum(1) > 0)
     # a view the camera filled: every column counts
     full = ground.prepare_ground(view, K)
-    assert ground._unseen(full) is None
+    assert ground._seen is None
     d = ground.teacher_descriptors(np.stack([full, view])).reshape(2, -1, cols)
     assert np.all(np.abs(d).sum(1) > 0)

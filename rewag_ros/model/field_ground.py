@@ -70,11 +70,15 @@ class FieldGround:
         # narrower than the view leaves the outer columns filled with its border pixels)
         self._seen: tuple[bytes, np.ndarray] | None = None
 
-    def _teacher_columns(self, views: np.ndarray) -> torch.Tensor:
-        """`WarpField.teacher_columns` of ``views (B, h, w, 3)``, reusing the last single view."""
+    def _teacher_columns(self, views: np.ndarray) -> tuple[torch.Tensor, list[bytes]]:
+        """
+        `WarpField.teacher_columns` of ``views (B, h, w, 3)``, reusing the last single view.
+
+        Also returns the views' digests (`_unseen` reads them).
+        """
         views = np.asarray(views)
         if views.ndim != 4:
-            return self.field.teacher_columns(views)        # raises its shape error
+            return self.field.teacher_columns(views), []        # raises its shape error
         keys = [_digest(v) for v in views]
         hit = [self._last is not None and k == self._last[0] for k in keys]
         todo = [i for i, h in enumerate(hit) if not h]
@@ -82,7 +86,7 @@ class FieldGround:
         cols = torch.stack([self._last[1] if h else next(fresh) for h in hit])
         if len(views) == 1:
             self._last = (keys[0], cols[0])
-        return cols
+        return cols, keys
 
     def prepare_ground(self, image: np.ndarray, K: np.ndarray | None = None) -> np.ndarray:
         """
@@ -96,20 +100,21 @@ class FieldGround:
         self._seen = None if seen.all() else (_digest(view), seen)
         return view
 
-    def _unseen(self, view: np.ndarray) -> np.ndarray | None:
-        """Return the columns ``(columns,)`` of ``view`` its camera did not see (None: all)."""
-        if self._seen is None or _digest(view) != self._seen[0]:
+    def _unseen(self, key: bytes) -> torch.Tensor | None:
+        """Return the unseen columns ``(columns,)`` of the view of digest ``key`` (None: all)."""
+        if self._seen is None or key != self._seen[0]:
             return None
-        return ~self._seen[1]
+        return torch.from_numpy(~self._seen[1])
 
     @torch.no_grad()
     def ground_base(self, views) -> torch.Tensor:
         """Describe views ``(B, h, w, 3)`` uint8 as ground columns ``(B, columns, dims)``."""
-        cols = self.field.project(self._teacher_columns(views))
-        for i, v in enumerate(np.asarray(views)):
-            unseen = self._unseen(v)
+        teacher, keys = self._teacher_columns(views)
+        cols = self.field.project(teacher)
+        for i, key in enumerate(keys):
+            unseen = self._unseen(key)
             if unseen is not None:
-                cols[i, torch.from_numpy(unseen)] = 0.0
+                cols[i, unseen] = 0.0
         return cols
 
     @torch.no_grad()
@@ -121,10 +126,11 @@ class FieldGround:
         field's own backbone: the camera crop and aerials warped into its view
         (`aerial_view`) compare by their dot product.
         """
-        cols = self._teacher_columns(views).clone()                       # (B, 112, w)
-        unseen = self._unseen(np.asarray(views)[0])
+        cols, keys = self._teacher_columns(views)                         # (B, 112, w)
+        unseen = self._unseen(keys[0])
         if unseen is not None:     # the camera crop first: its views compare where it saw
-            cols[:, :, torch.from_numpy(unseen)] = 0.0
+            cols = cols.clone()    # not the cached columns of the last view
+            cols[:, :, unseen] = 0.0
         return torch.nn.functional.normalize(cols.flatten(1), dim=1).numpy()
 
 
